@@ -1,0 +1,60 @@
+"""Shared by the benchmark scripts: run ddnerf jobs, record the machine, write Markdown."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def default_data_root() -> Path:
+    """Where the real scenes are: $DDNERF_DATA, else ../shared/data beside the repository."""
+    return Path(os.environ.get("DDNERF_DATA", REPO.parent / "shared" / "data"))
+
+
+def machine() -> dict[str, str]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
+    ).stdout.strip()
+    return {
+        "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        "cpu": cpu,
+        "cores": str(len(os.sched_getaffinity(0))),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "commit": commit or "unknown",
+    }
+
+
+def run_job(overrides: list[str], run_dir: Path) -> dict:
+    """Runs ``python -m ddnerf.train`` with the overrides; returns its results.json."""
+    cmd = [sys.executable, "-m", "ddnerf.train", *overrides, f"hydra.run.dir={run_dir}"]
+    cmd += ["train.progress=false"]
+    print("$", shlex.join(cmd[1:]), flush=True)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, cwd=REPO, check=True)
+    results = json.loads((run_dir / "results.json").read_text())
+    results["job_wall_s"] = time.perf_counter() - t0
+    return results
+
+
+def machine_block(m: dict[str, str]) -> str:
+    return "\n".join(f"- {k}: {v}" for k, v in m.items())

@@ -1,0 +1,114 @@
+"""Foundation benchmark: centralized vs independent vs C-ADMM, 3 agents, spatial split, ring.
+
+    python benchmarks/foundation.py                      # lego (if found) and the procedural scene
+    python benchmarks/foundation.py --data PATH --scenes lego
+
+Every algorithm gets the same rounds × primal_steps optimiser steps per agent. Writes
+benchmarks/results/foundation.md (and the run folders under benchmarks/runs/).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from pathlib import Path
+
+from common import REPO, default_data_root, machine, machine_block, run_job
+
+ALGORITHMS = ("centralized", "independent", "cadmm")
+
+
+def scene_overrides(scene: str, data: Path) -> list[str]:
+    if scene == "lego":
+        root = data / "nerf_synthetic" / "lego"
+        return ["dataset=blender", f"dataset.root={root}", "dataset.downscale=2"]
+    return ["dataset=procedural"]
+
+
+def rows_for(scene: str, algo: str, res: dict) -> list[str]:
+    out = []
+    for a in res["per_agent"]:
+        out.append(
+            f"| {scene} | {algo} | {a['rank']} | {len(a['train_views'])} | {a['psnr']:.2f} | "
+            f"{a['ssim']:.3f} | {res['wall_s']:.0f} | {a['bytes_sent'] / 1e6:.1f} | "
+            f"{a['bytes_received'] / 1e6:.1f} |"
+        )
+    return out
+
+
+def verdict(scene: str, res: dict[str, dict]) -> str:
+    cen = res["centralized"]["mean"]["psnr"]
+    ind = [a["psnr"] for a in res["independent"]["per_agent"]]
+    cad = [a["psnr"] for a in res["cadmm"]["per_agent"]]
+    lines = [
+        f"**{scene}**: centralized {cen:.2f} dB; independent agents "
+        f"{min(ind):.2f}–{max(ind):.2f} dB; C-ADMM agents {min(cad):.2f}–{max(cad):.2f} dB.",
+        f"- worst C-ADMM agent minus best independent agent: {min(cad) - max(ind):+.2f} dB",
+        f"- worst C-ADMM agent minus centralized: {min(cad) - cen:+.2f} dB "
+        f"({'within' if cen - min(cad) <= 1.5 else 'NOT within'} 1.5 dB)",
+    ]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=default_data_root())
+    parser.add_argument("--scenes", default="lego,procedural")
+    parser.add_argument(
+        "--out", type=Path, default=REPO / "benchmarks" / "results" / "foundation.md"
+    )
+    parser.add_argument("extra", nargs="*", help="more Hydra overrides for every job")
+    args = parser.parse_args()
+    scenes = args.scenes.split(",")
+    if "lego" in scenes and not (args.data / "nerf_synthetic" / "lego").is_dir():
+        sys.exit(f"lego not found under {args.data}; pass --data PATH or --scenes procedural")
+    info = machine()
+    table = ["| scene | algorithm | agent | views | PSNR dB | SSIM | wall s | MB sent | MB recv |"]
+    table.append("|---|---|---|---|---|---|---|---|---|")
+    verdicts, commands = [], []
+    for scene in scenes:
+        results = {}
+        for algo in ALGORITHMS:
+            overrides = scene_overrides(scene, args.data) + [f"algorithm={algo}", *args.extra]
+            run_dir = REPO / "benchmarks" / "runs" / f"foundation-{scene}-{algo}"
+            results[algo] = run_job(overrides, run_dir)
+            commands.append("python -m ddnerf.train " + shlex.join(overrides))
+            table += rows_for(scene, algo, results[algo])
+        verdicts.append(verdict(scene, results))
+    cfg = results["cadmm"]["config"]
+    text = [
+        "# Foundation benchmark: centralized vs independent vs C-ADMM",
+        "",
+        "Produced by `python benchmarks/foundation.py " + shlex.join(sys.argv[1:]) + "`"
+        " (do not edit by hand).",
+        "",
+        machine_block(info),
+        "",
+        "3 agents, spatial partition of the training cameras (each agent sees one third of the "
+        "azimuths), ring topology. Every algorithm takes the same "
+        f"{cfg['train']['rounds']} rounds × {cfg['algorithm']['primal_steps']} steps per agent; "
+        "centralized is one agent with every view. Test PSNR/SSIM are means over the same "
+        f"{len(results['cadmm']['test_views'])} held-out test views for every agent.",
+        "",
+        *table,
+        "",
+        *verdicts,
+        "",
+        "## Commands",
+        "",
+        *[f"    {c}" for c in commands],
+        "",
+        "## Resolved config of the last C-ADMM job",
+        "",
+        "```json",
+        __import__("json").dumps(cfg, indent=1),
+        "```",
+    ]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(text) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,2 @@
+# Consensus ADMM (paper Algorithm 1).
+name: cadmm

@@ -1,0 +1,20 @@
+# ddnerf: three agents learn one NeRF of the built-in procedural scene with C-ADMM on a ring.
+defaults:
+  - base_config
+  - dataset: procedural
+  - model: small
+  - algorithm: cadmm
+  - topology: ring
+  - _self_
+
+agents: 3
+seed: 0
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,2 @@
+name: procedural
+root: null

@@ -1,0 +1,3 @@
+name: disk
+radius: 0.6
+seed: 1

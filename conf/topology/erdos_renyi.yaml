@@ -1,0 +1,3 @@
+name: erdos_renyi
+p: 0.5
+seed: 0

@@ -1,0 +1,22 @@
+"""Decentralised optimisers. One file each; ``ALGORITHMS`` maps config names to classes."""
+
+from ddnerf.algorithms.base import OPTIMIZERS, Algorithm, RoundStats
+from ddnerf.algorithms.cadmm import CADMM
+from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.algorithms.local import LocalTraining
+
+ALGORITHMS: dict[str, type[Algorithm]] = {
+    "cadmm": CADMM,
+    "centralized": LocalTraining,
+    "independent": LocalTraining,
+}
+
+__all__ = [
+    "ALGORITHMS",
+    "OPTIMIZERS",
+    "Algorithm",
+    "AlgorithmConfig",
+    "CADMM",
+    "LocalTraining",
+    "RoundStats",
+]

@@ -1,0 +1,90 @@
+"""Consensus ADMM (C-ADMM): the paper's Algorithm 1, eq. (6).
+
+Round k of agent i with neighbours N_i:
+  1. send Θ_i^k to N_i, receive Θ_j^k;
+  2. dual:   p_i ← p_i + ρ Σ_j (Θ_i^k − Θ_j^k);
+  3. primal: B optimiser steps on  L_i(Θ) + Θᵀ p_i + ρ Σ_j ||Θ − (Θ_i^k + Θ_j^k)/2||².
+All agents start from the same Θ⁰ and p⁰ = 0. The consensus terms are added to the gradient
+in closed form, so autograd only ever sees the data loss.
+
+# Shapes: P flat parameters, K neighbours
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ddnerf.algorithms.base import Algorithm
+
+
+def dual_update(
+    p: torch.Tensor, theta: torch.Tensor, neighbor_sum: torch.Tensor, degree: int, rho: float
+) -> torch.Tensor:
+    """``p_i ← p_i + ρ Σ_j (Θ_i − Θ_j) = p_i + ρ (|N_i| Θ_i − Σ_j Θ_j)``; returns a new [P]."""
+    return p + rho * (degree * theta - neighbor_sum)
+
+
+def anchor_sum(theta: torch.Tensor, neighbor_sum: torch.Tensor, degree: int) -> torch.Tensor:
+    """``Σ_j (Θ_i^k + Θ_j^k)/2 = (|N_i| Θ_i^k + Σ_j Θ_j^k)/2``, the centre of the proximal term."""
+    return 0.5 * (degree * theta + neighbor_sum)
+
+
+def penalty_grad(
+    theta: torch.Tensor, p: torch.Tensor, anchors: torch.Tensor, degree: int, rho: float
+) -> torch.Tensor:
+    """∇ of ``Θᵀp + ρ Σ_j ||Θ − m_j||²`` = ``p + 2ρ (|N_i| Θ − Σ_j m_j)``."""
+    return p + 2.0 * rho * (degree * theta - anchors)
+
+
+def penalty_value(
+    theta: torch.Tensor,
+    p: torch.Tensor,
+    anchors: torch.Tensor,
+    anchor_sq: float,
+    degree: int,
+    rho: float,
+) -> float:
+    """``Θᵀp + ρ Σ_j ||Θ − m_j||² = Θᵀp + ρ (|N_i| ||Θ||² − 2 Θᵀ Σ_j m_j + Σ_j ||m_j||²)``."""
+    quad = degree * theta.square().sum() - 2.0 * torch.dot(theta, anchors) + anchor_sq
+    return float(torch.dot(theta, p) + rho * quad)
+
+
+class CADMM(Algorithm):
+    """C-ADMM on the flat parameter vector; the exchange is its only link to neighbours."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.rho = self.cfg.rho
+        self.dual = torch.zeros_like(self.flat.data)
+        self.degree = 0
+        self.anchors = torch.zeros_like(self.flat.data)
+        self.anchor_sq = 0.0
+
+    def communicate(self, k: int) -> None:
+        theta_k = self.flat.data.detach().clone()
+        received = self.exchange.exchange(theta_k, k)
+        self.degree = len(received)
+        if not received:
+            self.dual.zero_()
+            self.anchors.zero_()
+            self.anchor_sq = 0.0
+            return
+        neighbor_sum = torch.stack(list(received.values())).sum(0)
+        self.dual = dual_update(self.dual, theta_k, neighbor_sum, self.degree, self.rho)
+        self.anchors = anchor_sum(theta_k, neighbor_sum, self.degree)
+        self.anchor_sq = sum(float((0.5 * (theta_k + t)).square().sum()) for t in received.values())
+
+    def extra_grad(self) -> torch.Tensor | None:
+        if self.degree == 0:
+            return None
+        return penalty_grad(self.flat.data, self.dual, self.anchors, self.degree, self.rho)
+
+    def extra_objective(self) -> float:
+        if self.degree == 0:
+            return 0.0
+        return penalty_value(
+            self.flat.data, self.dual, self.anchors, self.anchor_sq, self.degree, self.rho
+        )
+
+    def end_round(self, k: int) -> None:
+        self.rho *= self.cfg.rho_growth

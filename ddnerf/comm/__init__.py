@@ -1,0 +1,34 @@
+"""Process groups, communication graphs and the counted neighbour exchange."""
+
+from ddnerf.comm.dist import DistInfo, init_from_env, init_group
+from ddnerf.comm.exchange import ByteLedger, Exchange, GlooExchange, LoopbackHub
+from ddnerf.comm.topology import (
+    MIXING_WEIGHTS,
+    TOPOLOGIES,
+    Graph,
+    TopologyConfig,
+    TopologyError,
+    build_graph,
+    metropolis_weights,
+    uniform_weights,
+    validate_graph,
+)
+
+__all__ = [
+    "MIXING_WEIGHTS",
+    "TOPOLOGIES",
+    "ByteLedger",
+    "DistInfo",
+    "Exchange",
+    "GlooExchange",
+    "Graph",
+    "LoopbackHub",
+    "TopologyConfig",
+    "TopologyError",
+    "build_graph",
+    "init_from_env",
+    "init_group",
+    "metropolis_weights",
+    "uniform_weights",
+    "validate_graph",
+]

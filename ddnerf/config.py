@@ -1,0 +1,96 @@
+"""The top-level run configuration: one schema that Hydra fills from ``conf/``.
+
+Each component's schema lives next to the component (``data/config.py``, ``models/config.py``,
+``algorithms/config.py``, ``comm/topology.py``); this file only composes them and registers the
+result with Hydra, so every override is type-checked and every value is validated before any
+agent starts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from hydra.core.config_store import ConfigStore
+from omegaconf import DictConfig, OmegaConf
+
+from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.comm.topology import TopologyConfig
+from ddnerf.data.config import DatasetConfig
+from ddnerf.models.config import ModelConfig
+
+
+@dataclass
+class TrainConfig:
+    """The training loop.
+
+    Attributes:
+        rounds: K, communication rounds. Every agent takes rounds × algorithm.primal_steps
+            optimiser steps.
+        batch_rays: rays per optimiser step per agent.
+        log_every: rounds between lines in metrics.jsonl (loss, consensus distance, bytes, time).
+        eval_every: rounds between test-view evaluations during training (0: only at the end).
+        threads: torch threads per agent; null gives each agent its share of the machine's cores
+            (cores // agents on this machine, at least 1), so agents do not oversubscribe.
+        progress: show a progress bar on rank 0.
+        timeout_s: seconds a blocking collective or exchange may wait before the run fails.
+    """
+
+    rounds: int = 300
+    batch_rays: int = 1024
+    log_every: int = 10
+    eval_every: int = 0
+    threads: int | None = None
+    progress: bool = True
+    timeout_s: float = 600.0
+
+    def __post_init__(self) -> None:
+        for name in ("rounds", "batch_rays", "log_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
+        if self.eval_every < 0:
+            raise ValueError(f"train.eval_every={self.eval_every} must be >= 0")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"train.threads={self.threads} must be >= 1 or null")
+        if not self.timeout_s > 0:
+            raise ValueError(f"train.timeout_s={self.timeout_s} must be > 0")
+
+
+@dataclass
+class Config:
+    """One run of a team of agents.
+
+    Attributes:
+        agents: number of agent processes (robots). ``algorithm=centralized`` always runs one
+            agent holding every training view.
+        seed: seeds Θ⁰ (identical on every agent) and each agent's ray sampling.
+    """
+
+    agents: int = 3
+    seed: int = 0
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    topology: TopologyConfig = field(default_factory=TopologyConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.agents < 1:
+            raise ValueError(f"agents={self.agents} must be >= 1")
+
+    @property
+    def num_agents(self) -> int:
+        """Agents that actually run: one for centralized training."""
+        return 1 if self.algorithm.name == "centralized" else self.agents
+
+
+def register() -> None:
+    """Make the schema known to Hydra as ``base_config`` (used by ``conf/config.yaml``)."""
+    ConfigStore.instance().store(name="base_config", node=Config)
+
+
+def to_config(cfg: DictConfig | dict[str, Any]) -> Config:
+    """Build the validated dataclasses; a bad value raises ValueError naming its field."""
+    if isinstance(cfg, dict):
+        cfg = OmegaConf.merge(OmegaConf.structured(Config), cfg)
+    return OmegaConf.to_object(cfg)

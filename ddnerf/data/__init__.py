@@ -1,0 +1,25 @@
+"""Datasets: readers, the procedural scene, camera rays and view partitions."""
+
+from ddnerf.data.blender import load_blender
+from ddnerf.data.config import DatasetConfig
+from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset
+from ddnerf.data.partition import PARTITIONS, partition_views, select_views
+from ddnerf.data.procedural import generate_procedural
+from ddnerf.data.rays import RayBatcher, camera_rays
+from ddnerf.data.views import DatasetError, Views
+
+__all__ = [
+    "DATASETS",
+    "PARTITIONS",
+    "DatasetConfig",
+    "DatasetError",
+    "RayBatcher",
+    "Views",
+    "camera_rays",
+    "evenly_spaced",
+    "generate_procedural",
+    "load_blender",
+    "load_dataset",
+    "partition_views",
+    "select_views",
+]

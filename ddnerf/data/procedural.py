@@ -1,0 +1,265 @@
+"""Built-in procedural scene: a seeded object with exact images, depth and mesh.
+
+# Shapes: V views, H = W = resolution, M = H W rays of one view.
+
+The scene is 5–7 analytic primitives (spheres, axis-aligned boxes, z-axis cylinders)
+within radius 1.2 of the origin: one central piece and satellites spread around it in
+azimuth, each with its own colours and pattern, so every side of the object looks
+different. Pixels are ray-cast exactly (``primitives``) with view-independent Lambert
+shading baked in, and written in the Blender layout read by ``blender.load_blender``:
+
+    transforms_{train,val,test}.json   (val = test), camera_angle_x as in lego
+    {train,test}/r_{i}.png             RGBA 8 bit, alpha 1 on hits, 0 (and white) elsewhere
+    {train,test}/r_{i}_depth.npy       float32 exact z-depth, 0 = background
+    mesh.ply                           concatenated primitive meshes with vertex colours
+    scene.json                         parameters, light and primitives
+
+Cameras sit on a sphere of radius 4 looking at the origin (Blender convention, z up):
+training cameras on a golden-angle spiral over elevations −10°..70° (phase and jitter
+from the seed), test cameras evenly spaced in azimuth at elevation 30°.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import json
+import math
+import os
+import shutil
+import tempfile
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
+from ddnerf.data.primitives import INTERSECT, PATTERNS, Primitive, albedo, primitive_mesh, shade
+from ddnerf.data.views import DatasetError
+
+CAMERA_ANGLE_X = 0.6911112070083618
+SCENE_RADIUS = 1.2
+LIGHT = (0.45, -0.35, 0.82)
+AMBIENT = 0.35
+FORMAT_VERSION = 1
+
+
+def sample_scene(seed: int) -> list[Primitive]:
+    """Draw the primitives of scene ``seed``: a central piece plus 4–6 satellites.
+
+    Satellites sit at azimuths ``2πk/n`` plus a common random phase, at radius 0.5–0.7
+    from the z axis; every primitive is shrunk until ``|center| + extent ≤ 1.2``. Hues
+    are evenly spaced so neighbouring primitives have distinct colours. At least one
+    satellite is a sphere.
+    """
+    rng = np.random.default_rng([seed, 0])
+    n_sat = int(rng.integers(4, 7))
+    kinds = [str(rng.choice(["box", "cylinder"]))]
+    kinds += [str(k) for k in rng.choice(["sphere", "box", "cylinder"], n_sat)]
+    if "sphere" not in kinds:
+        kinds[1 + int(rng.integers(n_sat))] = "sphere"
+    phase, hue0 = rng.uniform(0.0, 2.0 * math.pi), rng.uniform()
+    prims = []
+    for i, kind in enumerate(kinds):
+        if i == 0:
+            center = np.array([*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.2, 0.0)])
+            scale = rng.uniform(0.3, 0.42)
+        else:
+            az = phase + 2.0 * math.pi * (i - 1) / n_sat + rng.uniform(-0.25, 0.25)
+            rad = rng.uniform(0.5, 0.7)
+            center = np.array([rad * math.cos(az), rad * math.sin(az), rng.uniform(-0.3, 0.4)])
+            scale = rng.uniform(0.18, 0.3)
+        prims.append(_make_primitive(rng, kind, center, scale, (hue0 + i / len(kinds)) % 1.0))
+    return prims
+
+
+def _make_primitive(
+    rng: np.random.Generator, kind: str, center: np.ndarray, scale: float, hue: float
+) -> Primitive:
+    """One primitive of the given kind and rough size, shrunk to fit the scene radius."""
+    if kind == "sphere":
+        size = np.array([scale])
+        extent = scale
+    elif kind == "box":
+        size = scale * rng.uniform(0.6, 1.1, 3)
+        extent = float(np.linalg.norm(size))
+    else:
+        size = scale * np.array([rng.uniform(0.6, 0.9), rng.uniform(0.8, 1.4)])
+        extent = float(np.linalg.norm(size))
+    size = size * min(1.0, (SCENE_RADIUS - float(np.linalg.norm(center))) / extent)
+    light = colorsys.hsv_to_rgb(hue, 0.75, 0.95)
+    dark = colorsys.hsv_to_rgb((hue + 0.08) % 1.0, 0.55, 0.45)
+    pattern = str(rng.choice(PATTERNS))
+    freq = 2.0 * int(rng.integers(2, 5)) if pattern == "sectors" else float(rng.uniform(4.0, 8.0))
+    return Primitive(
+        kind=kind,
+        center=tuple(round(float(v), 6) for v in center),
+        size=tuple(round(float(v), 6) for v in size),
+        colors=(tuple(round(c, 6) for c in light), tuple(round(c, 6) for c in dark)),
+        pattern=pattern,
+        frequency=freq,
+    )
+
+
+def render_view(
+    prims: list[Primitive], c2w: np.ndarray, size: int, focal: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray-cast one view: returns (rgba uint8 [H, W, 4], depth float32 [H, W]).
+
+    Rays as in ``rays.camera_rays``: ``d = R [(u + ½ − W/2)/f, −(v + ½ − H/2)/f, −1]``, so
+    the nearest hit ``t* = min_p t_p`` is the z-depth. Missed pixels are white with
+    alpha 0 and depth 0.
+    """
+    pix = (np.arange(size) + 0.5 - 0.5 * size) / focal
+    u, v = np.meshgrid(pix, -pix, indexing="xy")
+    d = np.stack([u, v, -np.ones_like(u)], -1).reshape(-1, 3) @ c2w[:3, :3].T
+    o = np.broadcast_to(c2w[:3, 3], d.shape)
+    hits = [INTERSECT[p.kind](o, d, p) for p in prims]
+    t_all = np.stack([t for t, _ in hits])
+    nearest, t = t_all.argmin(0), t_all.min(0)
+    hit = np.isfinite(t)
+    rgb = np.ones_like(d)
+    light = np.asarray(LIGHT) / np.linalg.norm(LIGHT)
+    for i, (prim, (_, normal)) in enumerate(zip(prims, hits, strict=True)):
+        sel = hit & (nearest == i)
+        points = o[sel] + t[sel, None] * d[sel]
+        rgb[sel] = shade(albedo(points, prim), normal[sel], light, AMBIENT)
+    rgba = np.concatenate([rgb, hit[:, None].astype(np.float64)], -1)
+    rgba = np.round(255.0 * np.clip(rgba, 0.0, 1.0)).astype(np.uint8)
+    depth = np.where(hit, t, 0.0).astype(np.float32)
+    return rgba.reshape(size, size, 4), depth.reshape(size, size)
+
+
+def _write_split(folder: Path, split: str, poses: np.ndarray, prims: list, size: int) -> dict:
+    """Render one split into ``folder/split`` and return its transforms dictionary."""
+    (folder / split).mkdir()
+    focal = 0.5 * size / math.tan(0.5 * CAMERA_ANGLE_X)
+    frames = []
+    for i in range(len(poses)):
+        rgba, depth = render_view(prims, poses[i], size, focal)
+        stem = f"{split}/r_{i}"
+        if not cv2.imwrite(str(folder / f"{stem}.png"), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA)):
+            raise OSError(f"{folder / stem}.png: could not be written")
+        np.save(folder / f"{stem}_depth.npy", depth)
+        frames.append(
+            {
+                "file_path": f"./{stem}",
+                "depth_file_path": f"./{stem}_depth.npy",
+                "transform_matrix": poses[i].tolist(),
+            }
+        )
+    return {"camera_angle_x": CAMERA_ANGLE_X, "frames": frames}
+
+
+def _write_scene(folder: Path, params: dict) -> None:
+    """Write every file of the scene into ``folder``; ``scene.json`` last."""
+    prims = sample_scene(params["seed"])
+    size = params["resolution"]
+    train = _write_split(
+        folder, "train", spiral_poses(params["train_views"], params["seed"]), prims, size
+    )
+    test = _write_split(folder, "test", ring_poses(params["test_views"]), prims, size)
+    for split, meta in (("train", train), ("val", test), ("test", test)):
+        (folder / f"transforms_{split}.json").write_text(json.dumps(meta, indent=1))
+    trimesh.util.concatenate([primitive_mesh(p) for p in prims]).export(folder / "mesh.ply")
+    scene = {
+        "format_version": FORMAT_VERSION,
+        "params": params,
+        "light": LIGHT,
+        "ambient": AMBIENT,
+        "camera_radius": CAMERA_RADIUS,
+        "primitives": [asdict(p) for p in prims],
+    }
+    (folder / "scene.json").write_text(json.dumps(scene, indent=1))
+
+
+def _is_scene(root: Path, params: dict) -> bool:
+    """Whether ``root`` holds a complete scene generated with exactly ``params``."""
+    try:
+        scene = json.loads((root / "scene.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return scene.get("format_version") == FORMAT_VERSION and scene.get("params") == params
+
+
+def scene_params(
+    seed: int, resolution: int, train_views: int, test_views: int, near: float, far: float
+) -> dict:
+    """The checked, JSON-ready parameters that fully determine a procedural scene."""
+    checks = {"resolution": (resolution, 8), "train_views": (train_views, 1)}
+    checks["test_views"] = (test_views, 1)
+    for name, (value, low) in checks.items():
+        if int(value) != value or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if not 0.0 < near < far:
+        raise ValueError(f"need 0 < near < far, got near={near!r}, far={far!r}")
+    return {
+        "seed": int(seed),
+        "resolution": int(resolution),
+        "train_views": int(train_views),
+        "test_views": int(test_views),
+        "near": float(near),
+        "far": float(far),
+    }
+
+
+def generate_procedural(
+    root: str | Path,
+    seed: int = 0,
+    resolution: int = 64,
+    train_views: int = 36,
+    test_views: int = 8,
+    near: float = 2.0,
+    far: float = 6.0,
+) -> Path:
+    """Generate the procedural scene into ``root`` (Blender layout) and return ``root``.
+
+    The scene is written into a temporary sibling ``root.name + ".tmp-*"`` and renamed
+    to ``root`` only when complete, so a crash never leaves a scene that looks whole.
+    If ``root`` already holds a scene with the same parameters it is reused as is;
+    several processes may call this at once.
+
+    Args:
+        root: target folder; its parent is created if needed.
+        seed: scene and training-camera seed.
+        resolution: image side in pixels (>= 8).
+        train_views: number of training cameras (>= 1).
+        test_views: number of test cameras (>= 1); the val split is the test split.
+        near: near bound, recorded in ``scene.json``.
+        far: far bound, recorded in ``scene.json``.
+
+    Raises:
+        ValueError: invalid parameters.
+        DatasetError: ``root`` exists, is not empty and is not this scene.
+    """
+    root = Path(root)
+    params = scene_params(seed, resolution, train_views, test_views, near, far)
+    if _is_scene(root, params):
+        return root
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise DatasetError(
+            f"{root}: exists but is not a procedural scene with parameters {params}; "
+            "remove it or choose another folder"
+        )
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=root.name + ".tmp-", dir=root.parent))
+    try:
+        tmp.chmod(0o755)
+        _write_scene(tmp, params)
+        _publish(tmp, root, params)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return root
+
+
+def _publish(tmp: Path, root: Path, params: dict) -> None:
+    """Rename the finished ``tmp`` to ``root``; accept a copy another process just published."""
+    try:
+        if root.is_dir():
+            root.rmdir()
+        os.rename(tmp, root)
+    except OSError:
+        if not _is_scene(root, params):
+            raise

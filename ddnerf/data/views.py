@@ -1,0 +1,89 @@
+"""A set of posed images: the in-memory form every dataset reader returns.
+
+# Shapes: N views, H image height, W image width.
+
+Camera convention (Blender / OpenGL): ``poses[n]`` is a camera-to-world matrix whose
+columns are the camera's x (right), y (up) and z (backwards) axes and its centre in
+world coordinates; the camera looks down its own -z axis.
+
+Depth convention: ``depths[n, v, u]`` is the z-depth of the first surface seen
+through pixel (u, v), i.e. the distance from the camera centre to the hit point
+measured along the camera's -z (viewing) axis, not along the ray, in scene units.
+A ray ``o + t d`` with ``d = R [x, y, -1]`` (see ``rays.camera_rays``) therefore hits
+the surface at ``t = depth``. Pixels whose ray hits nothing have depth 0.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+class DatasetError(ValueError):
+    """Bad dataset on disk; the message names the file and the problem."""
+
+
+@dataclass
+class Views:
+    """Posed images of one split of a scene.
+
+    Attributes:
+        images: float32 [N, H, W, 3] in [0, 1]; RGBA sources are composited on white
+            when the reader was asked for a white background, on black otherwise.
+        poses: float32 [N, 4, 4] camera-to-world, Blender convention (see module doc).
+        focal: focal length in pixels at this resolution (square pixels).
+        height: image height H in pixels.
+        width: image width W in pixels.
+        near: near bound of the sampling interval along rays, in scene units.
+        far: far bound of the sampling interval along rays, in scene units.
+        names: one name per view, e.g. ``"r_0"`` (the file stem).
+        depths: optional float32 [N, H, W] z-depth (see module doc), 0 = background.
+    """
+
+    images: np.ndarray
+    poses: np.ndarray
+    focal: float
+    height: int
+    width: int
+    near: float
+    far: float
+    names: list[str]
+    depths: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        n = len(self.names)
+        if self.images.shape != (n, self.height, self.width, 3):
+            raise ValueError(
+                f"images has shape {self.images.shape}, expected {(n, self.height, self.width, 3)}"
+            )
+        if self.poses.shape != (n, 4, 4):
+            raise ValueError(f"poses has shape {self.poses.shape}, expected {(n, 4, 4)}")
+        if self.depths is not None and self.depths.shape != (n, self.height, self.width):
+            raise ValueError(
+                f"depths has shape {self.depths.shape}, expected {(n, self.height, self.width)}"
+            )
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def centers(self) -> np.ndarray:
+        """Camera centres in world coordinates, float32 [N, 3]."""
+        return self.poses[:, :3, 3]
+
+    def subset(self, idx: Sequence[int] | np.ndarray) -> Views:
+        """The views at the given indices, in that order (arrays are copied)."""
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        return Views(
+            images=self.images[idx],
+            poses=self.poses[idx],
+            focal=self.focal,
+            height=self.height,
+            width=self.width,
+            near=self.near,
+            far=self.far,
+            names=[self.names[i] for i in idx],
+            depths=None if self.depths is None else self.depths[idx],
+        )

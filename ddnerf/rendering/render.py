@@ -1,0 +1,187 @@
+"""Render rays with a NeRF: sample -> query the field -> weights -> composite.
+
+# Shapes: N rays, S samples per ray, H x W image.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from ddnerf.models.config import ModelConfig
+from ddnerf.models.nerf import NeRF
+from ddnerf.rendering.sampling import points_along_rays, sample_pdf, stratified_samples
+from ddnerf.rendering.volume import (
+    accumulation,
+    composite,
+    expected_depth,
+    over_background,
+    weights_from_density,
+)
+
+Field = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
+
+
+def query_field(field: Field, origins: Tensor, dirs: Tensor, t: Tensor) -> tuple[Tensor, Tensor]:
+    """Evaluate `field` at x = o + t d; returns rgb [N, S, 3] and σ [N, S].
+
+    The field sees one flat batch of N*S points (and the matching directions), so its
+    matrix products are as large as possible.
+    """
+    n_rays, n_samples = t.shape
+    points = points_along_rays(origins, dirs, t).reshape(-1, 3)
+    point_dirs = dirs[:, None, :].expand(n_rays, n_samples, 3).reshape(-1, 3)
+    rgb, sigma = field(points, point_dirs)
+    return rgb.reshape(n_rays, n_samples, 3), sigma.reshape(n_rays, n_samples)
+
+
+def perturb_density(sigma: Tensor, std: float, generator: torch.Generator | None) -> Tensor:
+    """Training regulariser σ' = relu(σ + ε), ε ~ N(0, std²); identity when std = 0.
+
+    Note:
+        The original NeRF adds ε to the density before its ReLU; the field here returns
+        σ >= 0 already, so ε is added after it and clipped again.
+    """
+    if std == 0.0:
+        return sigma
+    noise = torch.randn(sigma.shape, generator=generator, device=sigma.device, dtype=sigma.dtype)
+    return F.relu(sigma + std * noise)
+
+
+def composite_pass(
+    rgb: Tensor, sigma: Tensor, t: Tensor, dirs: Tensor, white_background: bool
+) -> dict[str, Tensor]:
+    """Weights w [N, S], colour Ĉ [N, 3], depth Σ w t [N] and accumulation Σ w [N] of one pass.
+
+    With a white background, Ĉ ← Ĉ + (1 − Σ w).
+    """
+    weights = weights_from_density(sigma, t, dirs)
+    color = composite(weights, rgb)
+    acc = accumulation(weights)
+    if white_background:
+        color = over_background(color, acc, 1.0)
+    return {"rgb": color, "depth": expected_depth(weights, t), "acc": acc, "weights": weights}
+
+
+def _render_pass(
+    field: Field,
+    origins: Tensor,
+    dirs: Tensor,
+    t: Tensor,
+    noise_std: float,
+    white_background: bool,
+    generator: torch.Generator | None,
+) -> dict[str, Tensor]:
+    """Query the field at depths t and composite the result."""
+    rgb, sigma = query_field(field, origins, dirs, t)
+    sigma = perturb_density(sigma, noise_std, generator)
+    return composite_pass(rgb, sigma, t, dirs, white_background)
+
+
+def importance_samples(
+    t: Tensor,
+    weights: Tensor,
+    n_samples: int,
+    deterministic: bool,
+    generator: torch.Generator | None,
+) -> Tensor:
+    """Hierarchical samples [N, n_samples] drawn from the coarse weights (NeRF §5.2).
+
+    As in the original NeRF code, the bins are the midpoints between consecutive coarse
+    samples and carry the weights of the interior samples w_2..w_{S−1}.
+    """
+    mids = 0.5 * (t[..., 1:] + t[..., :-1])
+    return sample_pdf(mids, weights[..., 1:-1], n_samples, deterministic, generator)
+
+
+def render_rays(
+    origins: Tensor,
+    dirs: Tensor,
+    model: NeRF,
+    cfg: ModelConfig,
+    near: float,
+    far: float,
+    white_background: bool,
+    train: bool,
+    generator: torch.Generator | None = None,
+) -> dict[str, Tensor]:
+    """Render N rays o + t d, t in [near, far].
+
+    Coarse pass: stratified t (jittered when `train` and cfg.perturb), coarse field,
+    w_i = T_i α_i, Ĉ_c = Σ w_i c_i. If cfg.n_fine > 0, cfg.n_fine more depths are drawn from
+    the coarse weights, merged and sorted with the coarse ones, and the fine field (the
+    coarse field when model.fine is None) is composited at all of them.
+
+    Args:
+        origins: ray origins o, [N, 3].
+        dirs: ray directions d, [N, 3] (not necessarily unit length; t is in units of d).
+        model: coarse and fine fields.
+        cfg: sample counts and training-time perturbations.
+        near: start of the ray segment.
+        far: end of the ray segment.
+        white_background: composite onto white, Ĉ + (1 − Σ w).
+        train: enable sample jitter and density noise (from cfg); off = deterministic.
+        generator: source of all randomness when `train`; on the device of `origins`.
+
+    Returns:
+        "rgb" [N, 3], "depth" [N] and "acc" [N] of the final pass, plus "rgb_coarse" [N, 3]
+        when the hierarchical pass ran.
+    """
+    perturb = train and cfg.perturb
+    noise_std = cfg.raw_noise_std if train else 0.0
+    t = stratified_samples(
+        near, far, origins.shape[0], cfg.n_coarse, perturb, generator, origins.device, origins.dtype
+    )
+    coarse = _render_pass(model.coarse, origins, dirs, t, noise_std, white_background, generator)
+    if cfg.n_fine == 0:
+        return {k: coarse[k] for k in ("rgb", "depth", "acc")}
+    t_fine = importance_samples(t, coarse["weights"], cfg.n_fine, not perturb, generator)
+    t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
+    fine = _render_pass(
+        model.fine_or_coarse, origins, dirs, t_all, noise_std, white_background, generator
+    )
+    return {
+        "rgb": fine["rgb"],
+        "depth": fine["depth"],
+        "acc": fine["acc"],
+        "rgb_coarse": coarse["rgb"],
+    }
+
+
+@torch.no_grad()
+def render_image(
+    origins: Tensor,
+    dirs: Tensor,
+    model: NeRF,
+    cfg: ModelConfig,
+    near: float,
+    far: float,
+    white_background: bool,
+) -> dict[str, Tensor]:
+    """Render an image deterministically (train=False), cfg.chunk rays at a time.
+
+    Args:
+        origins: ray origins, [H, W, 3].
+        dirs: ray directions, [H, W, 3].
+        model, cfg, near, far, white_background: as in `render_rays`.
+
+    Returns:
+        The outputs of `render_rays`, each reshaped to [H, W, ...].
+
+    Note:
+        Runs under torch.no_grad: the result is not differentiable.
+    """
+    height, width = origins.shape[:2]
+    flat_o, flat_d = origins.reshape(-1, 3), dirs.reshape(-1, 3)
+    chunks: dict[str, list[Tensor]] = {}
+    for start in range(0, flat_o.shape[0], cfg.chunk):
+        stop = start + cfg.chunk
+        out = render_rays(
+            flat_o[start:stop], flat_d[start:stop], model, cfg, near, far, white_background, False
+        )
+        for key, value in out.items():
+            chunks.setdefault(key, []).append(value)
+    return {k: torch.cat(v).reshape(height, width, *v[0].shape[1:]) for k, v in chunks.items()}

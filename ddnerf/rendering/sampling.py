@@ -1,0 +1,110 @@
+"""Where to sample along rays: stratified samples and hierarchical (importance) samples.
+
+# Shapes: N rays, S samples per ray, M bins of a piecewise-constant pdf, K new samples.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def stratified_samples(
+    near: float,
+    far: float,
+    n_rays: int,
+    n_samples: int,
+    perturb: bool,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype | None = None,
+) -> Tensor:
+    """Stratified depths t [N, S] in [near, far] (NeRF paper, equation 2).
+
+    t_i ~ U[t_n + (i−1)/S (t_f − t_n), t_n + i/S (t_f − t_n)] for i = 1..S when `perturb`,
+    otherwise the midpoint of each stratum, t_i = t_n + (i − 1/2)/S (t_f − t_n).
+    Each row is sorted because each sample stays in its own stratum.
+
+    Args:
+        near: t_n, start of the ray segment.
+        far: t_f, end of the ray segment (> near).
+        n_rays: N.
+        n_samples: S (>= 1).
+        perturb: draw uniformly in each stratum instead of taking its midpoint.
+        generator: source of the jitter; must live on `device`.
+        device: device of the result.
+        dtype: dtype of the result (default: torch's default float dtype).
+    """
+    if not far > near:
+        raise ValueError(f"far must exceed near, got near={near!r}, far={far!r}")
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be >= 1, got {n_samples!r}")
+    step = (far - near) / n_samples
+    lower = near + step * torch.arange(n_samples, device=device, dtype=dtype)
+    if perturb:
+        u = torch.rand(n_rays, n_samples, generator=generator, device=device, dtype=lower.dtype)
+    else:
+        u = torch.full((n_rays, n_samples), 0.5, device=device, dtype=lower.dtype)
+    return lower + step * u
+
+
+def sample_pdf(
+    bins: Tensor,
+    weights: Tensor,
+    n_samples: int,
+    deterministic: bool,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Inverse-transform samples [N, K] of the piecewise-constant pdf given by `weights`.
+
+    pdf_m = w_m / Σ_m' w_m' on bin [b_m, b_{m+1}] (uniform when a ray has Σ w = 0),
+    CDF_0 = 0, CDF_m = Σ_{m'<=m} pdf_m'. For u ~ U[0, 1) (or u_k = (k + 1/2)/K when
+    `deterministic`), find m with CDF_m <= u < CDF_{m+1} and return
+    t = b_m + (u − CDF_m) / pdf_m · (b_{m+1} − b_m), the hierarchical sampling of NeRF §5.2.
+    Deterministic samples are non-decreasing along each ray; random ones are not sorted.
+
+    Args:
+        bins: bin edges b, [N, M + 1], sorted along the last axis.
+        weights: non-negative bin weights w, [N, M] (e.g. coarse rendering weights).
+        n_samples: K.
+        deterministic: use evenly spaced quantiles instead of random u.
+        generator: source of u; must live on the device of `bins`.
+
+    Note:
+        The result is detached: samples are positions, not functions of the weights.
+    """
+    bins = bins.detach()
+    weights = weights.detach().clamp_min(0.0)
+    total = weights.sum(dim=-1, keepdim=True)
+    uniform = torch.full_like(weights, 1.0 / weights.shape[-1])
+    pdf = torch.where(
+        total > 0, weights / total.clamp_min(torch.finfo(weights.dtype).tiny), uniform
+    )
+    cdf = torch.cat((torch.zeros_like(pdf[..., :1]), torch.cumsum(pdf, dim=-1)), dim=-1)
+    cdf = cdf / cdf[..., -1:]  # CDF_M = 1 exactly, so every u < 1 falls inside some bin
+    n_rays, n_bins = weights.shape
+    if deterministic:
+        u = (torch.arange(n_samples, device=bins.device, dtype=bins.dtype) + 0.5) / n_samples
+        u = u.expand(n_rays, n_samples).contiguous()
+    else:
+        u = torch.rand(n_rays, n_samples, generator=generator, device=bins.device, dtype=bins.dtype)
+    # Index m of the bin holding u: the last edge with CDF_m <= u; zero-mass bins are skipped
+    # because right=True moves past every edge equal to u.
+    idx = (torch.searchsorted(cdf, u, right=True) - 1).clamp(0, n_bins - 1)
+    cdf_lo = torch.gather(cdf, -1, idx)
+    mass = torch.gather(cdf, -1, idx + 1) - cdf_lo
+    b_lo = torch.gather(bins, -1, idx)
+    b_hi = torch.gather(bins, -1, idx + 1)
+    frac = ((u - cdf_lo) / mass.clamp_min(torch.finfo(mass.dtype).tiny)).clamp(0.0, 1.0)
+    return b_lo + frac * (b_hi - b_lo)
+
+
+def points_along_rays(origins: Tensor, dirs: Tensor, t: Tensor) -> Tensor:
+    """Sample positions x_i = o + t_i d, [N, S, 3].
+
+    Args:
+        origins: ray origins o, [N, 3].
+        dirs: ray directions d, [N, 3].
+        t: sample depths, [N, S].
+    """
+    return origins[:, None, :] + t[..., None] * dirs[:, None, :]

@@ -1,0 +1,107 @@
+"""ddnerf's entry point: compose the config, start the agents, let each train and report.
+
+    torchrun --nproc_per_node 3 -m ddnerf.train            # one process per agent, torchrun
+    python -m ddnerf.train agents=3                        # the same; ddnerf starts the processes
+    python -m ddnerf.train -m agents=1,3 algorithm=cadmm,independent   # a Hydra sweep
+
+Every rank must write into the same run folder. Under torchrun each rank is its own Hydra app,
+so rank 0 picks the folder before Hydra starts and hands it to the others; without torchrun
+Hydra resolves it once in the launching process.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import os
+import sys
+from datetime import datetime
+from pathlib import Path
+
+import hydra
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+from ddnerf.comm import dist
+from ddnerf.config import register, to_config
+
+log = logging.getLogger("ddnerf")
+CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
+
+
+def _env_rank() -> int:
+    """This process's rank as torchrun announced it (0 without torchrun)."""
+    return int(os.environ.get("RANK", "0"))
+
+
+def fail(message: str, is_main: bool = True) -> None:
+    """One clear line on stderr (from rank 0 only) and a non-zero exit."""
+    if is_main:
+        print(f"ddnerf: error: {message}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
+
+
+@hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
+def _hydra_main(raw: DictConfig) -> None:
+    sys.stderr = sys.__stderr__  # ranks > 0 kept quiet while Hydra composed the config
+    torchrun = dist.launched_by_torchrun()
+    is_main = not torchrun or _env_rank() == 0
+    try:
+        cfg = to_config(raw)
+    except ValueError as e:
+        fail(str(e), is_main)
+    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    if torchrun:
+        info = dist.init_from_env(timeout_s=cfg.train.timeout_s)
+        if info.world_size != cfg.num_agents:
+            what = (
+                "algorithm=centralized runs 1 agent"
+                if cfg.algorithm.name == "centralized"
+                else (f"agents={cfg.agents}")
+            )
+            fail(
+                f"{what} but torchrun started {info.world_size} processes (WORLD_SIZE); "
+                f"make them agree, e.g. --nproc_per_node {cfg.num_agents}",
+                info.is_main,
+            )
+        from ddnerf.agent import run_agent
+
+        code = run_agent(cfg, info, run_dir)
+        dist.destroy()
+    else:
+        from ddnerf.launch import run_local
+
+        cfg_dict = OmegaConf.to_container(raw, resolve=True)
+        code = run_local(cfg_dict, run_dir, cfg.num_agents, cfg.train.timeout_s)
+    if code:
+        raise SystemExit(code)
+
+
+def _agree_on_run_dir() -> None:
+    """Under torchrun, make every rank use rank 0's run folder (unless one was given)."""
+    if not dist.launched_by_torchrun():
+        return
+    if any(a in ("-m", "--multirun") for a in sys.argv):
+        fail(
+            "Hydra multirun is not available under torchrun; use python -m ddnerf.train -m ...",
+            _env_rank() == 0,
+        )
+    if not any(a.startswith("hydra.run.dir=") for a in sys.argv):
+        dist.init_from_env()  # a short-lived group: the real one gets the configured timeout
+        stamp = datetime.now().strftime("%Y-%m-%d/%H-%M-%S")
+        sys.argv.append(f"hydra.run.dir={dist.broadcast_object(f'outputs/{stamp}')}")
+        dist.destroy()
+    if _env_rank() != 0:
+        # one copy of Hydra's own files and log in the shared folder, written by rank 0
+        sys.argv += ["hydra.output_subdir=null", "hydra/job_logging=none"]
+        sys.stderr = io.StringIO()  # a bad override is reported once, by rank 0
+
+
+def main() -> None:
+    register()
+    _agree_on_run_dir()
+    _hydra_main()
+
+
+if __name__ == "__main__":
+    main()

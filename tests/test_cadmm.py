@@ -1,0 +1,141 @@
+"""C-ADMM on a quadratic whose consensus optimum is known in closed form.
+
+Agent i holds f_i(Θ) = ½ ||A_i Θ − b_i||²; the minimiser of Σ_i f_i subject to consensus is
+Θ* = (Σ_i A_iᵀ A_i)⁻¹ Σ_i A_iᵀ b_i, which no single agent can find from its own data alone.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+import torch
+from gloo import run_group
+from torch import nn
+
+from ddnerf.algorithms import CADMM, AlgorithmConfig, LocalTraining
+from ddnerf.algorithms.cadmm import anchor_sum, dual_update, penalty_grad, penalty_value
+from ddnerf.comm.exchange import GlooExchange, LoopbackHub
+from ddnerf.comm.topology import TopologyConfig, build_graph
+
+DIM, ROWS = 4, 3  # each agent's A_i is 3×4: rank-deficient alone, full rank together
+
+
+def problem(n_agents: int, seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    rng = np.random.default_rng(seed)
+    a = [rng.normal(size=(ROWS, DIM)) for _ in range(n_agents)]
+    b = [rng.normal(size=ROWS) for _ in range(n_agents)]
+    gram = sum(ai.T @ ai for ai in a)
+    optimum = np.linalg.solve(gram, sum(ai.T @ bi for ai, bi in zip(a, b)))
+    return a, b, optimum
+
+
+class Vector(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.theta = nn.Parameter(torch.zeros(DIM, dtype=torch.float64))
+
+
+ALGO = AlgorithmConfig(
+    name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
+)
+ROUNDS = 400
+
+
+def make_agent(rank: int, n: int, exchange, algo_cfg=ALGO, rounds=ROUNDS):
+    a, b, _ = problem(n)
+    model = Vector()
+    a_t, b_t = torch.from_numpy(a[rank]), torch.from_numpy(b[rank])
+
+    def loss_fn() -> torch.Tensor:
+        return 0.5 * (a_t @ model.theta - b_t).square().sum()
+
+    cls = CADMM if algo_cfg.name == "cadmm" else LocalTraining
+    return cls(algo_cfg, model, loss_fn, exchange, rounds)
+
+
+def trajectory(algo, rounds=ROUNDS) -> np.ndarray:
+    out = []
+    for k in range(rounds):
+        algo.round(k)
+        out.append(algo.flat.data.detach().numpy().copy())
+    return np.stack(out)
+
+
+def loopback_run(n: int, topology: str) -> list[np.ndarray]:
+    graph = build_graph(TopologyConfig(name=topology), n)
+    hub = LoopbackHub(graph)
+    results: list[np.ndarray | None] = [None] * n
+
+    def worker(rank: int) -> None:
+        results[rank] = trajectory(make_agent(rank, n, hub.exchange_for(rank)))
+
+    threads = [threading.Thread(target=worker, args=(r,)) for r in range(n)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    return results
+
+
+def gloo_agent(rank: int, world_size: int, topology: str) -> np.ndarray:
+    graph = build_graph(TopologyConfig(name=topology), world_size)
+    return trajectory(make_agent(rank, world_size, GlooExchange(graph, rank)))
+
+
+def test_dual_update_by_hand() -> None:
+    # p = [1, 0], Θ_i = [1, 2], neighbours [0, 2] and [2, 2], ρ = 0.5:
+    # Σ_j (Θ_i − Θ_j) = [1, 0] + [−1, 0] = [0, 0] → p stays [1, 0]
+    p = torch.tensor([1.0, 0.0])
+    theta = torch.tensor([1.0, 2.0])
+    nsum = torch.tensor([0.0, 2.0]) + torch.tensor([2.0, 2.0])
+    assert torch.allclose(dual_update(p, theta, nsum, 2, 0.5), torch.tensor([1.0, 0.0]))
+    # one neighbour [0, 0]: p + 0.5·[1, 2] = [1.5, 1.0]
+    assert torch.allclose(dual_update(p, theta, torch.zeros(2), 1, 0.5), torch.tensor([1.5, 1.0]))
+
+
+def test_penalty_gradient_and_value_match_autograd() -> None:
+    gen = torch.Generator().manual_seed(0)
+    theta_k, p, x = (torch.randn(6, generator=gen, dtype=torch.float64) for _ in range(3))
+    nbrs = [torch.randn(6, generator=gen, dtype=torch.float64) for _ in range(3)]
+    rho = 0.7
+    x.requires_grad_(True)
+    value = x @ p + rho * sum((x - (theta_k + t) / 2).square().sum() for t in nbrs)
+    (grad,) = torch.autograd.grad(value, x)
+    anchors = anchor_sum(theta_k, sum(nbrs), len(nbrs))
+    assert torch.allclose(penalty_grad(x.detach(), p, anchors, len(nbrs), rho), grad)
+    anchor_sq = sum(float(((theta_k + t) / 2).square().sum()) for t in nbrs)
+    got = penalty_value(x.detach(), p, anchors, anchor_sq, len(nbrs), rho)
+    assert got == pytest.approx(float(value.detach()), rel=1e-10)
+
+
+@pytest.mark.parametrize("topology", ["ring", "line", "complete"])
+def test_loopback_cadmm_reaches_consensus_optimum(topology: str) -> None:
+    n = 4
+    _, _, optimum = problem(n)
+    finals = [traj[-1] for traj in loopback_run(n, topology)]
+    for theta in finals:
+        np.testing.assert_allclose(theta, optimum, atol=1e-4)
+
+
+def test_independent_agents_do_not_reach_it() -> None:
+    # the control: without the exchange each agent stays at its own least-squares solution
+    n = 3
+    _, _, optimum = problem(n)
+    cfg = AlgorithmConfig(
+        name="independent", primal_steps=5, optimizer="sgd", lr=0.05, lr_final=0.05
+    )
+    hub = LoopbackHub(build_graph(TopologyConfig(name="ring"), n))
+    theta = trajectory(make_agent(0, n, hub.exchange_for(0), cfg))[-1]
+    assert np.linalg.norm(theta - optimum) > 0.1
+
+
+def test_gloo_matches_loopback(tmp_path) -> None:
+    n = 2
+    gloo = run_group(gloo_agent, n, tmp_path, "ring")
+    loop = loopback_run(n, "ring")
+    _, _, optimum = problem(n)
+    for rank in range(n):
+        np.testing.assert_array_equal(gloo[rank], loop[rank])
+        np.testing.assert_allclose(gloo[rank][-1], optimum, atol=1e-4)
