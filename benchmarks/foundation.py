@@ -20,9 +20,16 @@ ALGORITHMS = ("centralized", "independent", "cadmm")
 
 
 def scene_overrides(scene: str, data: Path) -> list[str]:
+    """lego at 100×100 (downscale 2 of the 200×200 copy) gets 200 rounds; the procedural scene
+    runs its defaults (the run a new user gets from the bare command)."""
     if scene == "lego":
         root = data / "nerf_synthetic" / "lego"
-        return ["dataset=blender", f"dataset.root={root}", "dataset.downscale=2"]
+        return [
+            "dataset=blender",
+            f"dataset.root={root}",
+            "dataset.downscale=2",
+            "train.rounds=200",
+        ]
     return ["dataset=procedural"]
 
 

@@ -70,8 +70,8 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     algo = _build_algorithm(cfg, info, setup, model)
     if info.is_main:
         log.info(
-            "%s: %d agent(s), %s topology %s, %d parameters (%.2f MB per message)",
-            cfg.algorithm.name, info.world_size, cfg.topology.name, list(setup.graph.edges),
+            "%s: %d agent(s), edges %s, %d parameters (%.2f MB per message)",
+            cfg.algorithm.name, info.world_size, list(setup.graph.edges),
             algo.flat.numel, algo.flat.nbytes / 1e6,
         )  # fmt: skip
     cons = _train(cfg, info, run_dir, algo, setup)
@@ -220,7 +220,10 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
         "algorithm": cfg.algorithm.name,
         "agents": info.world_size,
-        "topology": {"name": cfg.topology.name, "edges": [list(e) for e in setup.graph.edges]},
+        "topology": {
+            "name": cfg.topology.name if cfg.algorithm.name == "cadmm" else "none",
+            "edges": [list(e) for e in setup.graph.edges],
+        },
         "per_agent": per_agent,
         "mean": {key: mean_of([a[key] for a in per_agent]) for key in ("psnr", "ssim", "lpips")},
         "consensus_distance": cons,

@@ -6,8 +6,6 @@ Agent i holds f_i(Θ) = ½ ||A_i Θ − b_i||²; the minimiser of Σ_i f_i subje
 
 from __future__ import annotations
 
-import threading
-
 import numpy as np
 import pytest
 import torch
@@ -63,20 +61,9 @@ def trajectory(algo, rounds=ROUNDS) -> np.ndarray:
     return np.stack(out)
 
 
-def loopback_run(n: int, topology: str) -> list[np.ndarray]:
-    graph = build_graph(TopologyConfig(name=topology), n)
-    hub = LoopbackHub(graph)
-    results: list[np.ndarray | None] = [None] * n
-
-    def worker(rank: int) -> None:
-        results[rank] = trajectory(make_agent(rank, n, hub.exchange_for(rank)))
-
-    threads = [threading.Thread(target=worker, args=(r,)) for r in range(n)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return results
+def loopback_run(n: int, topology: str, cfg: AlgorithmConfig = ALGO) -> list[np.ndarray]:
+    hub = LoopbackHub(build_graph(TopologyConfig(name=topology), n))
+    return hub.run(lambda exchange: trajectory(make_agent(exchange.rank, n, exchange, cfg)))
 
 
 def gloo_agent(rank: int, world_size: int, topology: str) -> np.ndarray:
@@ -117,6 +104,19 @@ def test_loopback_cadmm_reaches_consensus_optimum(topology: str) -> None:
     finals = [traj[-1] for traj in loopback_run(n, topology)]
     for theta in finals:
         np.testing.assert_allclose(theta, optimum, atol=1e-4)
+
+
+def test_adam_rebuilt_every_round_reaches_it() -> None:
+    # the NeRF default: Adam with fresh moments each round and a decaying learning rate
+    # (a persistent Adam carries momentum across dual updates and stalls ~0.1 away here)
+    n = 4
+    _, _, optimum = problem(n)
+    cfg = AlgorithmConfig(
+        name="cadmm", primal_steps=5, rho=0.5, optimizer="adam", lr=0.05, lr_final=1e-4
+    )
+    assert cfg.reset_optimizer
+    for theta in (traj[-1] for traj in loopback_run(n, "ring", cfg)):
+        np.testing.assert_allclose(theta, optimum, atol=1e-3)
 
 
 def test_independent_agents_do_not_reach_it() -> None:

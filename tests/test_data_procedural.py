@@ -12,6 +12,7 @@ import trimesh
 
 from ddnerf.data import DatasetConfig, DatasetError, camera_rays, load_dataset, procedural
 from ddnerf.data import generate_procedural as generate
+from ddnerf.data.cameras import TEST_ELEVATION_DEG
 
 SMALL = {"resolution": 32, "train_views": 6, "test_views": 4}
 
@@ -130,7 +131,7 @@ def test_cameras_on_radius_four_look_at_origin_z_up(scene):
         np.testing.assert_allclose(poses[:, 2, 0], 0.0, atol=1e-9)  # x axis horizontal
         assert np.all(poses[:, 2, 1] > 0)  # image up has a positive world-z component
     elevation = np.degrees(np.arcsin(poses[:, 2, 3] / 4.0))
-    np.testing.assert_allclose(elevation, 30.0, atol=1e-9)
+    np.testing.assert_allclose(elevation, TEST_ELEVATION_DEG, atol=1e-9)
 
 
 def test_reuse_conflict_and_no_half_written_scene(scene, tmp_path, monkeypatch):

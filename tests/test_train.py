@@ -20,6 +20,16 @@ TINY = [
     "train.log_every=5",
     "train.progress=false",
 ]
+# torchrun itself, with a free port (--standalone), two processes
+TORCHRUN_2 = [
+    sys.executable,
+    "-m",
+    "torch.distributed.run",
+    "--standalone",
+    "--nproc_per_node",
+    "2",
+]
+TORCHRUN_2 += ["-m", "ddnerf.train"]
 
 
 def run(args: list[str], run_dir: Path, launcher: list[str] | None = None, timeout: float = 240):
@@ -85,19 +95,15 @@ def test_loss_and_consensus_distance_go_down(two_agent_runs) -> None:
 
 
 def test_torchrun_agents_share_one_run_folder(tmp_path) -> None:
-    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
-    launcher += ["-m", "ddnerf.train"]
     args = TINY + ["agents=2", "train.rounds=3"]
-    proc = run(args, tmp_path / "run", launcher)
+    proc = run(args, tmp_path / "run", TORCHRUN_2)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads((tmp_path / "run" / "results.json").read_text())
     assert [a["rank"] for a in res["per_agent"]] == [0, 1]
 
 
 def test_torchrun_world_size_must_match_agents(tmp_path) -> None:
-    launcher = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2"]
-    launcher += ["-m", "ddnerf.train"]
-    proc = run(TINY + ["agents=3"], tmp_path / "run", launcher)
+    proc = run(TINY + ["agents=3"], tmp_path / "run", TORCHRUN_2)
     assert proc.returncode != 0
     assert proc.stderr.count("ddnerf: error:") == 1, proc.stderr
     assert "agents=3" in proc.stderr and "2 processes" in proc.stderr
@@ -125,7 +131,10 @@ def test_bad_input_is_one_clear_error(tmp_path, args, expected) -> None:
 def test_missing_image_named_once(tmp_path) -> None:
     scene = tmp_path / "scene"
     scene.mkdir()
-    frame = {"file_path": "./train/r_0", "transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 4], [0, 0, 0, 1]]}
+    frame = {
+        "file_path": "./train/r_0",
+        "transform_matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 4], [0, 0, 0, 1]],
+    }
     for split in ("train", "test", "val"):
         (scene / f"transforms_{split}.json").write_text(
             json.dumps({"camera_angle_x": 0.69, "frames": [frame]})

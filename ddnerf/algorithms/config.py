@@ -34,7 +34,7 @@ class AlgorithmConfig:
     optimizer: str = "adam"
     lr: float = 5e-3
     lr_final: float = 5e-4
-    reset_optimizer: bool = False
+    reset_optimizer: bool = True
 
     def __post_init__(self) -> None:
         from ddnerf.algorithms import ALGORITHMS, OPTIMIZERS  # registries live with the classes

@@ -13,8 +13,8 @@ import math
 import numpy as np
 
 CAMERA_RADIUS = 4.0
-TRAIN_ELEVATION_DEG = (-10.0, 70.0)
-TEST_ELEVATION_DEG = 30.0
+TRAIN_ELEVATION_DEG = (-5.0, 45.0)  # low enough that each side is seen only from that side
+TEST_ELEVATION_DEG = 20.0
 
 
 def look_at(eye: np.ndarray) -> np.ndarray:
@@ -56,6 +56,6 @@ def spiral_poses(n: int, seed: int) -> np.ndarray:
 
 
 def ring_poses(n: int) -> np.ndarray:
-    """``n`` cameras at azimuths ``2πi/n`` and elevation 30°."""
+    """``n`` cameras at azimuths ``2πi/n`` and elevation ``TEST_ELEVATION_DEG``."""
     azimuth = 2.0 * math.pi * np.arange(n) / n
     return orbit_poses(azimuth, np.full(n, math.radians(TEST_ELEVATION_DEG)), CAMERA_RADIUS)

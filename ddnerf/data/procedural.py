@@ -15,8 +15,8 @@ shading baked in, and written in the Blender layout read by ``blender.load_blend
     scene.json                         parameters, light and primitives
 
 Cameras sit on a sphere of radius 4 looking at the origin (Blender convention, z up):
-training cameras on a golden-angle spiral over elevations −10°..70° (phase and jitter
-from the seed), test cameras evenly spaced in azimuth at elevation 30°.
+training cameras on a golden-angle spiral over elevations −5°..45° (phase and jitter
+from the seed), test cameras evenly spaced in azimuth at elevation 20°.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ FORMAT_VERSION = 1
 def sample_scene(seed: int) -> list[Primitive]:
     """Draw the primitives of scene ``seed``: a central piece plus 4–6 satellites.
 
-    Satellites sit at azimuths ``2πk/n`` plus a common random phase, at radius 0.5–0.7
+    Satellites sit at azimuths ``2πk/n`` plus a common random phase, at radius 0.65–0.85
     from the z axis; every primitive is shrunk until ``|center| + extent ≤ 1.2``. Hues
     are evenly spaced so neighbouring primitives have distinct colours. At least one
     satellite is a sphere.
@@ -64,12 +64,12 @@ def sample_scene(seed: int) -> list[Primitive]:
     for i, kind in enumerate(kinds):
         if i == 0:
             center = np.array([*rng.uniform(-0.1, 0.1, 2), rng.uniform(-0.2, 0.0)])
-            scale = rng.uniform(0.3, 0.42)
+            scale = rng.uniform(0.35, 0.45)
         else:
             az = phase + 2.0 * math.pi * (i - 1) / n_sat + rng.uniform(-0.25, 0.25)
-            rad = rng.uniform(0.5, 0.7)
+            rad = rng.uniform(0.65, 0.85)
             center = np.array([rad * math.cos(az), rad * math.sin(az), rng.uniform(-0.3, 0.4)])
-            scale = rng.uniform(0.18, 0.3)
+            scale = rng.uniform(0.22, 0.32)
         prims.append(_make_primitive(rng, kind, center, scale, (hue0 + i / len(kinds)) % 1.0))
     return prims
 
