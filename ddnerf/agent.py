@@ -76,6 +76,9 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
         )  # fmt: skip
     cons = _train(cfg, info, run_dir, algo, setup)
     _finish(cfg, info, run_dir, algo, setup, cons, time.perf_counter() - t_start)
+    # nobody leaves while rank 0 still writes: a peer closing its sockets early can abort
+    # the others' gloo transport
+    dist.barrier()
     return 0
 
 
@@ -186,7 +189,7 @@ def _quick_psnr(cfg: Config, algo: Algorithm, setup: Setup) -> float:
     return evaluate(algo.model, cfg.model, setup.test, cfg.dataset.white_background).psnr
 
 
-def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s) -> None:
+def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
     """Evaluates every agent on the same test views; rank 0 writes results.json and the table."""
     renders = run_dir / "renders"
     res = evaluate(
@@ -230,6 +233,6 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         "iterations": cfg.train.rounds * cfg.algorithm.primal_steps,
         "rounds": cfg.train.rounds,
         "model_bytes": algo.flat.nbytes,
-        "wall_s": wall_s,
+        "wall_s": wall_s,  # start of the agent to the end of training (final eval excluded)
         "test_views": setup.test.names,
     }
