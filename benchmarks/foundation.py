@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import shutil
 import sys
+import time
 from pathlib import Path
 
 from common import REPO, default_data_root, machine, machine_block, run_job
@@ -58,6 +60,35 @@ def verdict(scene: str, res: dict[str, dict]) -> str:
     return "\n".join(lines)
 
 
+# What nerf-pytorch (the paper's NeRF base) gives on this machine class, as measured for
+# DESIGN.md §6: lego 100×100, one process, all 100 views, 4×128 coarse + fine, 32+32 samples,
+# 1024 rays, 2 threads, 0.48 s per iteration, PSNR on the same 8 test views r_0, r_25, …, r_175.
+# Quoted, not re-measured by this script.
+NERF_PYTORCH_REFERENCE = {500: 15.6, 1000: 19.7, 2000: 21.4, 2932: 22.2}
+NERF_PYTORCH_S_PER_ITER = 0.48
+
+
+def reference(res: dict) -> str:
+    iters, psnr, wall = res["iterations"], res["mean"]["psnr"], res["wall_s"]
+    ref = NERF_PYTORCH_REFERENCE
+    at = max(k for k in ref if k <= iters)
+    reach = min((k for k, v in ref.items() if v >= psnr), default=None)
+    lines = [
+        f"ddnerf centralized on lego: **{psnr:.2f} dB after {iters} iterations in {wall:.0f} s** "
+        f"({wall / iters:.2f} s per iteration; model `{res['config']['model']['name']}`).",
+        f"- nerf-pytorch reference (DESIGN.md §6, quoted): {ref[at]:.1f} dB after {at} "
+        f"iterations ({at * NERF_PYTORCH_S_PER_ITER:.0f} s); "
+        + (
+            f"it needs {reach} iterations ({reach * NERF_PYTORCH_S_PER_ITER / 60:.0f} min) to "
+            f"reach {ref[reach]:.1f} dB, {reach * NERF_PYTORCH_S_PER_ITER / wall:.1f}× "
+            "ddnerf's wall time to this PSNR."
+            if reach
+            else "it never reaches this PSNR within its 25-minute run."
+        ),
+    ]
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=default_data_root())
@@ -71,9 +102,11 @@ def main() -> None:
     if "lego" in scenes and not (args.data / "nerf_synthetic" / "lego").is_dir():
         sys.exit(f"lego not found under {args.data}; pass --data PATH or --scenes procedural")
     info = machine()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
     table = ["| scene | algorithm | agent | views | PSNR dB | SSIM | wall s | MB sent | MB recv |"]
     table.append("|---|---|---|---|---|---|---|---|---|")
-    verdicts, commands = [], []
+    verdicts, commands, pictures = [], [], []
+    t0 = time.perf_counter()
     for scene in scenes:
         results = {}
         for algo in ALGORITHMS:
@@ -82,7 +115,12 @@ def main() -> None:
             results[algo] = run_job(overrides, run_dir)
             commands.append("python -m ddnerf.train " + shlex.join(overrides))
             table += rows_for(scene, algo, results[algo])
+            grid = args.out.parent / f"foundation-{scene}-{algo}.png"
+            shutil.copyfile(run_dir / "renders.png", grid)
+            pictures.append(f"![{scene} {algo}]({grid.name})  \n*{scene}, {algo}*")
         verdicts.append(verdict(scene, results))
+        if scene == "lego":
+            verdicts.append(reference(results["centralized"]))
     cfg = results["cadmm"]["config"]
     text = [
         "# Foundation benchmark: centralized vs independent vs C-ADMM",
@@ -102,6 +140,12 @@ def main() -> None:
         "",
         *verdicts,
         "",
+        f"Whole benchmark: {(time.perf_counter() - t0) / 60:.1f} min.",
+        "",
+        "## Renders (top row: ground truth; then one row per agent, test views left to right)",
+        "",
+        *pictures,
+        "",
         "## Commands",
         "",
         *[f"    {c}" for c in commands],
@@ -112,7 +156,6 @@ def main() -> None:
         __import__("json").dumps(cfg, indent=1),
         "```",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text("\n".join(text) + "\n")
     print(f"wrote {args.out}")
 
