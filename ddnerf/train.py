@@ -77,6 +77,21 @@ def _hydra_main(raw: DictConfig) -> None:
         raise SystemExit(code)
 
 
+GROUPS = ("dataset", "model", "algorithm", "topology")
+
+
+def _check_group_choices(argv: list[str]) -> None:
+    """``algorithm=nonsense`` gets one line listing the valid names (before Hydra's own report)."""
+    for arg in argv:
+        group, sep, value = arg.partition("=")
+        if not sep or group not in GROUPS:
+            continue
+        valid = sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
+        for choice in value.split(","):  # a multirun sweep lists several
+            if choice not in valid:
+                fail(f"{group}={choice} is unknown; valid: {', '.join(valid)}", _env_rank() == 0)
+
+
 def _agree_on_run_dir() -> None:
     """Under torchrun, make every rank use rank 0's run folder (unless one was given)."""
     if not dist.launched_by_torchrun():
@@ -99,6 +114,7 @@ def _agree_on_run_dir() -> None:
 
 def main() -> None:
     register()
+    _check_group_choices(sys.argv[1:])
     _agree_on_run_dir()
     _hydra_main()
 

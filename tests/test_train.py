@@ -114,8 +114,8 @@ def test_torchrun_world_size_must_match_agents(tmp_path) -> None:
     ("args", "expected"),
     [
         (["dataset=blender", "dataset.root=/nonexistent/lego"], "/nonexistent/lego"),
-        (["algorithm=nonsense"], "cadmm"),
-        (["topology=nonsense"], "ring"),
+        (["algorithm=nonsense"], "algorithm=nonsense is unknown; valid: cadmm, centralized"),
+        (["topology=nonsense"], "topology=nonsense is unknown; valid: complete, custom"),
         (["topology=custom", "topology.edges=[[0,1]]"], "agents=3"),
         (["train.rounds=0"], "train.rounds"),
     ],
@@ -126,6 +126,15 @@ def test_bad_input_is_one_clear_error(tmp_path, args, expected) -> None:
     assert expected in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
     assert not (tmp_path / "run" / "results.json").exists()
+
+
+def test_smoke_multirun_runs_one_team_per_job(tmp_path) -> None:
+    args = ["-m", "agents=1,2", "algorithm=independent", *TINY, "train.rounds=3"]
+    cmd = [sys.executable, "-m", "ddnerf.train", *args, f"hydra.sweep.dir={tmp_path}"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    found = sorted(json.loads(p.read_text())["agents"] for p in tmp_path.glob("*/results.json"))
+    assert found == [1, 2]
 
 
 def test_missing_image_named_once(tmp_path) -> None:

@@ -50,22 +50,22 @@ class DatasetConfig:
     def __post_init__(self) -> None:
         if self.name not in DATASETS:
             raise ValueError(
-                f"name={self.name!r} is not a known dataset; valid: {sorted(DATASETS)}"
+                f"dataset.name={self.name!r} is not a known dataset; valid: {sorted(DATASETS)}"
             )
         if self.name == "blender" and not self.root:
-            raise ValueError(f"root={self.root!r}: dataset 'blender' needs the scene folder")
+            raise ValueError("dataset.root is not set: dataset=blender needs dataset.root=PATH (the scene folder)")
         if self.partition not in PARTITIONS:
             raise ValueError(
-                f"partition={self.partition!r} is not valid; valid: {sorted(PARTITIONS)}"
+                f"dataset.partition={self.partition!r} is not valid; valid: {sorted(PARTITIONS)}"
             )
         minimum = {"downscale": 1, "test_views": 1, "resolution": 8, "train_views": 1}
         for field, low in minimum.items():
             value = getattr(self, field)
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
-                raise ValueError(f"{field}={value!r} must be an integer >= {low}")
+                raise ValueError(f"dataset.{field}={value!r} must be an integer >= {low}")
         if self.num_views is not None and (
             not isinstance(self.num_views, int) or self.num_views < 1
         ):
-            raise ValueError(f"num_views={self.num_views!r} must be None or an integer >= 1")
+            raise ValueError(f"dataset.num_views={self.num_views!r} must be None or an integer >= 1")
         if not 0.0 < self.near < self.far:
-            raise ValueError(f"near={self.near!r}, far={self.far!r}: need 0 < near < far")
+            raise ValueError(f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far")

@@ -56,34 +56,34 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
-            raise ValueError(f"ModelConfig.name must be a non-empty string, got {self.name!r}")
+            raise ValueError(f"model.name must be a non-empty string, got {self.name!r}")
         _check_min("depth", self.depth, 1)
         _check_min("width", self.width, 1)
         for skip in self.skips:
             if not 0 <= skip <= self.depth - 2:
                 raise ValueError(
-                    f"ModelConfig.skips entries must lie in [0, depth - 2 = {self.depth - 2}], "
+                    f"model.skips entries must lie in [0, depth - 2 = {self.depth - 2}], "
                     f"got skips={list(self.skips)!r}"
                 )
         if len(set(self.skips)) != len(self.skips):
-            raise ValueError(f"ModelConfig.skips has duplicates: {list(self.skips)!r}")
+            raise ValueError(f"model.skips has duplicates: {list(self.skips)!r}")
         _check_min("pos_freqs", self.pos_freqs, 0)
         _check_min("dir_freqs", self.dir_freqs, 0)
         _check_min("n_coarse", self.n_coarse, 2)
         _check_min("n_fine", self.n_fine, 0)
         if self.n_fine > 0 and self.n_coarse < 3:
             raise ValueError(
-                "ModelConfig.n_fine > 0 draws from the weights of interior coarse samples and "
+                "model.n_fine > 0 draws from the weights of interior coarse samples and "
                 f"needs n_coarse >= 3, got n_coarse={self.n_coarse!r}"
             )
         if self.fine and self.n_fine == 0:
-            raise ValueError("ModelConfig.fine=True needs n_fine > 0, got n_fine=0")
+            raise ValueError("model.fine=True needs n_fine > 0, got n_fine=0")
         if not self.raw_noise_std >= 0.0:
-            raise ValueError(f"ModelConfig.raw_noise_std must be >= 0, got {self.raw_noise_std!r}")
+            raise ValueError(f"model.raw_noise_std must be >= 0, got {self.raw_noise_std!r}")
         _check_min("chunk", self.chunk, 1)
 
 
 def _check_min(name: str, value: int, minimum: int) -> None:
     """Raise ValueError unless `value` is an int (not bool) of at least `minimum`."""
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"ModelConfig.{name} must be an integer >= {minimum}, got {value!r}")
+        raise ValueError(f"model.{name} must be an integer >= {minimum}, got {value!r}")
