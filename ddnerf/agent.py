@@ -23,7 +23,7 @@ from ddnerf.comm import dist
 from ddnerf.comm.exchange import GlooExchange
 from ddnerf.comm.topology import Graph, build_graph
 from ddnerf.config import Config
-from ddnerf.data import RayBatcher, Views, load_dataset, partition_views
+from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
 from ddnerf.eval.evaluate import evaluate, save_images
 from ddnerf.eval.metrics import consensus_distance, lpips_metric
 from ddnerf.eval.report import (
@@ -88,7 +88,7 @@ def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | No
     error = None
     data_dir = run_dir / "data"
     if info.is_main:  # the procedural scene is generated once, by rank 0
-        error = _try(lambda: load_dataset(cfg.dataset, data_dir))
+        error = _try(lambda: prepare_scene(cfg.dataset, data_dir))
     dist.barrier()
     setup = None
     if error is None:
@@ -186,7 +186,8 @@ def _consensus(algo: Algorithm) -> float:
 
 
 def _quick_psnr(cfg: Config, algo: Algorithm, setup: Setup) -> float:
-    return evaluate(algo.model, cfg.model, setup.test, cfg.dataset.white_background).psnr
+    white = cfg.dataset.white_background
+    return evaluate(algo.model, cfg.model, setup.test, white, with_lpips=False).psnr
 
 
 def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:

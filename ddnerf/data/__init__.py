@@ -2,7 +2,7 @@
 
 from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig
-from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset
+from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset, prepare_scene
 from ddnerf.data.partition import PARTITIONS, partition_views, select_views
 from ddnerf.data.procedural import generate_procedural
 from ddnerf.data.rays import RayBatcher, camera_rays
@@ -21,5 +21,6 @@ __all__ = [
     "load_blender",
     "load_dataset",
     "partition_views",
+    "prepare_scene",
     "select_views",
 ]

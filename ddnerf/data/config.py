@@ -53,7 +53,9 @@ class DatasetConfig:
                 f"dataset.name={self.name!r} is not a known dataset; valid: {sorted(DATASETS)}"
             )
         if self.name == "blender" and not self.root:
-            raise ValueError("dataset.root is not set: dataset=blender needs dataset.root=PATH (the scene folder)")
+            raise ValueError(
+                "dataset.root is not set: dataset=blender needs dataset.root=PATH (its folder)"
+            )
         if self.partition not in PARTITIONS:
             raise ValueError(
                 f"dataset.partition={self.partition!r} is not valid; valid: {sorted(PARTITIONS)}"
@@ -66,6 +68,10 @@ class DatasetConfig:
         if self.num_views is not None and (
             not isinstance(self.num_views, int) or self.num_views < 1
         ):
-            raise ValueError(f"dataset.num_views={self.num_views!r} must be None or an integer >= 1")
+            raise ValueError(
+                f"dataset.num_views={self.num_views!r} must be None or an integer >= 1"
+            )
         if not 0.0 < self.near < self.far:
-            raise ValueError(f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far")
+            raise ValueError(
+                f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far"
+            )

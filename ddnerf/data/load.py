@@ -58,6 +58,11 @@ DATASETS: dict[str, Callable[[DatasetConfig, Path], Path]] = {
 """Dataset name -> function ``(cfg, cache_dir) -> folder`` in the Blender layout."""
 
 
+def prepare_scene(cfg: DatasetConfig, cache_dir: Path) -> Path:
+    """The scene's Blender-layout folder, generated first if it is the procedural scene."""
+    return DATASETS[cfg.name](cfg, Path(cache_dir))
+
+
 def evenly_spaced(n_total: int, count: int) -> np.ndarray:
     """``count`` indices ``⌊i N / count + ½⌋``, i = 0..count-1 (lego, 8 of 200: 0, 25, ..., 175)."""
     if not 1 <= count <= n_total:
@@ -79,7 +84,7 @@ def load_dataset(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
         DatasetError: the scene on disk is missing or malformed.
         ValueError: more views requested than the split holds.
     """
-    folder = DATASETS[cfg.name](cfg, Path(cache_dir))
+    folder = prepare_scene(cfg, cache_dir)
     kw = {"downscale": cfg.downscale, "white_background": cfg.white_background}
     kw.update(near=cfg.near, far=cfg.far)
     train = load_blender(folder, "train", **kw)
