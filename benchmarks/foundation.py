@@ -112,6 +112,7 @@ def main() -> None:
         for algo in ALGORITHMS:
             overrides = scene_overrides(scene, args.data) + [f"algorithm={algo}", *args.extra]
             run_dir = REPO / "benchmarks" / "runs" / f"foundation-{scene}-{algo}"
+            shutil.rmtree(run_dir, ignore_errors=True)
             results[algo] = run_job(overrides, run_dir)
             commands.append("python -m ddnerf.train " + shlex.join(overrides))
             table += rows_for(scene, algo, results[algo])

@@ -94,6 +94,14 @@ def test_loss_and_consensus_distance_go_down(two_agent_runs) -> None:
     assert all(a["bytes_sent"] == 0 for a in ind["per_agent"])
 
 
+def test_a_finished_run_folder_is_not_overwritten(two_agent_runs) -> None:
+    run_dir = two_agent_runs["independent"]
+    before = {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()}
+    proc = run(TINY + ["agents=2", "train.rounds=2"], run_dir)
+    assert proc.returncode != 0 and "already holds a finished run" in proc.stderr
+    assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
+
+
 def test_torchrun_agents_share_one_run_folder(tmp_path) -> None:
     args = TINY + ["agents=2", "train.rounds=3"]
     proc = run(args, tmp_path / "run", TORCHRUN_2)

@@ -31,7 +31,7 @@ class MetricsLog:
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self._file = path.open("a", buffering=1)
+        self._file = path.open("w", buffering=1)
 
     def write(self, rows: list[dict[str, Any]]) -> None:
         for row in rows:
