@@ -6,6 +6,7 @@ import json
 import os
 import platform
 import shlex
+import shutil
 import subprocess
 import sys
 import time
@@ -50,16 +51,36 @@ def machine() -> dict[str, str]:
     }
 
 
-def run_job(overrides: list[str], run_dir: Path) -> dict:
-    """Runs ``python -m ddnerf.train`` with the overrides; returns its results.json."""
+def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
+    """Runs ``python -m ddnerf.train`` with the overrides; returns its results.json.
+
+    With ``reuse``, a finished run folder made with exactly these overrides is read instead of
+    run again; ``results["reused"]`` then holds the time its results.json was written.
+    """
+    overrides = [*overrides, "train.progress=false"]
+    done = run_dir / "results.json"
+    if reuse and done.exists() and _overrides_of(run_dir) == overrides:
+        results = json.loads(done.read_text())
+        stamp = datetime.fromtimestamp(done.stat().st_mtime, timezone.utc)
+        results["reused"] = stamp.strftime("%Y-%m-%d %H:%M UTC")
+        print(f"reusing {run_dir} ({results['reused']})", flush=True)
+        return results
+    shutil.rmtree(run_dir, ignore_errors=True)
     cmd = [sys.executable, "-m", "ddnerf.train", *overrides, f"hydra.run.dir={run_dir}"]
-    cmd += ["train.progress=false"]
     print("$", shlex.join(cmd[1:]), flush=True)
     t0 = time.perf_counter()
     subprocess.run(cmd, cwd=REPO, check=True)
     results = json.loads((run_dir / "results.json").read_text())
     results["job_wall_s"] = time.perf_counter() - t0
     return results
+
+
+def _overrides_of(run_dir: Path) -> list[str]:
+    """The command-line overrides Hydra recorded for a run folder (``.hydra/overrides.yaml``)."""
+    path = run_dir / ".hydra" / "overrides.yaml"
+    if not path.exists():
+        return []
+    return [line[2:].strip() for line in path.read_text().splitlines() if line.startswith("- ")]
 
 
 def machine_block(m: dict[str, str]) -> str:

@@ -37,11 +37,12 @@ def scene_overrides(scene: str, data: Path) -> list[str]:
 
 def rows_for(scene: str, algo: str, res: dict) -> list[str]:
     out = []
+    ran = f"earlier run, {res['reused']}" if "reused" in res else "this run"
     for a in res["per_agent"]:
         out.append(
             f"| {scene} | {algo} | {a['rank']} | {len(a['train_views'])} | {a['psnr']:.2f} | "
             f"{a['ssim']:.3f} | {res['wall_s']:.0f} | {a['bytes_sent'] / 1e6:.1f} | "
-            f"{a['bytes_received'] / 1e6:.1f} |"
+            f"{a['bytes_received'] / 1e6:.1f} | {ran} |"
         )
     return out
 
@@ -57,6 +58,11 @@ def verdict(scene: str, res: dict[str, dict]) -> str:
         f"- worst C-ADMM agent minus centralized: {min(cad) - cen:+.2f} dB "
         f"({'within' if cen - min(cad) <= 1.5 else 'NOT within'} 1.5 dB)",
     ]
+    if "job_wall_s" in res["cadmm"]:
+        lines.append(
+            f"- the C-ADMM job end to end (start-up, training, evaluation, report): "
+            f"{res['cadmm']['job_wall_s'] / 60:.1f} min"
+        )
     return "\n".join(lines)
 
 
@@ -96,6 +102,11 @@ def main() -> None:
     parser.add_argument(
         "--out", type=Path, default=REPO / "benchmarks" / "results" / "foundation.md"
     )
+    parser.add_argument(
+        "--reuse",
+        action="store_true",
+        help="read finished run folders made with the same overrides",
+    )
     parser.add_argument("extra", nargs="*", help="more Hydra overrides for every job")
     args = parser.parse_args()
     scenes = args.scenes.split(",")
@@ -103,8 +114,10 @@ def main() -> None:
         sys.exit(f"lego not found under {args.data}; pass --data PATH or --scenes procedural")
     info = machine()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    table = ["| scene | algorithm | agent | views | PSNR dB | SSIM | wall s | MB sent | MB recv |"]
-    table.append("|---|---|---|---|---|---|---|---|---|")
+    table = [
+        "| scene | algorithm | agent | views | PSNR dB | SSIM | wall s | MB sent | MB recv | ran |"
+    ]
+    table.append("|---|---|---|---|---|---|---|---|---|---|")
     verdicts, commands, pictures = [], [], []
     t0 = time.perf_counter()
     for scene in scenes:
@@ -112,8 +125,7 @@ def main() -> None:
         for algo in ALGORITHMS:
             overrides = scene_overrides(scene, args.data) + [f"algorithm={algo}", *args.extra]
             run_dir = REPO / "benchmarks" / "runs" / f"foundation-{scene}-{algo}"
-            shutil.rmtree(run_dir, ignore_errors=True)
-            results[algo] = run_job(overrides, run_dir)
+            results[algo] = run_job(overrides, run_dir, args.reuse)
             commands.append("python -m ddnerf.train " + shlex.join(overrides))
             table += rows_for(scene, algo, results[algo])
             grid = args.out.parent / f"foundation-{scene}-{algo}.png"
@@ -135,7 +147,9 @@ def main() -> None:
         "azimuths), ring topology. Every algorithm takes the same "
         f"{cfg['train']['rounds']} rounds × {cfg['algorithm']['primal_steps']} steps per agent; "
         "centralized is one agent with every view. Test PSNR/SSIM are means over the same "
-        f"{len(results['cadmm']['test_views'])} held-out test views for every agent.",
+        f"{len(results['cadmm']['test_views'])} held-out test views for every agent. "
+        "`wall s` runs from an agent's start to the end of its training (3 agents share the "
+        "2 cores). DATA is the folder given as `--data`.",
         "",
         *table,
         "",
@@ -157,7 +171,8 @@ def main() -> None:
         __import__("json").dumps(cfg, indent=1),
         "```",
     ]
-    args.out.write_text("\n".join(text) + "\n")
+    # the data folder is the reader's own: write it as DATA, not as this machine's path
+    args.out.write_text("\n".join(text).replace(str(args.data), "DATA") + "\n")
     print(f"wrote {args.out}")
 
 

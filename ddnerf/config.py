@@ -36,7 +36,7 @@ class TrainConfig:
         timeout_s: seconds a blocking collective or exchange may wait before the run fails.
     """
 
-    rounds: int = 300
+    rounds: int = 150
     batch_rays: int = 1024
     log_every: int = 10
     eval_every: int = 0
