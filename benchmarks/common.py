@@ -54,12 +54,12 @@ def machine() -> dict[str, str]:
 def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     """Runs ``python -m ddnerf.train`` with the overrides; returns its results.json.
 
-    With ``reuse``, a finished run folder made with exactly these overrides is read instead of
-    run again; ``results["reused"]`` then holds the time its results.json was written.
+    With ``reuse``, a finished run folder whose resolved config equals this job's is read
+    instead of run again; ``results["reused"]`` then holds the time its results.json was written.
     """
     overrides = [*overrides, "train.progress=false"]
     done = run_dir / "results.json"
-    if reuse and done.exists() and _overrides_of(run_dir) == overrides:
+    if reuse and done.exists() and json.loads(done.read_text())["config"] == resolved(overrides):
         results = json.loads(done.read_text())
         stamp = datetime.fromtimestamp(done.stat().st_mtime, timezone.utc)
         results["reused"] = stamp.strftime("%Y-%m-%d %H:%M UTC")
@@ -75,12 +75,17 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     return results
 
 
-def _overrides_of(run_dir: Path) -> list[str]:
-    """The command-line overrides Hydra recorded for a run folder (``.hydra/overrides.yaml``)."""
-    path = run_dir / ".hydra" / "overrides.yaml"
-    if not path.exists():
-        return []
-    return [line[2:].strip() for line in path.read_text().splitlines() if line.startswith("- ")]
+def resolved(overrides: list[str]) -> dict:
+    """The validated config a job with these overrides runs, as results.json records it."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from ddnerf.config import register, to_config
+
+    register()
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=overrides)
+    return OmegaConf.to_container(OmegaConf.structured(to_config(cfg)))
 
 
 def machine_block(m: dict[str, str]) -> str:

@@ -105,7 +105,7 @@ def main() -> None:
     parser.add_argument(
         "--reuse",
         action="store_true",
-        help="read finished run folders made with the same overrides",
+        help="read finished run folders whose resolved config is the same",
     )
     parser.add_argument("extra", nargs="*", help="more Hydra overrides for every job")
     args = parser.parse_args()
