@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import multiprocessing as mp
 import os
+import signal
 import sys
 import time
 import uuid
@@ -35,7 +36,13 @@ def run_local(cfg_dict: dict[str, Any], run_dir: Path, n_agents: int, timeout_s:
         store.unlink(missing_ok=True)
 
 
+def _raise_on_sigterm(signum, frame) -> None:
+    raise SystemExit(128 + signum)
+
+
 def _spawn(cfg_dict, run_dir: Path, n: int, timeout_s: float, store: Path) -> int:
+    # a `kill` of the launcher must still stop its agents (the finally below), not orphan them
+    signal.signal(signal.SIGTERM, _raise_on_sigterm)
     ctx = mp.get_context("spawn")
     procs = [
         ctx.Process(
