@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -143,6 +144,24 @@ def test_smoke_multirun_runs_one_team_per_job(tmp_path) -> None:
     assert proc.returncode == 0, proc.stderr[-3000:]
     found = sorted(json.loads(p.read_text())["agents"] for p in tmp_path.glob("*/results.json"))
     assert found == [1, 2]
+
+
+def test_sigterm_to_the_launcher_stops_its_agents(tmp_path) -> None:
+    cmd = [sys.executable, "-m", "ddnerf.train", *TINY, "agents=2", "train.rounds=100000"]
+    cmd.append(f"hydra.run.dir={tmp_path}")
+    launcher = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not (tmp_path / "metrics.jsonl").exists() and time.monotonic() < deadline:
+            time.sleep(0.5)
+        kids = Path(f"/proc/{launcher.pid}/task/{launcher.pid}/children").read_text().split()
+        agents = [k for k in kids if b"spawn_main" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        assert len(agents) == 2
+        launcher.terminate()
+        assert launcher.wait(timeout=60) == 128 + 15
+        assert not [k for k in agents if Path(f"/proc/{k}").exists()]
+    finally:
+        launcher.kill()
 
 
 def test_missing_image_named_once(tmp_path) -> None:
