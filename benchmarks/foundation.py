@@ -118,7 +118,7 @@ def main() -> None:
         "| scene | algorithm | agent | views | PSNR dB | SSIM | wall s | MB sent | MB recv | ran |"
     ]
     table.append("|---|---|---|---|---|---|---|---|---|---|")
-    verdicts, commands, pictures = [], [], []
+    verdicts, commands, pictures, budgets = [], [], [], {}
     t0 = time.perf_counter()
     for scene in scenes:
         results = {}
@@ -132,6 +132,8 @@ def main() -> None:
             shutil.copyfile(run_dir / "renders.png", grid)
             pictures.append(f"![{scene} {algo}]({grid.name})  \n*{scene}, {algo}*")
         verdicts.append(verdict(scene, results))
+        cfg = results["cadmm"]["config"]
+        budgets[scene] = (cfg["train"]["rounds"], cfg["algorithm"]["primal_steps"])
         if scene == "lego":
             verdicts.append(reference(results["centralized"]))
     cfg = results["cadmm"]["config"]
@@ -144,9 +146,10 @@ def main() -> None:
         machine_block(info),
         "",
         "3 agents, spatial partition of the training cameras (each agent sees one third of the "
-        "azimuths), ring topology. Every algorithm takes the same "
-        f"{cfg['train']['rounds']} rounds × {cfg['algorithm']['primal_steps']} steps per agent; "
-        "centralized is one agent with every view. Test PSNR/SSIM are means over the same "
+        "azimuths), ring topology. Within a scene every algorithm takes the same rounds × B "
+        "steps per agent ("
+        + ", ".join(f"{sc}: {r} rounds × {b}" for sc, (r, b) in budgets.items())
+        + "); centralized is one agent with every view. Test PSNR/SSIM are means over the same "
         f"{len(results['cadmm']['test_views'])} held-out test views for every agent. "
         "`wall s` runs from an agent's start to the end of its training (3 agents share the "
         "2 cores). DATA is the folder given as `--data`.",
@@ -155,7 +158,7 @@ def main() -> None:
         "",
         *verdicts,
         "",
-        f"Whole benchmark: {(time.perf_counter() - t0) / 60:.1f} min.",
+        f"This invocation took {(time.perf_counter() - t0) / 60:.1f} min.",
         "",
         "## Renders (top row: ground truth; then one row per agent, test views left to right)",
         "",
