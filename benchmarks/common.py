@@ -63,6 +63,8 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
         results = json.loads(done.read_text())
         stamp = datetime.fromtimestamp(done.stat().st_mtime, timezone.utc)
         results["reused"] = stamp.strftime("%Y-%m-%d %H:%M UTC")
+        if (run_dir / "job_wall_s.txt").exists():
+            results["job_wall_s"] = float((run_dir / "job_wall_s.txt").read_text())
         print(f"reusing {run_dir} ({results['reused']})", flush=True)
         return results
     shutil.rmtree(run_dir, ignore_errors=True)
@@ -72,6 +74,7 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     subprocess.run(cmd, cwd=REPO, check=True)
     results = json.loads((run_dir / "results.json").read_text())
     results["job_wall_s"] = time.perf_counter() - t0
+    (run_dir / "job_wall_s.txt").write_text(f"{results['job_wall_s']:.1f}\n")
     return results
 
 
