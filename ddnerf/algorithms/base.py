@@ -38,7 +38,11 @@ def log_linear_lr(lr: float, lr_final: float, step: int, total_steps: int) -> fl
 
 @dataclass
 class RoundStats:
-    """What one round reports. ``loss`` is the data loss averaged over the round's B steps."""
+    """What one round reports.
+
+    ``loss`` is the data loss averaged over the round's B steps; ``objective`` adds the
+    algorithm's own terms (C-ADMM's Θᵀp + ρ Σ_j ||Θ − m_j||²) evaluated after the last step.
+    """
 
     loss: float
     objective: float

@@ -37,7 +37,7 @@ def lpips_metric() -> tuple[Callable[[np.ndarray, np.ndarray], float] | None, st
         the report prints instead of a number.
     """
     try:
-        import lpips  # noqa: PLC0415  (optional dependency)
+        import lpips  # optional: only where its weights can be found
         import torch
     except ImportError:
         return None, "the `lpips` package is not installed"
