@@ -114,10 +114,9 @@ def _agree_on_run_dir() -> None:
             _env_rank() == 0,
         )
     if not any(a.startswith("hydra.run.dir=") for a in sys.argv):
-        dist.init_from_env()  # a short-lived group: the real one gets the configured timeout
         stamp = datetime.now().strftime("%Y-%m-%d/%H-%M-%S")
-        sys.argv.append(f"hydra.run.dir={dist.broadcast_object(f'outputs/{stamp}')}")
-        dist.destroy()
+        run_dir = dist.agree_under_torchrun("ddnerf/run_dir", f"outputs/{stamp}")
+        sys.argv.append(f"hydra.run.dir={run_dir}")
     if _env_rank() != 0:
         # one copy of Hydra's own files and log in the shared folder, written by rank 0
         sys.argv += ["hydra.output_subdir=null", "hydra/job_logging=none"]

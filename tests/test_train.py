@@ -104,11 +104,15 @@ def test_a_finished_run_folder_is_not_overwritten(two_agent_runs) -> None:
 
 
 def test_torchrun_agents_share_one_run_folder(tmp_path) -> None:
-    args = TINY + ["agents=2", "train.rounds=3"]
-    proc = run(args, tmp_path / "run", TORCHRUN_2)
+    # no hydra.run.dir: every rank must take rank 0's timestamped folder
+    cmd = TORCHRUN_2 + TINY + ["agents=2", "train.rounds=3"]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    res = json.loads((tmp_path / "run" / "results.json").read_text())
+    (folder,) = [p.parent for p in tmp_path.glob("outputs/*/*/results.json")]
+    res = json.loads((folder / "results.json").read_text())
     assert [a["rank"] for a in res["per_agent"]] == [0, 1]
+    assert [p.parent for p in tmp_path.glob("outputs/*/*/metrics.jsonl")] == [folder]
 
 
 def test_torchrun_world_size_must_match_agents(tmp_path) -> None:

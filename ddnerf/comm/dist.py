@@ -139,6 +139,24 @@ def init_group(
     return _info(rank, local_world_size or world_size, use_cuda)
 
 
+def agree_under_torchrun(key: str, proposal: str, timeout_s: float = 300.0) -> str:
+    """The first proposal made for ``key`` in torchrun's own store, returned on every rank.
+
+    Needs no process group, so it can run before one exists (e.g. to agree on an output
+    folder). Rank 0 proposes; the first value stored wins, so a restarted group reads the same
+    value again. Other ranks block until it is there.
+    """
+    store = dist.TCPStore(
+        os.environ["MASTER_ADDR"],
+        int(os.environ["MASTER_PORT"]),
+        is_master=False,
+        timeout=timedelta(seconds=timeout_s),
+    )
+    if int(os.environ.get("RANK", "0")) == 0:
+        store.compare_set(key, "", proposal)
+    return store.get(key).decode()
+
+
 def destroy() -> None:
     """Destroys the process group (if any) and removes a temporary store folder."""
     global _temp_store_dir
