@@ -85,17 +85,13 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
 def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | None:
     """Loads data and the graph on every rank; if any rank fails, rank 0 prints its message
     once and every rank returns None, so no rank is left waiting for the others."""
-    error = None
+    error, setup = None, None
     data_dir = run_dir / "data"
     if info.is_main:  # the procedural scene is generated once, by rank 0
-        error = _try(lambda: prepare_scene(cfg.dataset, data_dir))
+        _, error = _try(lambda: prepare_scene(cfg.dataset, data_dir))
     dist.barrier()
-    setup = None
     if error is None:
-        try:
-            setup = _setup(cfg, info, data_dir)
-        except (ValueError, OSError) as e:
-            error = str(e)
+        setup, error = _try(lambda: _setup(cfg, info, data_dir))
     errors = [e for e in dist.all_gather_objects(error) if e is not None]
     if errors:
         if info.is_main:
@@ -104,12 +100,12 @@ def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | No
     return setup
 
 
-def _try(fn) -> str | None:
+def _try(fn):
+    """``(fn(), None)``, or ``(None, message)`` when fn fails on bad input."""
     try:
-        fn()
+        return fn(), None
     except (ValueError, OSError) as e:
-        return str(e)
-    return None
+        return None, str(e)
 
 
 def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:

@@ -51,8 +51,7 @@ def _hydra_main(raw: DictConfig) -> None:
     except ValueError as e:
         fail(str(e), is_main)
     run_dir = Path(HydraConfig.get().runtime.output_dir)
-    if (run_dir / "results.json").exists():  # a run folder chosen in the config files
-        fail(f"{run_dir} already holds a finished run (results.json)", is_main)
+    _refuse_finished(run_dir, is_main)  # also a run folder chosen in the config files
     if torchrun:
         info = dist.init_from_env(timeout_s=cfg.train.timeout_s)
         if info.world_size != cfg.num_agents:
@@ -94,14 +93,18 @@ def _check_group_choices(argv: list[str]) -> None:
                 fail(f"{group}={choice} is unknown; valid: {', '.join(valid)}", _env_rank() == 0)
 
 
+def _refuse_finished(run_dir: Path, is_main: bool) -> None:
+    """A run folder that holds a finished run (results.json) is never written into again."""
+    if (run_dir / "results.json").exists():
+        fail(f"{run_dir} already holds a finished run (results.json); pick another "
+             "hydra.run.dir", is_main)  # fmt: skip
+
+
 def _check_run_dir_is_free(argv: list[str]) -> None:
     """Refuse a given run folder that holds a finished run, before Hydra writes into it."""
     for arg in argv:
         if arg.startswith("hydra.run.dir="):
-            run_dir = Path(arg.partition("=")[2])
-            if (run_dir / "results.json").exists():
-                fail(f"{run_dir} already holds a finished run (results.json); "
-                     "pick another hydra.run.dir", _env_rank() == 0)  # fmt: skip
+            _refuse_finished(Path(arg.partition("=")[2]), _env_rank() == 0)
 
 
 def _agree_on_run_dir() -> None:
