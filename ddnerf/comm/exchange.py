@@ -1,8 +1,9 @@
 """Neighbour exchange: the one place where bytes cross between agents, and where they are counted.
 
 An algorithm flattens what it sends into one contiguous 1-D buffer and calls
-``exchange(buf, round)``; it gets back each neighbour's buffer of the same round (a synchronous
-snapshot). Two implementations share these semantics:
+``exchange(buf, round, peers)``; it gets back each peer's buffer of the same round (a synchronous
+snapshot). ``peers`` are the links up in that round (``comm.schedule``), a subset of the graph's
+neighbours that both ends of every link agree on. Two implementations share these semantics:
 
 - :class:`GlooExchange`: real processes, torch.distributed point-to-point messages.
 - :class:`LoopbackHub`: K agents as threads of one process, for tests and simulation.
@@ -87,28 +88,42 @@ class Exchange(ABC):
         self.neighbors = graph.neighbors(rank)
         self.ledger = ByteLedger()
 
-    def exchange(self, buf: torch.Tensor, round: int) -> dict[int, torch.Tensor]:
-        """Sends ``buf`` (P,) to every neighbour and returns each neighbour's (P,) buffer.
+    def exchange(
+        self, buf: torch.Tensor, round: int, peers: list[int] | None = None
+    ) -> dict[int, torch.Tensor]:
+        """Sends ``buf`` (P,) to every peer and returns each peer's (P,) buffer.
 
         Synchronous snapshot: every agent sends its round-``round`` value and receives the
-        neighbours' round-``round`` values; all neighbours must pass buffers of the same size
-        and dtype. Counts ``P * element_size`` bytes per neighbour as sent and the same per
-        neighbour as received. An agent without neighbours returns ``{}`` and records zeros.
+        peers' round-``round`` values; all peers must pass buffers of the same size and dtype.
+        Counts ``P * element_size`` bytes per peer as sent and the same per peer as received.
+        An agent without peers returns ``{}`` and records zeros.
 
         Args:
             buf: Flat contiguous 1-D buffer; it is not modified.
             round: Round index, recorded in the ledger.
+            peers: The neighbours to talk to this round (default: all of them). Each end of a
+                link must name the other, or both wait forever.
 
         Returns:
-            ``{neighbour rank: tensor}``, tensors on ``buf``'s device. See the implementation
+            ``{peer rank: tensor}``, tensors on ``buf``'s device. See the implementation
             for how long they stay valid.
 
+        Raises:
+            ValueError: a peer that is not a neighbour in the graph.
+
         Note:
-            Blocks until every neighbour has made the matching call.
+            Blocks until every peer has made the matching call.
         """
         _check_buffer(buf)
+        peers = self.neighbors if peers is None else sorted(peers)
+        strangers = set(peers) - set(self.neighbors)
+        if strangers:
+            raise ValueError(
+                f"agent {self.rank} was asked to exchange with {sorted(strangers)}, which are "
+                f"not its neighbours {self.neighbors}"
+            )
         start = time.perf_counter()
-        received = self._exchange(buf) if self.neighbors else {}
+        received = self._exchange(buf, peers)
         self.ledger.record(
             round,
             sent=_nbytes(buf) * len(received),
@@ -118,8 +133,8 @@ class Exchange(ABC):
         return received
 
     @abstractmethod
-    def _exchange(self, buf: torch.Tensor) -> dict[int, torch.Tensor]:
-        """Moves the buffers; called only when the agent has neighbours."""
+    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
+        """Moves the buffers to and from ``peers`` (possibly none)."""
 
 
 class GlooExchange(Exchange):
@@ -162,14 +177,16 @@ class GlooExchange(Exchange):
         self._turn[key] ^= 1
         return self._buffers[key][self._turn[key]]
 
-    def _exchange(self, buf: torch.Tensor) -> dict[int, torch.Tensor]:
+    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
+        if not peers:
+            return {}
         send = buf.detach().cpu()
         recv = self._recv_buffers(send.numel(), send.dtype)
-        ops = [dist.P2POp(dist.isend, send, j) for j in self.neighbors]
-        ops += [dist.P2POp(dist.irecv, recv[j], j) for j in self.neighbors]
+        ops = [dist.P2POp(dist.isend, send, j) for j in peers]
+        ops += [dist.P2POp(dist.irecv, recv[j], j) for j in peers]
         for work in dist.batch_isend_irecv(ops):
             work.wait()
-        return {j: recv[j].to(buf.device) for j in self.neighbors}
+        return {j: recv[j].to(buf.device) for j in peers}
 
 
 class LoopbackExchange(Exchange):
@@ -179,17 +196,17 @@ class LoopbackExchange(Exchange):
         super().__init__(hub.graph, rank)
         self._hub = hub
 
-    def _exchange(self, buf: torch.Tensor) -> dict[int, torch.Tensor]:
-        return self._hub._swap(self.rank, buf, self.neighbors)
+    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
+        return self._hub._swap(self.rank, buf, peers)
 
 
 class LoopbackHub:
     """In-process exchange among ``graph.n`` agents that run as threads.
 
     Same semantics as :class:`GlooExchange`: each agent posts a clone of its buffer, all wait at
-    a barrier, each reads (clones) its neighbours' posts, and all wait at a second barrier so
+    a barrier, each reads (clones) its peers' posts, and all wait at a second barrier so
     that no post is replaced before everyone has read it. Every agent of the graph must call
-    ``exchange`` the same number of times (an agent without neighbours does not take part).
+    ``exchange`` the same number of times, with or without peers that round.
     A failing agent breaks the barriers, so the others raise instead of waiting forever.
 
     Args:
@@ -199,20 +216,19 @@ class LoopbackHub:
 
     def __init__(self, graph: Graph, timeout_s: float = 60.0) -> None:
         self.graph = graph
-        participants = sum(1 for i in range(graph.n) if graph.degree(i) > 0)
-        self._barrier = threading.Barrier(max(participants, 1), timeout=timeout_s)
+        self._barrier = threading.Barrier(graph.n, timeout=timeout_s)
         self._posts: dict[int, torch.Tensor] = {}
 
     def exchange_for(self, rank: int) -> Exchange:
         """The exchange of agent ``rank``; create one per agent and use it from one thread."""
         return LoopbackExchange(self, rank)
 
-    def _swap(self, rank: int, buf: torch.Tensor, neighbors: list[int]) -> dict[int, torch.Tensor]:
+    def _swap(self, rank: int, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
         try:
             self._posts[rank] = buf.detach().clone()
             self._barrier.wait()
             out = {}
-            for j in neighbors:
+            for j in peers:
                 post = self._posts[j]
                 if post.shape != buf.shape or post.dtype != buf.dtype:
                     raise ValueError(

@@ -29,17 +29,22 @@ class TopologyConfig:
 
     Attributes:
         name: Graph family, one of ``TOPOLOGIES``: ring, line, star (centre 0), complete, grid,
-            erdos_renyi, disk or custom.
+            erdos_renyi, disk or custom; or ``proximity``: robots that move along their own
+            camera trajectories and are linked while they are within ``radius`` of each other
+            (the graph changes every round and may be disconnected; see ``comm.schedule``).
         p: erdos_renyi edge probability in (0, 1]. 0.5 keeps small graphs connected for most
             seeds.
-        radius: disk connection radius in the unit square (> 0); nodes closer than this are
-            linked. 0.6 connects most layouts of a handful of agents.
+        radius: disk: connection radius in the unit square (> 0); nodes closer than this are
+            linked, 0.6 connects most layouts of a handful of agents. proximity: radio range in
+            scene units (lego's and the procedural scene's cameras are about 4 units from the
+            centre).
         seed: Seed of the random graph families (erdos_renyi, disk); the same seed always gives
             the same graph.
         edges: custom only: the undirected edge list, e.g. ``[[0, 1], [1, 2]]``.
         rows: grid only: number of rows. Default: the most square exact factorisation
             ``rows x cols = n`` (so a prime n gives one row, i.e. a line). A ``rows`` that does
             not divide n gives ``ceil(n / rows)`` columns and a shorter last row.
+        period: proximity only: rounds for a robot to go along its camera trajectory and back.
     """
 
     name: str = "ring"
@@ -48,16 +53,18 @@ class TopologyConfig:
     seed: int = 0
     edges: list[list[int]] | None = None
     rows: int | None = None
+    period: int = 50
 
     def __post_init__(self) -> None:
-        if self.name not in TOPOLOGIES:
-            raise ValueError(
-                f"topology.name={self.name!r} is unknown; valid names: {sorted(TOPOLOGIES)}"
-            )
+        if self.name not in TOPOLOGIES and self.name not in DYNAMIC_TOPOLOGIES:
+            valid = sorted([*TOPOLOGIES, *DYNAMIC_TOPOLOGIES])
+            raise ValueError(f"topology.name={self.name!r} is unknown; valid names: {valid}")
         if not 0.0 < self.p <= 1.0:
             raise ValueError(f"topology.p={self.p} must be in (0, 1]")
         if not self.radius > 0.0:
             raise ValueError(f"topology.radius={self.radius} must be > 0")
+        if self.period < 1:
+            raise ValueError(f"topology.period={self.period} must be >= 1")
         if self.rows is not None and self.rows < 1:
             raise ValueError(f"topology.rows={self.rows} must be >= 1")
         if self.name == "custom" and self.edges is None:
@@ -188,6 +195,10 @@ TOPOLOGIES: dict[str, Callable[[int, TopologyConfig], Edges]] = {
 }
 
 
+DYNAMIC_TOPOLOGIES = ("proximity",)
+"""Graphs that change from round to round; ``comm.schedule.CommSchedule`` builds them."""
+
+
 def _as_pairs(edges: Iterable) -> Edges:
     """Edges as a list of int pairs; raises TopologyError on anything that is not a pair."""
     pairs = []
@@ -268,6 +279,8 @@ def build_graph(cfg: TopologyConfig, n_agents: int) -> Graph:
     """
     if n_agents < 1:
         raise TopologyError(f"a communication graph needs at least one agent, got n={n_agents}")
+    if cfg.name in DYNAMIC_TOPOLOGIES:
+        raise TopologyError(f"topology {cfg.name!r} changes every round; use CommSchedule")
     edges = TOPOLOGIES[cfg.name](n_agents, cfg)
     pos = disk_positions(n_agents, cfg.seed) if cfg.name == "disk" else None
     try:

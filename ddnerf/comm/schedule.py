@@ -1,0 +1,170 @@
+"""When agents talk and over which links: communication frequency, dropped links, moving robots.
+
+Every agent evaluates the same pure functions of (seed, round), so both ends of a link always
+agree whether it is up, without a single extra message, and no exchange can deadlock waiting
+for a neighbour that decided otherwise.
+
+Round k's *view* of the neighbours is refreshed only in communication rounds
+(``k % every == 0``); in between, an agent keeps using the values and the neighbour set it
+received in the last communication round (``source_round(k)``), as the paper does.
+
+# Shapes: n agents, T trajectory points, D position dimensions
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ddnerf.comm.topology import Graph, components
+
+
+@dataclass
+class CommConfig:
+    """How often agents talk and how reliable their links are (the ``comm`` config group).
+
+    Attributes:
+        every: c, agents exchange only in rounds k with ``k % c == 0`` (the paper's 100 / 50 /
+            25 % communication frequencies are c = 1 / 2 / 4). In between, each agent keeps using
+            the last values it received.
+        drop_prob: p in [0, 1), the probability that a link is down in a communication round,
+            drawn independently per link and round from the run's seed (both ends agree). An agent
+            uses only the neighbours it heard from.
+    """
+
+    every: int = 1
+    drop_prob: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.every < 1:
+            raise ValueError(f"comm.every={self.every} must be >= 1")
+        if not 0.0 <= self.drop_prob < 1.0:
+            raise ValueError(f"comm.drop_prob={self.drop_prob} must be in [0, 1)")
+
+
+def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:
+    """Whether link {i, j} is up in ``round``: a uniform draw from (seed, round, min, max) >= p.
+
+    Symmetric in i and j, and the same in every process, so both ends agree.
+    """
+    if drop_prob <= 0.0:
+        return True
+    a, b = min(i, j), max(i, j)
+    draw = np.random.default_rng([seed, round, a, b]).random()
+    return bool(draw >= drop_prob)
+
+
+def trajectory_position(trajectory: np.ndarray, round: int, period: int) -> np.ndarray:
+    """Where a robot is at ``round``, moving along its camera path [T, D] and back.
+
+    The robot goes from the first to the last camera centre in ``period / 2`` rounds and back in
+    the next ``period / 2`` (a ping-pong, so it never jumps), linearly between centres:
+    ``u = 1 − |2 s − 1|`` with ``s = (round mod period) / period``, position at path
+    parameter ``u (T − 1)``.
+    """
+    traj = np.asarray(trajectory, dtype=np.float64)
+    if len(traj) == 1:
+        return traj[0]
+    s = (round % period) / period
+    t = (1.0 - abs(2.0 * s - 1.0)) * (len(traj) - 1)
+    lo = min(int(np.floor(t)), len(traj) - 2)
+    frac = t - lo
+    return (1.0 - frac) * traj[lo] + frac * traj[lo + 1]
+
+
+def proximity_edges(positions: np.ndarray, radius: float) -> list[tuple[int, int]]:
+    """Pairs of robots at most ``radius`` apart; positions [n, D]."""
+    pos = np.asarray(positions, dtype=np.float64)
+    dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    n = len(pos)
+    return [(i, j) for i in range(n) for j in range(i + 1, n) if dist[i, j] <= radius]
+
+
+@dataclass
+class Robots:
+    """Robots moving along their camera trajectories (``topology=proximity``).
+
+    Attributes:
+        trajectories: each agent's camera centres in capture order, [T_i, D].
+        radius: radio range; robots at most this far apart are linked.
+        period: rounds to go along a trajectory and back (see ``trajectory_position``).
+    """
+
+    trajectories: list[np.ndarray]
+    radius: float
+    period: int
+
+    def positions(self, round: int) -> np.ndarray:
+        """Every robot's position at ``round``, [n, D]."""
+        return np.stack([trajectory_position(t, round, self.period) for t in self.trajectories])
+
+    def edges(self, round: int) -> list[tuple[int, int]]:
+        return proximity_edges(self.positions(round), self.radius)
+
+
+class CommSchedule:
+    """The graph of links that are up in each round, identical on every agent.
+
+    Args:
+        graph: The fixed communication graph, or (with ``robots``) every link that can ever be up.
+        comm: Frequency and drop probability.
+        seed: The run's seed; the drop schedule is drawn from it.
+        robots: For moving robots: the graph of round k is the pairs within range at round k.
+    """
+
+    def __init__(
+        self,
+        graph: Graph,
+        comm: CommConfig | None = None,
+        seed: int = 0,
+        robots: Robots | None = None,
+    ) -> None:
+        self.potential = graph
+        self.comm = comm or CommConfig()
+        self.seed = seed
+        self.robots = robots
+        if robots is not None and len(robots.trajectories) != graph.n:
+            raise ValueError(
+                f"{len(robots.trajectories)} trajectories for a graph of {graph.n} agents"
+            )
+        self._graphs: dict[int, Graph] = {}  # a few recent rounds: every call site asks again
+
+    @property
+    def n(self) -> int:
+        return self.potential.n
+
+    def communicates(self, round: int) -> bool:
+        """Whether round ``round`` exchanges (every c-th round, starting with round 0)."""
+        return bool(self.potential.edges) and round % self.comm.every == 0
+
+    def source_round(self, round: int) -> int:
+        """The communication round whose values round ``round`` uses."""
+        return round - round % self.comm.every
+
+    def _links(self, round: int) -> list[tuple[int, int]]:
+        """The links that would be up in ``round`` if nothing dropped."""
+        return self.robots.edges(round) if self.robots else list(self.potential.edges)
+
+    def graph(self, round: int) -> Graph:
+        """The links up in ``source_round(round)``: the topology's (or the robots') links minus
+        the dropped ones. May be disconnected."""
+        k = self.source_round(round)
+        if k not in self._graphs:
+            if len(self._graphs) > 8:
+                self._graphs.clear()
+            up = [e for e in self._links(k) if link_up(self.seed, k, *e, self.comm.drop_prob)]
+            self._graphs[k] = Graph(self.n, tuple(up))
+        return self._graphs[k]
+
+    def peers(self, round: int, rank: int) -> list[int]:
+        """The neighbours ``rank`` exchanges with (or last exchanged with) in ``round``."""
+        return self.graph(round).neighbors(rank)
+
+    def links_dropped(self, round: int) -> int:
+        """Links of the round's underlying graph that the drop schedule took down."""
+        return len(self._links(self.source_round(round))) - len(self.graph(round).edges)
+
+    def components(self, round: int) -> list[list[int]]:
+        """Connected components of the round's graph (one component: connected)."""
+        return components(self.n, self.graph(round).edges)
