@@ -1,39 +1,18 @@
-"""C-ADMM on a quadratic whose consensus optimum is known in closed form.
-
-Agent i holds f_i(Θ) = ½ ||A_i Θ − b_i||²; the minimiser of Σ_i f_i subject to consensus is
-Θ* = (Σ_i A_iᵀ A_i)⁻¹ Σ_i A_iᵀ b_i, which no single agent can find from its own data alone.
-"""
+"""C-ADMM on a quadratic whose consensus optimum is known in closed form (see quadratic.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import quadratic
 import torch
 from gloo import run_group
-from torch import nn
+from quadratic import problem
 
-from ddnerf.algorithms import CADMM, AlgorithmConfig, LocalTraining
+from ddnerf.algorithms import AlgorithmConfig
 from ddnerf.algorithms.cadmm import anchor_sum, dual_update, penalty_grad, penalty_value
 from ddnerf.comm.exchange import GlooExchange, LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
-
-DIM, ROWS = 4, 3  # each agent's A_i is 3×4: rank-deficient alone, full rank together
-
-
-def problem(n_agents: int, seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
-    rng = np.random.default_rng(seed)
-    a = [rng.normal(size=(ROWS, DIM)) for _ in range(n_agents)]
-    b = [rng.normal(size=ROWS) for _ in range(n_agents)]
-    gram = sum(ai.T @ ai for ai in a)
-    optimum = np.linalg.solve(gram, sum(ai.T @ bi for ai, bi in zip(a, b)))
-    return a, b, optimum
-
-
-class Vector(nn.Module):
-    def __init__(self) -> None:
-        super().__init__()
-        self.theta = nn.Parameter(torch.zeros(DIM, dtype=torch.float64))
-
 
 ALGO = AlgorithmConfig(
     name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
@@ -42,23 +21,11 @@ ROUNDS = 400
 
 
 def make_agent(rank: int, n: int, exchange, algo_cfg=ALGO, rounds=ROUNDS):
-    a, b, _ = problem(n)
-    model = Vector()
-    a_t, b_t = torch.from_numpy(a[rank]), torch.from_numpy(b[rank])
-
-    def loss_fn() -> torch.Tensor:
-        return 0.5 * (a_t @ model.theta - b_t).square().sum()
-
-    cls = CADMM if algo_cfg.name == "cadmm" else LocalTraining
-    return cls(algo_cfg, model, loss_fn, exchange, rounds)
+    return quadratic.make_agent(rank, n, exchange, algo_cfg, rounds)
 
 
 def trajectory(algo, rounds=ROUNDS) -> np.ndarray:
-    out = []
-    for k in range(rounds):
-        algo.round(k)
-        out.append(algo.flat.data.detach().numpy().copy())
-    return np.stack(out)
+    return quadratic.trajectory(algo, rounds)
 
 
 def loopback_run(n: int, topology: str, cfg: AlgorithmConfig = ALGO) -> list[np.ndarray]:

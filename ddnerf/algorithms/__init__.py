@@ -3,10 +3,14 @@
 from ddnerf.algorithms.base import OPTIMIZERS, Algorithm, RoundStats
 from ddnerf.algorithms.cadmm import CADMM
 from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.algorithms.dsgd import DSGD
+from ddnerf.algorithms.dsgt import DSGT
 from ddnerf.algorithms.local import LocalTraining
 
 ALGORITHMS: dict[str, type[Algorithm]] = {
     "cadmm": CADMM,
+    "dsgd": DSGD,
+    "dsgt": DSGT,
     "centralized": LocalTraining,
     "independent": LocalTraining,
 }
@@ -17,6 +21,8 @@ __all__ = [
     "Algorithm",
     "AlgorithmConfig",
     "CADMM",
+    "DSGD",
+    "DSGT",
     "LocalTraining",
     "RoundStats",
 ]

@@ -1,8 +1,13 @@
 """What every algorithm shares: B optimiser steps per round on the flat parameters.
 
 An algorithm is built from the agent's model, a closure that returns the data loss on a fresh
-ray batch, and the agent's exchange (its only way to talk to neighbours). ``round(k)`` runs
-communication round k and returns the numbers worth logging.
+ray batch, the agent's exchange (its only way to talk to neighbours) and the communication
+schedule (which rounds talk, over which links). ``round(k)`` runs round k and returns the
+numbers worth logging.
+
+A new algorithm is one file with a subclass that overrides some of ``communicate`` (talk and
+update its own state before the steps), ``adjust_grad`` (turn the data gradient into its step
+direction), ``extra_objective`` and ``end_round``, plus one entry in ``ALGORITHMS``.
 
 # Shapes: P flat parameters
 """
@@ -20,6 +25,7 @@ from torch import nn
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.algorithms.flat import FlatParameters
 from ddnerf.comm.exchange import Exchange
+from ddnerf.comm.schedule import CommSchedule
 
 LossFn = Callable[[], torch.Tensor]
 """Samples a fresh batch and returns the (differentiable) data loss L_i on it."""
@@ -56,8 +62,21 @@ class Algorithm:
     """B steps of the chosen optimiser per round; subclasses add the communication.
 
     Subclasses override ``communicate`` (exchange and update their own state before the steps)
-    and ``extra_grad`` (the gradient of whatever they add to the data loss).
+    and ``adjust_grad`` (add the gradient of whatever they add to the data loss, or replace the
+    direction altogether).
+
+    Args:
+        cfg: The algorithm's settings.
+        model: The agent's field; its parameters become views of ``self.flat``.
+        loss_fn: Returns the data loss on a fresh batch.
+        exchange: The agent's end of the neighbour exchange.
+        total_rounds: K, for the learning-rate schedule.
+        schedule: Which rounds communicate over which links (default: every round, every link
+            of the exchange's graph).
     """
+
+    communicates = True
+    """False for algorithms that never talk (centralized, independent)."""
 
     def __init__(
         self,
@@ -66,26 +85,42 @@ class Algorithm:
         loss_fn: LossFn,
         exchange: Exchange,
         total_rounds: int,
+        schedule: CommSchedule | None = None,
     ) -> None:
         self.cfg = cfg
         self.model = model
         self.loss_fn = loss_fn
         self.exchange = exchange
+        self.schedule = schedule or CommSchedule(exchange.graph)
         self.flat = FlatParameters(model)
         self.total_steps = total_rounds * cfg.primal_steps
         self.step_count = 0
         self.optimizer = self._new_optimizer()
 
+    @property
+    def message_bytes(self) -> int:
+        """Bytes of one message to one neighbour (the flat parameters by default)."""
+        return self.flat.nbytes if self.communicates else 0
+
     def _new_optimizer(self) -> torch.optim.Optimizer:
         lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
         return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=lr)
 
+    def heard(self, k: int, buf: torch.Tensor) -> dict[int, torch.Tensor] | None:
+        """Sends ``buf`` [P] to the peers whose links are up in round k; returns what they sent.
+
+        Returns ``{rank: tensor}`` (empty when every link is down), valid until the next call,
+        or None when round k does not communicate (``comm.every``): nothing new is heard.
+        """
+        if not self.schedule.communicates(k):
+            return None
+        return self.exchange.exchange(buf, k, self.schedule.peers(k, self.exchange.rank))
+
     def communicate(self, k: int) -> None:
         """Exchange with neighbours and update algorithm state for round k (default: nothing)."""
 
-    def extra_grad(self) -> torch.Tensor | None:
-        """Gradient [P] of the non-data part of the objective at the current Θ (default: none)."""
-        return None
+    def adjust_grad(self, grad: torch.Tensor) -> None:
+        """Turns the data gradient [P] into the step direction, in place (default: as is)."""
 
     def extra_objective(self) -> float:
         """Value of the non-data part of the objective at the current Θ (default: 0)."""
@@ -123,9 +158,7 @@ class Algorithm:
         self.flat.zero_grad()
         loss = self.loss_fn()
         loss.backward()
-        extra = self.extra_grad()
-        if extra is not None:
-            self.flat.grad.add_(extra)
+        self.adjust_grad(self.flat.grad)
         self.optimizer.step()
         self.step_count += 1
         return float(loss.detach())

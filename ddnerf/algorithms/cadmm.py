@@ -1,7 +1,8 @@
 """Consensus ADMM (C-ADMM): the paper's Algorithm 1, eq. (6).
 
 Round k of agent i with neighbours N_i:
-  1. send Θ_i^k to N_i, receive Θ_j^k;
+  1. send Θ_i^k to N_i, receive Θ_j^k (N_i: the neighbours whose links are up; see ``CADMM``
+     for links that are down and rounds without communication);
   2. dual:   p_i ← p_i + ρ Σ_j (Θ_i^k − Θ_j^k);
   3. primal: B optimiser steps on  L_i(Θ) + Θᵀ p_i + ρ Σ_j ||Θ − (Θ_i^k + Θ_j^k)/2||².
 All agents start from the same Θ⁰ and p⁰ = 0. The consensus terms are added to the gradient
@@ -50,11 +51,25 @@ def penalty_value(
 
 
 class CADMM(Algorithm):
-    """C-ADMM on the flat parameter vector; the exchange is its only link to neighbours."""
+    """C-ADMM on the flat parameter vector; the exchange is its only link to neighbours.
+
+    The dual and the proximal centre are kept per link: ``p_i = Σ_j p_ij`` with
+    ``p_ij ← p_ij + ρ (Θ_i^k − Θ_j^k)`` and centre ``m_ij = (Θ_i^k + Θ_j^k)/2``. With every
+    link up this is exactly eq. (6). A round updates the links it heard from; a link that is down
+    (``comm.drop_prob``, robots out of range) keeps its last ``p_ij`` and ``m_ij`` in the
+    objective, frozen rather than forgotten. On the quadratic of the tests the alternatives fail:
+    per-link terms summed over the links that are up only stall about 1 away from the optimum
+    under drop_prob 0.5, and one node dual with the proximal term over the links that are up
+    diverges once robots stay out of range for a few rounds (Θᵀp_i with nothing holding Θ). Between
+    communication rounds (``comm.every``) nothing new is heard: the primal steps go on with the
+    same subproblem.
+    """
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.rho = self.cfg.rho
+        self.link_duals: dict[int, torch.Tensor] = {}
+        self.link_anchors: dict[int, torch.Tensor] = {}
         self.dual = torch.zeros_like(self.flat.data)
         self.degree = 0
         self.anchors = torch.zeros_like(self.flat.data)
@@ -62,22 +77,22 @@ class CADMM(Algorithm):
 
     def communicate(self, k: int) -> None:
         theta_k = self.flat.data.detach().clone()
-        received = self.exchange.exchange(theta_k, k)
-        self.degree = len(received)
-        if not received:
-            self.dual.zero_()
-            self.anchors.zero_()
-            self.anchor_sq = 0.0
+        received = self.heard(k, theta_k)
+        if received is None:
             return
-        neighbor_sum = torch.stack(list(received.values())).sum(0)
-        self.dual = dual_update(self.dual, theta_k, neighbor_sum, self.degree, self.rho)
-        self.anchors = anchor_sum(theta_k, neighbor_sum, self.degree)
-        self.anchor_sq = sum(float((0.5 * (theta_k + t)).square().sum()) for t in received.values())
+        for j, theta_j in received.items():
+            p_ij = self.link_duals.get(j, torch.zeros_like(theta_k))
+            self.link_duals[j] = dual_update(p_ij, theta_k, theta_j, 1, self.rho)
+            self.link_anchors[j] = 0.5 * (theta_k + theta_j)
+        self.degree = len(self.link_duals)
+        if self.degree:
+            self.dual = torch.stack(list(self.link_duals.values())).sum(0)
+            self.anchors = torch.stack(list(self.link_anchors.values())).sum(0)
+            self.anchor_sq = sum(float(m.square().sum()) for m in self.link_anchors.values())
 
-    def extra_grad(self) -> torch.Tensor | None:
-        if self.degree == 0:
-            return None
-        return penalty_grad(self.flat.data, self.dual, self.anchors, self.degree, self.rho)
+    def adjust_grad(self, grad: torch.Tensor) -> None:
+        if self.degree:
+            grad.add_(penalty_grad(self.flat.data, self.dual, self.anchors, self.degree, self.rho))
 
     def extra_objective(self) -> float:
         if self.degree == 0:

@@ -10,9 +10,11 @@ class AlgorithmConfig:
     """How each agent optimises its copy of the field.
 
     Attributes:
-        name: ``cadmm`` (consensus ADMM over the communication graph), ``centralized`` (one agent
-            holding every training view: the upper bound) or ``independent`` (every agent alone on
-            its own views, no communication: the lower bound).
+        name: ``cadmm`` (consensus ADMM over the communication graph), ``dsgd`` (decentralised
+            SGD: mix with the neighbours, then descend), ``dsgt`` (gradient tracking),
+            ``centralized`` (one agent holding every training view: the upper bound) or
+            ``independent`` (every agent alone on its own views, no communication: the lower
+            bound).
         primal_steps: B, optimiser steps per communication round, each on a fresh ray batch.
             Centralized and independent runs take the same rounds × B steps, so every comparison
             is at equal compute per agent.
@@ -20,11 +22,14 @@ class AlgorithmConfig:
             ``||Ĉ(r) − C(r)||²``, so ρ does not depend on the batch size.
         rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
         optimizer: ``adam`` or ``sgd``, the optimiser of the primal steps.
-        lr: learning rate at the first step.
+        lr: learning rate (DSGD's and DSGT's step size α) at the first step.
         lr_final: learning rate at the last step; in between it decays log-linearly
             (``lr_t = lr · (lr_final / lr)^(t / T)`` over T = rounds × B steps).
         reset_optimizer: rebuild the optimiser (fresh Adam moments) at the start of every round,
-            as DiNNO does; ``false`` keeps one persistent optimiser.
+            as DiNNO does; ``false`` keeps one persistent optimiser (the DSGD/DSGT default).
+        mixing: DSGD/DSGT mixing weights: ``metropolis`` (``W_ij = 1/(1 + max(deg_i, deg_j))``)
+            or ``uniform`` (``W_ij = 1/(1 + max degree)``: symmetric, and 1/(1 + deg) on regular
+            graphs such as rings and complete graphs).
     """
 
     name: str = "cadmm"
@@ -35,6 +40,7 @@ class AlgorithmConfig:
     lr: float = 5e-3
     lr_final: float = 5e-4
     reset_optimizer: bool = True
+    mixing: str = "metropolis"
 
     def __post_init__(self) -> None:
         from ddnerf.algorithms import ALGORITHMS, OPTIMIZERS  # registries live with the classes
@@ -47,6 +53,13 @@ class AlgorithmConfig:
             raise ValueError(
                 f"algorithm.optimizer={self.optimizer!r} is unknown; "
                 f"valid: {', '.join(sorted(OPTIMIZERS))}"
+            )
+        from ddnerf.comm.topology import MIXING_WEIGHTS
+
+        if self.mixing not in MIXING_WEIGHTS:
+            raise ValueError(
+                f"algorithm.mixing={self.mixing!r} is unknown; "
+                f"valid: {', '.join(sorted(MIXING_WEIGHTS))}"
             )
         if self.primal_steps < 1:
             raise ValueError(f"algorithm.primal_steps={self.primal_steps} must be >= 1")

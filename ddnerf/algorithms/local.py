@@ -12,3 +12,5 @@ from ddnerf.algorithms.base import Algorithm
 
 class LocalTraining(Algorithm):
     """Minimises the agent's own data loss; never calls the exchange."""
+
+    communicates = False

@@ -1,0 +1,4 @@
+# Decentralised SGD: mix with the neighbours (Metropolis weights), then B steps. One persistent
+# Adam, so its moments carry across rounds; optimizer=sgd primal_steps=1 is the textbook form.
+name: dsgd
+reset_optimizer: false

@@ -1,0 +1,4 @@
+# Decentralised gradient tracking: sends x - a*y and the tracker y (twice DSGD's bytes).
+# One persistent Adam on the tracked direction; optimizer=sgd is the textbook form.
+name: dsgt
+reset_optimizer: false

@@ -1,0 +1,54 @@
+"""Decentralised stochastic gradient tracking (DSGT).
+
+Each agent keeps its iterate x_i and a tracker y_i of the team's average gradient:
+  x_i ← Σ_j W_ij (x_j − α y_j)
+  y_i ← Σ_j W_ij y_j + g_i(x_i^new) − g_i(x_i^old),   y_i⁰ = g_i(x⁰),
+with W_ij including j = i. An agent sends x_j − α y_j and y_j (one message of 2P values, so
+twice DSGD's bytes). A round runs B steps: the first mixes, the other B − 1 use W = I (a local
+step that still updates the tracker), which keeps Σ_i y_i = Σ_i g_i exactly; so do rounds
+without communication (``comm.every``) and dropped links (W of the links that are up).
+"x − α y" is one optimiser step with y as the gradient: ``optimizer=sgd`` is the textbook
+method, ``adam`` preconditions the tracked direction.
+
+# Shapes: P flat parameters
+"""
+
+from __future__ import annotations
+
+import torch
+
+from ddnerf.algorithms.dsgd import DSGD, mix
+
+
+class DSGT(DSGD):
+    """Gradient tracking on top of DSGD's mixing.
+
+    ``flat.data`` holds x − α y after each step (what is sent); the mixing at the start of the
+    next round turns it into the new x.
+    """
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.tracker = torch.zeros_like(self.flat.data)  # y; y⁰ = g⁰ after the first step
+        self.last_grad = torch.zeros_like(self.flat.data)
+
+    @property
+    def message_bytes(self) -> int:
+        return 2 * self.flat.nbytes  # x − α y and y
+
+    def communicate(self, k: int) -> None:
+        p = self.flat.numel
+        heard = self.heard(k, torch.cat([self.flat.data.detach(), self.tracker]))
+        if not heard:
+            return
+        row, rank = self.mixing_row(k), self.exchange.rank
+        self.flat.data.copy_(
+            mix(self.flat.data.detach(), {j: b[:p] for j, b in heard.items()}, row, rank)
+        )
+        self.tracker = mix(self.tracker, {j: b[p:] for j, b in heard.items()}, row, rank)
+
+    def adjust_grad(self, grad: torch.Tensor) -> None:
+        """``y ← y + g_new − g_old``, then the step descends along y."""
+        self.tracker += grad - self.last_grad
+        self.last_grad = grad.clone()
+        grad.copy_(self.tracker)
