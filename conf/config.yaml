@@ -5,6 +5,7 @@ defaults:
   - model: small
   - algorithm: cadmm
   - topology: ring
+  - comm: default
   - _self_
 
 agents: 3

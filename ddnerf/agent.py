@@ -21,6 +21,7 @@ from tqdm import tqdm
 from ddnerf.algorithms import ALGORITHMS, Algorithm
 from ddnerf.comm import dist
 from ddnerf.comm.exchange import GlooExchange
+from ddnerf.comm.schedule import CommSchedule, Robots
 from ddnerf.comm.topology import Graph, build_graph
 from ddnerf.config import Config
 from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
@@ -34,6 +35,7 @@ from ddnerf.eval.report import (
     render_grid,
     write_json_atomic,
 )
+from ddnerf.eval.traffic import communication_summary, format_traffic, raw_data_cost
 from ddnerf.models import build_model
 from ddnerf.rendering import render_rays
 
@@ -50,8 +52,9 @@ class Setup:
 
     train: Views
     test: Views
-    graph: Graph
+    schedule: CommSchedule
     partition: list[list[str]]
+    raw: dict[str, Any]
 
 
 def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
@@ -70,9 +73,10 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     algo = _build_algorithm(cfg, info, setup, model)
     if info.is_main:
         log.info(
-            "%s: %d agent(s), edges %s, %d parameters (%.2f MB per message)",
-            cfg.algorithm.name, info.world_size, list(setup.graph.edges),
-            algo.flat.numel, algo.flat.nbytes / 1e6,
+            "%s: %d agent(s), %s %s, %d parameters (%.2f MB per message)",
+            cfg.algorithm.name, info.world_size, _topology_name(cfg, algo),
+            "moving robots" if setup.schedule.robots else list(setup.schedule.potential.edges),
+            algo.flat.numel, algo.message_bytes / 1e6,
         )  # fmt: skip
     cons = _train(cfg, info, run_dir, algo, setup)
     _finish(cfg, info, run_dir, algo, setup, cons, time.perf_counter() - t_start)
@@ -111,13 +115,25 @@ def _try(fn):
 def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     train, test = load_dataset(cfg.dataset, data_dir)
     n = info.world_size
-    if cfg.algorithm.name == "cadmm":
-        graph = build_graph(cfg.topology, n)
-    else:
-        graph = Graph(n=n, edges=())  # no communication
     parts = partition_views(train.poses, n, cfg.dataset.partition)
     names = [[train.names[i] for i in idx] for idx in parts]
-    return Setup(train.subset(parts[info.rank]), test, graph, names)
+    schedule = _schedule(cfg, n, [train.centers[idx] for idx in parts])
+    return Setup(train.subset(parts[info.rank]), test, schedule, names, raw_data_cost(train))
+
+
+def _schedule(cfg: Config, n: int, trajectories: list) -> CommSchedule:
+    """Who talks to whom in which round; agents that never talk get a graph without edges."""
+    if not ALGORITHMS[cfg.algorithm.name].communicates:
+        return CommSchedule(Graph(n=n, edges=()), cfg.comm, cfg.seed)
+    if cfg.topology.name == "proximity":
+        robots = Robots(trajectories, cfg.topology.radius, cfg.topology.period)
+        everyone = tuple((i, j) for i in range(n) for j in range(i + 1, n))
+        return CommSchedule(Graph(n=n, edges=everyone), cfg.comm, cfg.seed, robots)
+    return CommSchedule(build_graph(cfg.topology, n), cfg.comm, cfg.seed)
+
+
+def _topology_name(cfg: Config, algo: Algorithm) -> str:
+    return cfg.topology.name if algo.communicates else "none"
 
 
 def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> Algorithm:
@@ -134,8 +150,9 @@ def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> A
             loss = loss + (out["rgb_coarse"] - rgb).square().mean()
         return loss
 
-    exchange = GlooExchange(setup.graph, info.rank)
-    return ALGORITHMS[cfg.algorithm.name](cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds)
+    exchange = GlooExchange(setup.schedule.potential, info.rank)
+    cls = ALGORITHMS[cfg.algorithm.name]
+    return cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
 
 
 def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, setup: Setup):
@@ -148,6 +165,8 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
     window = {"compute_s": 0.0, "comm_s": 0.0, "bytes_sent": 0, "bytes_received": 0}
     cons = float("nan")
     for k in range(cfg.train.rounds):
+        if info.is_main and algo.communicates:
+            _log_connectivity(setup.schedule, k)
         stats = algo.round(k)
         for key in window:
             window[key] += getattr(stats, key)
@@ -161,6 +180,8 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
         row["consensus_distance"] = cons
         row.update(window, bytes_sent_total=algo.exchange.ledger.sent)
         row["bytes_received_total"] = algo.exchange.ledger.received
+        row["edges_up"] = len(setup.schedule.graph(k).edges)
+        row["connected"] = len(setup.schedule.components(k)) == 1
         if cfg.train.eval_every and ((k + 1) % cfg.train.eval_every == 0 or last):
             row["psnr"] = _quick_psnr(cfg, algo, setup)
         window = dict.fromkeys(window, 0)
@@ -172,6 +193,22 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
     if metrics is not None:
         metrics.close()
     return cons
+
+
+def _log_connectivity(schedule: CommSchedule, k: int) -> None:
+    """Says when the round's graph falls apart and when it is whole again."""
+    if not schedule.communicates(k):
+        return
+    parts = schedule.components(k)
+    before = None if k == 0 else len(schedule.components(k - 1))
+    if len(parts) > 1 and before != len(parts):
+        groups = " ".join("{" + ", ".join(map(str, c)) + "}" for c in parts)
+        log.warning(
+            "round %d: the communication graph is disconnected: %s; agents go on with the "
+            "neighbours they can reach", k, groups,
+        )  # fmt: skip
+    elif len(parts) == 1 and before not in (None, 1):
+        log.info("round %d: the communication graph is connected again", k)
 
 
 def _consensus(algo: Algorithm) -> float:
@@ -212,6 +249,7 @@ def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
     write_json_atomic(run_dir / "results.json", results)
     plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
     print(format_table(results, lpips_metric()[1]), flush=True)
+    print(format_traffic(results["communication"]), flush=True)
     print(f"results: {run_dir / 'results.json'}", flush=True)
 
 
@@ -221,8 +259,9 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         "algorithm": cfg.algorithm.name,
         "agents": info.world_size,
         "topology": {
-            "name": cfg.topology.name if cfg.algorithm.name == "cadmm" else "none",
-            "edges": [list(e) for e in setup.graph.edges],
+            "name": _topology_name(cfg, algo),
+            "edges": _edges_used(setup.schedule, cfg.train.rounds),
+            "dynamic": setup.schedule.robots is not None,
         },
         "per_agent": per_agent,
         "mean": {key: mean_of([a[key] for a in per_agent]) for key in ("psnr", "ssim", "lpips")},
@@ -232,4 +271,19 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         "model_bytes": algo.flat.nbytes,
         "wall_s": wall_s,  # start of the agent to the end of training (final eval excluded)
         "test_views": setup.test.names,
+        "communication": communication_summary(
+            setup.schedule,
+            cfg.train.rounds,
+            algo.message_bytes,
+            [a["bytes_received"] for a in per_agent],
+            setup.raw,
+        ),  # fmt: skip
     }
+
+
+def _edges_used(schedule: CommSchedule, rounds: int) -> list[list[int]]:
+    """The graph's edges; for moving robots, every link that was up in some round."""
+    if schedule.robots is None:
+        return schedule.potential.edge_list()
+    used = {e for k in range(rounds) if schedule.communicates(k) for e in schedule.graph(k).edges}
+    return [list(e) for e in sorted(used)]

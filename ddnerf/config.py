@@ -1,9 +1,9 @@
 """The top-level run configuration: one schema that Hydra fills from ``conf/``.
 
 Each component's schema lives next to the component (``data/config.py``, ``models/config.py``,
-``algorithms/config.py``, ``comm/topology.py``); this file only composes them and registers the
-result with Hydra, so every override is type-checked and every value is validated before any
-agent starts.
+``algorithms/config.py``, ``comm/topology.py``, ``comm/schedule.py``); this file only composes
+them and registers the result with Hydra, so every override is type-checked and every value is
+validated before any agent starts.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
 
 from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig
 from ddnerf.data.config import DatasetConfig
 from ddnerf.models.config import ModelConfig
@@ -72,6 +73,7 @@ class Config:
     model: ModelConfig = field(default_factory=ModelConfig)
     algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
     topology: TopologyConfig = field(default_factory=TopologyConfig)
+    comm: CommConfig = field(default_factory=CommConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
     def __post_init__(self) -> None:

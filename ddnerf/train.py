@@ -78,14 +78,15 @@ def _hydra_main(raw: DictConfig) -> None:
         raise SystemExit(code)
 
 
-GROUPS = ("dataset", "model", "algorithm", "topology")
+GROUPS = ("dataset", "model", "algorithm", "topology", "comm", "experiment")
 
 
 def _check_group_choices(argv: list[str]) -> None:
     """``algorithm=nonsense`` gets one line listing the valid names (before Hydra's own report)."""
     for arg in argv:
         group, sep, value = arg.partition("=")
-        if not sep or group not in GROUPS:
+        group = group.lstrip("+")
+        if not sep or group not in GROUPS or "(" in value:  # glob(...) and the like: Hydra's
             continue
         valid = sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
         for choice in value.split(","):  # a multirun sweep lists several

@@ -149,9 +149,9 @@ def _read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
 
 def _read_frames(
     root: Path, frames: list[dict], downscale: int, white_background: bool
-) -> tuple[list[np.ndarray], list[np.ndarray], list[str]]:
-    """Read, composite and downscale every frame; returns (images, depths, names)."""
-    images, depths, names = [], [], []
+) -> tuple[list[np.ndarray], list[np.ndarray], list[str], list[int]]:
+    """Read, composite and downscale every frame; returns (images, depths, names, file sizes)."""
+    images, depths, names, sizes = [], [], [], []
     full_shape = None
     for frame in frames:
         path = _resolve(root, frame["file_path"], ".png")
@@ -163,11 +163,14 @@ def _read_frames(
         elif rgba.shape[:2] != full_shape:
             raise DatasetError(f"{path}: image size {rgba.shape[:2]} differs from {full_shape}")
         images.append(area_downscale(composite(rgba, white_background), downscale))
+        sizes.append(path.stat().st_size)
         if "depth_file_path" in frame:
-            depth = _read_depth(root / frame["depth_file_path"], full_shape)
+            depth_path = root / frame["depth_file_path"]
+            depth = _read_depth(depth_path, full_shape)
             depths.append(downscale_depth(depth, downscale))
+            sizes[-1] += depth_path.stat().st_size
         names.append(path.stem)
-    return images, depths, names
+    return images, depths, names, sizes
 
 
 def load_blender(
@@ -206,7 +209,7 @@ def load_blender(
     downscale = int(downscale)
     transforms = root / f"transforms_{split}.json"
     angle, frames = _read_transforms(transforms)
-    images, depths, names = _read_frames(root, frames, downscale, white_background)
+    images, depths, names, sizes = _read_frames(root, frames, downscale, white_background)
     height, width = images[0].shape[:2]
     poses = np.stack([np.asarray(f["transform_matrix"], dtype=np.float32) for f in frames])
     return Views(
@@ -219,4 +222,5 @@ def load_blender(
         far=float(far),
         names=names,
         depths=np.stack(depths) if depths else None,
+        file_bytes=np.asarray(sizes, dtype=np.int64),
     )

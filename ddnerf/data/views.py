@@ -40,6 +40,8 @@ class Views:
         far: far bound of the sampling interval along rays, in scene units.
         names: one name per view, e.g. ``"r_0"`` (the file stem).
         depths: optional float32 [N, H, W] z-depth (see module doc), 0 = background.
+        file_bytes: optional int64 [N], the size on disk of the files each view was read from
+            (image plus depth map): what sending the raw data as files would cost.
     """
 
     images: np.ndarray
@@ -51,6 +53,7 @@ class Views:
     far: float
     names: list[str]
     depths: np.ndarray | None = None
+    file_bytes: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -86,4 +89,5 @@ class Views:
             far=self.far,
             names=[self.names[i] for i in idx],
             depths=None if self.depths is None else self.depths[idx],
+            file_bytes=None if self.file_bytes is None else self.file_bytes[idx],
         )
