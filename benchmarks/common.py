@@ -23,6 +23,14 @@ def default_data_root() -> Path:
     return Path(os.environ.get("DDNERF_DATA", REPO.parent / "shared" / "data"))
 
 
+def scenes_of(args) -> list[str]:
+    """The ``--scenes`` list; exits with one line when lego is asked for but not under --data."""
+    scenes = args.scenes.split(",")
+    if "lego" in scenes and not (args.data / "nerf_synthetic" / "lego").is_dir():
+        sys.exit(f"lego not found under {args.data}; pass --data PATH or --scenes procedural")
+    return scenes
+
+
 def machine() -> dict[str, str]:
     cpu = platform.processor() or "unknown"
     try:

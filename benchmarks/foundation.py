@@ -16,7 +16,7 @@ import sys
 import time
 from pathlib import Path
 
-from common import REPO, default_data_root, machine, machine_block, run_job
+from common import REPO, default_data_root, machine, machine_block, run_job, scenes_of
 
 ALGORITHMS = ("centralized", "independent", "cadmm")
 
@@ -109,9 +109,7 @@ def main() -> None:
     )
     parser.add_argument("extra", nargs="*", help="more Hydra overrides for every job")
     args = parser.parse_args()
-    scenes = args.scenes.split(",")
-    if "lego" in scenes and not (args.data / "nerf_synthetic" / "lego").is_dir():
-        sys.exit(f"lego not found under {args.data}; pass --data PATH or --scenes procedural")
+    scenes = scenes_of(args)
     info = machine()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     table = [

@@ -1,0 +1,115 @@
+"""Baselines benchmark: C-ADMM vs DSGD vs DSGT vs centralized vs independent, plus comm conditions.
+
+    python benchmarks/baselines.py --data PATH            # lego (from PATH) and procedural
+    python benchmarks/baselines.py --scenes procedural    # no data folder needed
+    python benchmarks/baselines.py --reuse                # re-report finished sweeps
+
+Each scene is one Hydra multirun over the ``baselines-*`` experiments in conf/experiment/:
+3 agents on a ring and 4 agents on a ring and on a complete graph for cadmm, dsgd and dsgt
+(DSGD and DSGT each at 3 step sizes, the best one reported), centralized and independent, and
+C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5. Every job takes the
+same rounds × B steps per agent. ``ddnerf report`` then turns the run folders into
+benchmarks/results/baselines/report.md and its plots; this script adds the machine, the commands
+and the resolved settings on top.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from common import REPO, default_data_root, machine, machine_block, scenes_of
+
+# Small enough for 56 jobs on 2 cores (about 1 min each); the code runs model=nerf unchanged.
+COMMON = ["model=tiny", "train.rounds=150", "train.eval_every=25", "train.log_every=5"]
+SWEEP = "+experiment=glob(baselines-*)"
+
+
+def scene_overrides(scene: str, data: Path) -> list[str]:
+    if scene == "lego":
+        root = data / "nerf_synthetic" / "lego"
+        return ["dataset=blender", f"dataset.root={root}", "dataset.downscale=2"]
+    return ["dataset=procedural"]
+
+
+def run_sweep(scene: str, data: Path, sweep_dir: Path, reuse: bool) -> list[str]:
+    """Runs one scene's multirun into sweep_dir (unless reusing a finished one)."""
+    cmd = [sys.executable, "-m", "ddnerf.train", "-m", SWEEP, *COMMON]
+    cmd += scene_overrides(scene, data)
+    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm"
+    keep = "[" + ",".join(o.split("=")[0] for o in [*COMMON, *scene_overrides(scene, data)]) + "]"
+    cmd += ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
+    cmd += [f"hydra.sweep.dir={sweep_dir}"]
+    finished = len(list(sweep_dir.glob("*/results.json"))) if sweep_dir.is_dir() else 0
+    experiments = len(list((REPO / "conf" / "experiment").glob("baselines-*.yaml")))
+    if reuse and finished == experiments:
+        print(f"reusing {sweep_dir} ({finished} finished jobs)", flush=True)
+    else:
+        if sweep_dir.exists():
+            sys.exit(f"{sweep_dir} exists with {finished}/{experiments} finished jobs; "
+                     "remove it or pass --reuse once it is complete")  # fmt: skip
+        print("$", shlex.join(cmd[1:]), flush=True)
+        subprocess.run(cmd, cwd=REPO, check=True)
+    return cmd[1:-3]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=default_data_root())
+    parser.add_argument("--scenes", default="lego,procedural")
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "baselines")
+    parser.add_argument("--reuse", action="store_true", help="report finished sweeps again")
+    args = parser.parse_args()
+    scenes = scenes_of(args)
+    info = machine()
+    t0 = time.perf_counter()
+    sweeps, commands = [], []
+    for scene in scenes:
+        sweep_dir = REPO / "benchmarks" / "runs" / f"baselines-{scene}"
+        commands.append("python " + shlex.join(run_sweep(scene, args.data, sweep_dir, args.reuse)))
+        sweeps.append(sweep_dir)
+    title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
+    subprocess.run(
+        [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
+         "--title", title],
+        cwd=REPO, check=True,
+    )  # fmt: skip
+    report = args.out / "report.md"
+    body = report.read_text().split("\n", 1)[1]  # below the title
+    head = [
+        f"# {title}",
+        "",
+        "Produced by `python benchmarks/baselines.py " + shlex.join(sys.argv[1:]) + "` "
+        "(do not edit by hand); the tables and plots below are `ddnerf report` of the sweep "
+        "folders.",
+        "",
+        machine_block(info),
+        "",
+        "Downscaled on purpose: `model=tiny` (2×32 MLP, 16 samples per ray, 3.9 k parameters, "
+        "15 kB per message) and 150 rounds × B = 5 steps of 1024 rays per agent, so that the "
+        "56 jobs fit on 2 cores; lego at 100×100 (downscale 2 of the 200×200 copy), the "
+        "procedural scene at 64×64; spatial partition of the training cameras; test PSNR on "
+        "the same held-out test views for every agent. PSNR against round comes from "
+        "`train.eval_every=25`. DATA is the folder given as `--data`.",
+        "",
+        f"This invocation took {(time.perf_counter() - t0) / 60:.1f} min.",
+        "",
+        "## Commands (one Hydra multirun per scene, then the report)",
+        "",
+        *[f"    {c}" for c in commands],
+        "    ddnerf report "
+        + " ".join(str(s.relative_to(REPO)) for s in sweeps)
+        + f" --out {args.out.relative_to(REPO)}",
+        "",
+    ]
+    text = "\n".join(head) + body
+    report.write_text(text.replace(str(args.data), "DATA").replace(str(REPO) + "/", ""))
+    print(f"wrote {report}")
+
+
+if __name__ == "__main__":
+    main()

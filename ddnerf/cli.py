@@ -1,0 +1,114 @@
+"""The ``ddnerf`` command: ``ddnerf report SWEEP_DIR [SWEEP_DIR ...] --out OUT_DIR``.
+
+``report`` finds every run folder (one holding ``results.json``) under the folders, and writes
+``OUT_DIR/report.md`` with the tables of ``ddnerf.eval.sweep_tables`` and, next to it, one PNG
+per scene and setting (PSNR against round and against MB received, consensus distance against
+round) and one per C-ADMM setting run under several communication conditions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ddnerf.eval.sweep import Run, SweepError, collect_runs, comparison_groups
+from ddnerf.eval.sweep_plots import plot_lines
+from ddnerf.eval.sweep_tables import (
+    comparison_sentences,
+    comparison_table,
+    condition_groups,
+    conditions_table,
+    traffic_tables,
+    tuning_table,
+)
+
+TUNING_NOTE = (
+    "Every learning rate tried with full communication (every=1, no drops), for every "
+    "algorithm alike; the best per setting and algorithm, in bold, is the one compared below."
+)
+CONDITIONS_NOTE = (
+    "Each condition against full communication at the same learning rate (the rows with "
+    "every 1 and drop 0)."
+)
+COMPARISON_NOTE = (
+    "Full communication only (every=1, no drops). Only the best run (highest final mean PSNR) "
+    "per setting and algorithm takes part in this table and in the plots."
+)
+
+
+def scene_lines(scene: str, runs: Sequence[Run], out_dir: Path) -> list[str]:
+    """One scene's section of report.md: the tables, the sentences and the plots."""
+    lines = [f"## {scene}", ""]
+    if tuning := tuning_table(runs):
+        lines += ["### Learning-rate tuning", "", TUNING_NOTE, "", *tuning, ""]
+    if groups := comparison_groups(runs):
+        lines += ["### Comparison", "", COMPARISON_NOTE, "", *comparison_table(groups), ""]
+        lines += [f"- {s}" for s in comparison_sentences(groups)] + [""]
+    if conditions := condition_groups(runs):
+        lines += ["### Communication conditions (C-ADMM)", "", CONDITIONS_NOTE, ""]
+        lines += [*conditions_table(conditions), ""]
+    if traffic := traffic_tables(runs):
+        lines += ["### Communication against sending the data (cf. Table II)", "", *traffic]
+    return lines + ["### Plots", "", *plot_lines(scene, runs, out_dir)]
+
+
+def report_text(runs: Sequence[Run], out_dir: Path, title: str) -> str:
+    """The whole report.md; draws the PNGs into out_dir on the way."""
+    scenes = sorted({r.scene for r in runs})
+    lines = [f"# {title}", "", f"{len(runs)} runs, {len(scenes)} scene(s).", ""]
+    for scene in scenes:
+        lines += scene_lines(scene, [r for r in runs if r.scene == scene], out_dir)
+    lines += ["## Runs", "", *[f"- `{r.path}`: {r.scene}, {r.setting}, {r.label}" for r in runs]]
+    return "\n".join(lines) + "\n"
+
+
+def _report(args: argparse.Namespace) -> int:
+    runs = collect_runs(args.sweep_dirs)  # every input is checked before anything is written
+    if args.out.exists() and not args.out.is_dir():
+        raise SweepError(f"{args.out}: exists and is not a folder")
+    try:
+        args.out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise SweepError(f"{args.out}: cannot create the folder ({e})") from None
+    text = report_text(runs, args.out, args.title)
+    path = args.out / "report.md"
+    tmp = path.with_name(f".report.md.tmp-{os.getpid()}")
+    tmp.write_text(text)
+    os.replace(tmp, path)  # a crash never leaves half a report
+    plots = sum(line.startswith("![") for line in text.splitlines())
+    print(f"{len(runs)} runs -> {path} ({plots} plot{'' if plots == 1 else 's'})")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """``ddnerf`` with its subcommands (only ``report`` for now)."""
+    parser = argparse.ArgumentParser(prog="ddnerf", description="Distributed NeRF tools.")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    report = commands.add_parser(
+        "report",
+        help="turn a sweep's run folders into Markdown tables and PNG plots",
+        description="Finds every run folder (holding results.json) under the folders, "
+        "recursively, and writes OUT_DIR/report.md and PNG plots next to it.",
+    )
+    report.add_argument("sweep_dirs", nargs="+", type=Path, metavar="SWEEP_DIR")
+    report.add_argument("--out", required=True, type=Path, metavar="OUT_DIR")
+    report.add_argument("--title", default="Sweep report", help="the report's heading")
+    report.set_defaults(func=_report)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Runs the command line; bad input is one ``ddnerf: error:`` line and exit code 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except SweepError as e:
+        print(f"ddnerf: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
