@@ -5,10 +5,12 @@
     python benchmarks/baselines.py --reuse                # re-report finished sweeps
 
 Each scene is one Hydra multirun over the ``baselines-*`` experiments in conf/experiment/:
-3 agents on a ring and 4 agents on a ring and on a complete graph for cadmm, dsgd and dsgt
-(DSGD and DSGT each at 3 step sizes, the best one reported), centralized and independent, and
-C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5. Every job takes the
-same rounds × B steps per agent. ``ddnerf report`` then turns the run folders into
+3 agents on a ring and 4 agents on a ring and on a complete graph for cadmm, dsgd and dsgt,
+centralized and independent, every one at the same 3 learning rates (the best one reported),
+and C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5. A second,
+small multirun (``proximity3-*``) runs the three decentralised algorithms on moving robots
+whose graph is disconnected about half of the time. Every job takes the same rounds × B steps
+per agent. ``ddnerf report`` then turns the run folders into
 benchmarks/results/baselines/report.md and its plots; this script adds the machine, the commands
 and the resolved settings on top.
 """
@@ -24,9 +26,10 @@ from pathlib import Path
 
 from common import REPO, default_data_root, machine, machine_block, scenes_of
 
-# Small enough for 56 jobs on 2 cores (about 1 min each); the code runs model=nerf unchanged.
+# Small enough for the 86 jobs (2 scenes × 43) on 2 cores, under a minute each; the code runs
+# model=nerf unchanged.
 COMMON = ["model=tiny", "train.rounds=150", "train.eval_every=25", "train.log_every=5"]
-SWEEP = "+experiment=glob(baselines-*)"
+SWEEPS = {"": "baselines-*", "-proximity": "proximity3-*"}  # folder suffix: experiments
 
 
 def scene_overrides(scene: str, data: Path) -> list[str]:
@@ -36,16 +39,17 @@ def scene_overrides(scene: str, data: Path) -> list[str]:
     return ["dataset=procedural"]
 
 
-def run_sweep(scene: str, data: Path, sweep_dir: Path, reuse: bool) -> list[str]:
-    """Runs one scene's multirun into sweep_dir (unless reusing a finished one)."""
-    cmd = [sys.executable, "-m", "ddnerf.train", "-m", SWEEP, *COMMON]
+def run_sweep(scene: str, data: Path, pattern: str, sweep_dir: Path, reuse: bool) -> list[str]:
+    """Runs one scene's multirun over the experiments matching pattern into sweep_dir (unless
+    reusing a finished one); returns the command."""
+    cmd = [sys.executable, "-m", "ddnerf.train", "-m", f"+experiment=glob({pattern})", *COMMON]
     cmd += scene_overrides(scene, data)
-    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm"
+    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm-lr1e-2"
     keep = "[" + ",".join(o.split("=")[0] for o in [*COMMON, *scene_overrides(scene, data)]) + "]"
     cmd += ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
     cmd += [f"hydra.sweep.dir={sweep_dir}"]
     finished = len(list(sweep_dir.glob("*/results.json"))) if sweep_dir.is_dir() else 0
-    experiments = len(list((REPO / "conf" / "experiment").glob("baselines-*.yaml")))
+    experiments = len(list((REPO / "conf" / "experiment").glob(f"{pattern}.yaml")))
     if reuse and finished == experiments:
         print(f"reusing {sweep_dir} ({finished} finished jobs)", flush=True)
     else:
@@ -69,9 +73,12 @@ def main() -> None:
     t0 = time.perf_counter()
     sweeps, commands = [], []
     for scene in scenes:
-        sweep_dir = REPO / "benchmarks" / "runs" / f"baselines-{scene}"
-        commands.append("python " + shlex.join(run_sweep(scene, args.data, sweep_dir, args.reuse)))
-        sweeps.append(sweep_dir)
+        for suffix, pattern in SWEEPS.items():
+            sweep_dir = REPO / "benchmarks" / "runs" / f"baselines-{scene}{suffix}"
+            cmd = run_sweep(scene, args.data, pattern, sweep_dir, args.reuse)
+            commands.append("python " + shlex.join(cmd))
+            sweeps.append(sweep_dir)
+    jobs = sum(len(list(s.glob("*/results.json"))) for s in sweeps)
     title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
     subprocess.run(
         [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
@@ -90,15 +97,15 @@ def main() -> None:
         machine_block(info),
         "",
         "Downscaled on purpose: `model=tiny` (2×32 MLP, 16 samples per ray, 3.9 k parameters, "
-        "15 kB per message) and 150 rounds × B = 5 steps of 1024 rays per agent, so that the "
-        "56 jobs fit on 2 cores; lego at 100×100 (downscale 2 of the 200×200 copy), the "
+        f"15 kB per message) and 150 rounds × B = 5 steps of 1024 rays per agent, so that the "
+        f"{jobs} jobs fit on 2 cores; lego at 100×100 (downscale 2 of the 200×200 copy), the "
         "procedural scene at 64×64; spatial partition of the training cameras; test PSNR on "
         "the same held-out test views for every agent. PSNR against round comes from "
         "`train.eval_every=25`. DATA is the folder given as `--data`.",
         "",
         f"This invocation took {(time.perf_counter() - t0) / 60:.1f} min.",
         "",
-        "## Commands (one Hydra multirun per scene, then the report)",
+        "## Commands (Hydra multiruns, then the report)",
         "",
         *[f"    {c}" for c in commands],
         "    ddnerf report "

@@ -1,6 +1,7 @@
 # Moving robots: each agent follows its own camera trajectory (its training views in capture
 # order, there and back every `period` rounds) and links with the agents within `radius`
-# (scene units; lego's and the procedural scene's cameras are about 4 units from the centre).
+# (scene units; the cameras of lego and of the procedural scene are about 4 units from the
+# centre: with 3 agents on their spatial thirds, 5.5 links them about half the time).
 name: proximity
-radius: 3.0
+radius: 5.5
 period: 50
