@@ -21,8 +21,7 @@ from tqdm import tqdm
 from ddnerf.algorithms import ALGORITHMS, Algorithm
 from ddnerf.comm import dist
 from ddnerf.comm.exchange import GlooExchange
-from ddnerf.comm.schedule import CommSchedule, Robots
-from ddnerf.comm.topology import Graph, build_graph
+from ddnerf.comm.schedule import CommSchedule, build_schedule
 from ddnerf.config import Config
 from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
 from ddnerf.eval.evaluate import evaluate, save_images
@@ -117,19 +116,10 @@ def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     n = info.world_size
     parts = partition_views(train.poses, n, cfg.dataset.partition)
     names = [[train.names[i] for i in idx] for idx in parts]
-    schedule = _schedule(cfg, n, [train.centers[idx] for idx in parts])
+    talks = ALGORITHMS[cfg.algorithm.name].communicates
+    trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path
+    schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
     return Setup(train.subset(parts[info.rank]), test, schedule, names, raw_data_cost(train))
-
-
-def _schedule(cfg: Config, n: int, trajectories: list) -> CommSchedule:
-    """Who talks to whom in which round; agents that never talk get a graph without edges."""
-    if not ALGORITHMS[cfg.algorithm.name].communicates:
-        return CommSchedule(Graph(n=n, edges=()), cfg.comm, cfg.seed)
-    if cfg.topology.name == "proximity":
-        robots = Robots(trajectories, cfg.topology.radius, cfg.topology.period)
-        everyone = tuple((i, j) for i in range(n) for j in range(i + 1, n))
-        return CommSchedule(Graph(n=n, edges=everyone), cfg.comm, cfg.seed, robots)
-    return CommSchedule(build_graph(cfg.topology, n), cfg.comm, cfg.seed)
 
 
 def _topology_name(cfg: Config, algo: Algorithm) -> str:
@@ -260,7 +250,7 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         "agents": info.world_size,
         "topology": {
             "name": _topology_name(cfg, algo),
-            "edges": _edges_used(setup.schedule, cfg.train.rounds),
+            "edges": setup.schedule.edges_used(cfg.train.rounds),
             "dynamic": setup.schedule.robots is not None,
         },
         "per_agent": per_agent,
@@ -279,11 +269,3 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
             setup.raw,
         ),  # fmt: skip
     }
-
-
-def _edges_used(schedule: CommSchedule, rounds: int) -> list[list[int]]:
-    """The graph's edges; for moving robots, every link that was up in some round."""
-    if schedule.robots is None:
-        return schedule.potential.edge_list()
-    used = {e for k in range(rounds) if schedule.communicates(k) for e in schedule.graph(k).edges}
-    return [list(e) for e in sorted(used)]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddnerf.comm.topology import Graph, components
+from ddnerf.comm.topology import Graph, TopologyConfig, build_graph, components
 
 
 @dataclass
@@ -168,3 +168,36 @@ class CommSchedule:
     def components(self, round: int) -> list[list[int]]:
         """Connected components of the round's graph (one component: connected)."""
         return components(self.n, self.graph(round).edges)
+
+    def edges_used(self, rounds: int) -> list[list[int]]:
+        """The graph's edges; for moving robots, every link that was up in some round."""
+        if self.robots is None:
+            return self.potential.edge_list()
+        up = {e for k in range(rounds) if self.communicates(k) for e in self.graph(k).edges}
+        return [list(e) for e in sorted(up)]
+
+
+def build_schedule(
+    topology: TopologyConfig,
+    comm: CommConfig,
+    n_agents: int,
+    seed: int,
+    trajectories: list[np.ndarray],
+    communicates: bool = True,
+) -> CommSchedule:
+    """The schedule of a run: the configured graph, or moving robots for ``proximity``, or no
+    links at all for algorithms that never communicate.
+
+    Args:
+        trajectories: each agent's camera centres in capture order, [T_i, 3] (proximity only).
+
+    Raises:
+        TopologyError: the configured static graph is invalid.
+    """
+    if not communicates:
+        return CommSchedule(Graph(n_agents, ()), comm, seed)
+    if topology.name == "proximity":
+        robots = Robots(list(trajectories), topology.radius, topology.period)
+        pairs = tuple((i, j) for i in range(n_agents) for j in range(i + 1, n_agents))
+        return CommSchedule(Graph(n_agents, pairs), comm, seed, robots)
+    return CommSchedule(build_graph(topology, n_agents), comm, seed)
