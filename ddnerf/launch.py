@@ -95,8 +95,16 @@ def agent_process(
     )
     try:
         code = run_agent(to_config(cfg_dict), info, Path(run_dir))
-    finally:
+    except BaseException:
         dist.destroy()
+        raise
     if is_child:
-        sys.exit(code)
+        # The run is complete and on disk. gloo's teardown can abort the process ("terminate
+        # called without an active exception", about 1 run in 100 here) when peers close their
+        # sockets at the same moment, so a finished child leaves without C++ destructors.
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    dist.destroy()
     return code

@@ -77,7 +77,8 @@ class TopologyConfig:
 
 @dataclass(frozen=True)
 class Graph:
-    """An undirected, connected communication graph on nodes ``0..n-1``.
+    """An undirected communication graph on nodes ``0..n-1`` (connected when it comes from
+    ``validate_graph``; a round's graph in ``comm.schedule`` may not be).
 
     Attributes:
         n: Number of nodes (agents).
