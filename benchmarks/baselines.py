@@ -2,11 +2,11 @@
 
     python benchmarks/baselines.py --data PATH            # lego (from PATH) and procedural
     python benchmarks/baselines.py --scenes procedural    # no data folder needed
-    python benchmarks/baselines.py --reuse                # re-report finished sweeps
+    python benchmarks/baselines.py --resume               # run only the missing jobs, report
 
 Each scene is one Hydra multirun over the ``baselines-*`` experiments in conf/experiment/:
 3 agents on a ring and 4 agents on a ring and on a complete graph for cadmm, dsgd and dsgt,
-centralized and independent, every one at the same 3 learning rates (the best one reported),
+centralized and independent, every one at the same 4 learning rates (the best one reported),
 and C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5. A second,
 small multirun (``proximity3-*``) runs the three decentralised algorithms on moving robots
 whose graph is disconnected about half of the time. Every job takes the same rounds × B steps
@@ -26,7 +26,7 @@ from pathlib import Path
 
 from common import REPO, default_data_root, machine, machine_block, scenes_of
 
-# Small enough for the 86 jobs (2 scenes × 43) on 2 cores, under a minute each; the code runs
+# Small enough for the 110 jobs (2 scenes × 55) on 2 cores, under a minute each; the code runs
 # model=nerf unchanged.
 COMMON = ["model=tiny", "train.rounds=150", "train.eval_every=25", "train.log_every=5"]
 SWEEPS = {"": "baselines-*", "-proximity": "proximity3-*"}  # folder suffix: experiments
@@ -39,26 +39,34 @@ def scene_overrides(scene: str, data: Path) -> list[str]:
     return ["dataset=procedural"]
 
 
-def run_sweep(scene: str, data: Path, pattern: str, sweep_dir: Path, reuse: bool) -> list[str]:
-    """Runs one scene's multirun over the experiments matching pattern into sweep_dir (unless
-    reusing a finished one); returns the command."""
-    cmd = [sys.executable, "-m", "ddnerf.train", "-m", f"+experiment=glob({pattern})", *COMMON]
-    cmd += scene_overrides(scene, data)
+def finished(sweep_dir: Path, name: str) -> bool:
+    """Whether sweep_dir holds a finished job of experiment ``name``."""
+    return any(sweep_dir.glob(f"*_+experiment={name},*/results.json"))
+
+
+def run_sweep(scene: str, data: Path, pattern: str, sweep_dir: Path, resume: bool) -> list[str]:
+    """Runs one scene's multirun over the experiments matching pattern into sweep_dir; returns
+    the command that runs them all. With ``resume``, runs only the experiments that have no
+    finished job there yet (a multirun over just those names, into the same folder)."""
+    names = sorted(p.stem for p in (REPO / "conf" / "experiment").glob(f"{pattern}.yaml"))
+    base = [sys.executable, "-m", "ddnerf.train", "-m", *COMMON, *scene_overrides(scene, data)]
     # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm-lr1e-2"
     keep = "[" + ",".join(o.split("=")[0] for o in [*COMMON, *scene_overrides(scene, data)]) + "]"
-    cmd += ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
-    cmd += [f"hydra.sweep.dir={sweep_dir}"]
-    finished = len(list(sweep_dir.glob("*/results.json"))) if sweep_dir.is_dir() else 0
-    experiments = len(list((REPO / "conf" / "experiment").glob(f"{pattern}.yaml")))
-    if reuse and finished == experiments:
-        print(f"reusing {sweep_dir} ({finished} finished jobs)", flush=True)
+    tail = ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
+    tail.append(f"hydra.sweep.dir={sweep_dir}")
+    full = [*base, f"+experiment=glob({pattern})", *tail]
+    if sweep_dir.exists() and not resume:
+        sys.exit(f"{sweep_dir} exists; remove it, or pass --resume to run only what is missing")
+    missing = [n for n in names if not (resume and finished(sweep_dir, n))]
+    if not missing:
+        print(f"reusing {sweep_dir} ({len(names)} finished jobs)", flush=True)
     else:
-        if sweep_dir.exists():
-            sys.exit(f"{sweep_dir} exists with {finished}/{experiments} finished jobs; "
-                     "remove it or pass --reuse once it is complete")  # fmt: skip
+        cmd = full if len(missing) == len(names) else [
+            *base, "+experiment=" + ",".join(missing), *tail
+        ]  # fmt: skip
         print("$", shlex.join(cmd[1:]), flush=True)
         subprocess.run(cmd, cwd=REPO, check=True)
-    return cmd[1:-3]
+    return full[1:-3]
 
 
 def main() -> None:
@@ -66,7 +74,9 @@ def main() -> None:
     parser.add_argument("--data", type=Path, default=default_data_root())
     parser.add_argument("--scenes", default="lego,procedural")
     parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "baselines")
-    parser.add_argument("--reuse", action="store_true", help="report finished sweeps again")
+    parser.add_argument(
+        "--resume", action="store_true", help="keep finished jobs, run only the missing ones"
+    )
     args = parser.parse_args()
     scenes = scenes_of(args)
     info = machine()
@@ -75,7 +85,7 @@ def main() -> None:
     for scene in scenes:
         for suffix, pattern in SWEEPS.items():
             sweep_dir = REPO / "benchmarks" / "runs" / f"baselines-{scene}{suffix}"
-            cmd = run_sweep(scene, args.data, pattern, sweep_dir, args.reuse)
+            cmd = run_sweep(scene, args.data, pattern, sweep_dir, args.resume)
             commands.append("python " + shlex.join(cmd))
             sweeps.append(sweep_dir)
     jobs = sum(len(list(s.glob("*/results.json"))) for s in sweeps)
