@@ -22,6 +22,7 @@ import shlex
 import subprocess
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 from common import REPO, default_data_root, machine, machine_block, scenes_of
@@ -88,7 +89,10 @@ def main() -> None:
             cmd = run_sweep(scene, args.data, pattern, sweep_dir, args.resume)
             commands.append("python " + shlex.join(cmd))
             sweeps.append(sweep_dir)
-    jobs = sum(len(list(s.glob("*/results.json"))) for s in sweeps)
+    done = [p for s in sweeps for p in s.glob("*/results.json")]
+    jobs = len(done)
+    stamps = sorted(datetime.fromtimestamp(p.stat().st_mtime, timezone.utc) for p in done)
+    span = f"{stamps[0]:%Y-%m-%d %H:%M} to {stamps[-1]:%H:%M} UTC"
     title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
     subprocess.run(
         [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
@@ -113,7 +117,10 @@ def main() -> None:
         "the same held-out test views for every agent. PSNR against round comes from "
         "`train.eval_every=25`. DATA is the folder given as `--data`.",
         "",
-        f"This invocation took {(time.perf_counter() - t0) / 60:.1f} min.",
+        f"The {jobs} jobs finished between {span} (their results.json times; the sweeps ran "
+        "one job at a time); this invocation of the script took "
+        f"{(time.perf_counter() - t0) / 60:.1f} min (with --resume it runs only the jobs "
+        "missing from the sweep folders). The machine above is the one of this invocation.",
         "",
         "## Commands (Hydra multiruns, then the report)",
         "",

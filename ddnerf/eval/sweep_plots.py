@@ -13,7 +13,7 @@ from ddnerf.eval.report import mean_of
 from ddnerf.eval.sweep import CENTRAL_SETTING, Run, comparison_groups
 from ddnerf.eval.sweep_tables import condition_groups, display_name
 
-SILENT = ("centralized", "independent")  # no bytes received: one marker at 0 MB
+SILENT = ("centralized", "independent")  # no weights received: one marker each
 
 
 def psnr_curve(rows: Sequence[dict[str, Any]]) -> list[tuple[int, float | None, float | None]]:
@@ -65,15 +65,18 @@ def _pyplot() -> Any:
 
 
 def _draw_psnr(ax_round: Any, ax_mb: Any, run: Run, label: str, **style: Any) -> None:
-    """PSNR against round, and against MB received (one marker at 0 MB for silent runs)."""
+    """PSNR against round, and against MB received. Silent runs get one marker: independent at
+    0 MB, centralized at the raw training data (float32) its server would have to receive."""
     curve = psnr_curve(run.rows)
     rounds = [k for k, _, _ in curve]
     psnr = [_nan(p) for _, p, _ in curve]
     ax_round.plot(rounds, psnr, label=label, **style)
     final = [p for p in psnr if not math.isnan(p)]
     if run.algorithm in SILENT:
+        mb = run.comm("raw_float32_bytes") / 1e6 if run.algorithm == "centralized" else 0.0
+        where = "all images" if run.algorithm == "centralized" else "nothing"
         if final:
-            ax_mb.plot([0.0], final[-1:], marker="*", linestyle="none", label=f"{label} (0 MB)")
+            ax_mb.plot([mb], final[-1:], marker="*", linestyle="none", label=f"{label} ({where})")
     else:
         ax_mb.plot([_nan(m) for _, _, m in curve], psnr, label=label, **style)
 
