@@ -92,7 +92,7 @@ def main() -> None:
     done = [p for s in sweeps for p in s.glob("*/results.json")]
     jobs = len(done)
     stamps = sorted(datetime.fromtimestamp(p.stat().st_mtime, timezone.utc) for p in done)
-    span = f"{stamps[0]:%Y-%m-%d %H:%M} to {stamps[-1]:%H:%M} UTC"
+    span = f"{stamps[0]:%Y-%m-%d %H:%M} and {stamps[-1]:%H:%M} UTC"
     title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
     subprocess.run(
         [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
