@@ -18,6 +18,7 @@ and the resolved settings on top.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import subprocess
 import sys
@@ -91,6 +92,16 @@ def main() -> None:
             sweeps.append(sweep_dir)
     done = [p for s in sweeps for p in s.glob("*/results.json")]
     jobs = len(done)
+    first = json.loads(done[0].read_text())  # every job runs the same model and budget
+    model, train = first["config"]["model"], first["config"]["train"]
+    size = (
+        f"{model['depth']}×{model['width']} MLP, {model['n_coarse']} samples per ray, "
+        f"{first['model_bytes'] // 4} parameters, {first['model_bytes'] / 1e3:.1f} kB per message"
+    )
+    budget = (
+        f"{train['rounds']} rounds × B = {first['config']['algorithm']['primal_steps']} steps "
+        f"of {train['batch_rays']} rays per agent"
+    )
     stamps = sorted(datetime.fromtimestamp(p.stat().st_mtime, timezone.utc) for p in done)
     span = f"{stamps[0]:%Y-%m-%d %H:%M} and {stamps[-1]:%H:%M} UTC"
     title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
@@ -110,8 +121,7 @@ def main() -> None:
         "",
         machine_block(info),
         "",
-        "Downscaled on purpose: `model=tiny` (2×32 MLP, 16 samples per ray, 3.9 k parameters, "
-        f"15 kB per message) and 150 rounds × B = 5 steps of 1024 rays per agent, so that the "
+        f"Downscaled on purpose: `model={model['name']}` ({size}) and {budget}, so that the "
         f"{jobs} jobs fit on 2 cores; lego at 100×100 (downscale 2 of the 200×200 copy), the "
         "procedural scene at 64×64; spatial partition of the training cameras; test PSNR on "
         "the same held-out test views for every agent. PSNR against round comes from "

@@ -86,7 +86,7 @@ def _check_group_choices(argv: list[str]) -> None:
     for arg in argv:
         group, sep, value = arg.partition("=")
         group = group.lstrip("+")
-        if not sep or group not in GROUPS or "(" in value:  # glob(...) and the like: Hydra's
+        if not sep or group not in GROUPS or "(" in value:  # glob(...): Hydra resolves it
             continue
         valid = sorted(p.stem for p in (Path(CONF_DIR) / group).glob("*.yaml"))
         for choice in value.split(","):  # a multirun sweep lists several

@@ -10,7 +10,7 @@ from gloo import run_group
 from quadratic import problem
 
 from ddnerf.algorithms import AlgorithmConfig
-from ddnerf.algorithms.cadmm import anchor_sum, dual_update, penalty_grad, penalty_value
+from ddnerf.algorithms.cadmm import dual_update, penalty_grad, penalty_value
 from ddnerf.comm.exchange import GlooExchange, LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
@@ -57,7 +57,7 @@ def test_penalty_gradient_and_value_match_autograd() -> None:
     x.requires_grad_(True)
     value = x @ p + rho * sum((x - (theta_k + t) / 2).square().sum() for t in nbrs)
     (grad,) = torch.autograd.grad(value, x)
-    anchors = anchor_sum(theta_k, sum(nbrs), len(nbrs))
+    anchors = sum((theta_k + t) / 2 for t in nbrs)  # Σ_j m_j
     assert torch.allclose(penalty_grad(x.detach(), p, anchors, len(nbrs), rho), grad)
     anchor_sq = sum(float(((theta_k + t) / 2).square().sum()) for t in nbrs)
     got = penalty_value(x.detach(), p, anchors, anchor_sq, len(nbrs), rho)

@@ -10,10 +10,15 @@ from ddnerf.comm.schedule import (
     CommSchedule,
     Robots,
     link_up,
-    proximity_edges,
     trajectory_position,
 )
-from ddnerf.comm.topology import TopologyConfig, build_graph, metropolis_weights, uniform_weights
+from ddnerf.comm.topology import (
+    TopologyConfig,
+    build_graph,
+    metropolis_weights,
+    uniform_weights,
+    within_radius,
+)
 
 
 def test_link_up_is_symmetric_deterministic_and_has_the_right_rate() -> None:
@@ -69,10 +74,10 @@ def test_trajectory_goes_there_and_back_linearly() -> None:
 
 def test_proximity_edges_follow_positions() -> None:
     pos = np.array([[0.0, 0, 0], [1.0, 0, 0], [3.0, 0, 0], [3.0, 0.5, 0]])
-    assert proximity_edges(pos, 1.0) == [(0, 1), (2, 3)]
-    assert proximity_edges(pos, 2.0) == [(0, 1), (1, 2), (2, 3)]  # |1 − 3| = √4.25 > 2
-    assert proximity_edges(pos, 2.1) == [(0, 1), (1, 2), (1, 3), (2, 3)]
-    assert proximity_edges(pos, 0.1) == []
+    assert within_radius(pos, 1.0) == [(0, 1), (2, 3)]
+    assert within_radius(pos, 2.0) == [(0, 1), (1, 2), (2, 3)]  # |1 − 3| = √4.25 > 2
+    assert within_radius(pos, 2.1) == [(0, 1), (1, 2), (1, 3), (2, 3)]
+    assert within_radius(pos, 0.1) == []
 
 
 def test_moving_robots_link_and_unlink_with_distance() -> None:

@@ -25,11 +25,6 @@ def dual_update(
     return p + rho * (degree * theta - neighbor_sum)
 
 
-def anchor_sum(theta: torch.Tensor, neighbor_sum: torch.Tensor, degree: int) -> torch.Tensor:
-    """``Σ_j (Θ_i^k + Θ_j^k)/2 = (|N_i| Θ_i^k + Σ_j Θ_j^k)/2``, the centre of the proximal term."""
-    return 0.5 * (degree * theta + neighbor_sum)
-
-
 def penalty_grad(
     theta: torch.Tensor, p: torch.Tensor, anchors: torch.Tensor, degree: int, rho: float
 ) -> torch.Tensor:

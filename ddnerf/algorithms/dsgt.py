@@ -49,6 +49,7 @@ class DSGT(DSGD):
 
     def adjust_grad(self, grad: torch.Tensor) -> None:
         """``y ← y + g_new − g_old``, then the step descends along y."""
-        self.tracker += grad - self.last_grad
-        self.last_grad = grad.clone()
+        self.tracker += grad
+        self.tracker -= self.last_grad
+        self.last_grad.copy_(grad)
         grad.copy_(self.tracker)

@@ -4,9 +4,10 @@ Every agent evaluates the same pure functions of (seed, round), so both ends of 
 agree whether it is up, without a single extra message, and no exchange can deadlock waiting
 for a neighbour that decided otherwise.
 
-Round k's *view* of the neighbours is refreshed only in communication rounds
-(``k % every == 0``); in between, an agent keeps using the values and the neighbour set it
-received in the last communication round (``source_round(k)``), as the paper does.
+Agents exchange only in communication rounds (``k % every == 0``); the graph a round reports
+(``graph(k)``, for logs and metrics) is that of its communication round ``source_round(k)``.
+What an algorithm does in between is its own: C-ADMM keeps the subproblem built from the last
+weights it received, DSGD and DSGT take local steps.
 
 # Shapes: n agents, T trajectory points, D position dimensions
 """
@@ -17,7 +18,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddnerf.comm.topology import Graph, TopologyConfig, build_graph, components
+from ddnerf.comm.topology import (
+    Graph,
+    TopologyConfig,
+    build_graph,
+    complete_edges,
+    components,
+    within_radius,
+)
 
 
 @dataclass
@@ -26,8 +34,8 @@ class CommConfig:
 
     Attributes:
         every: c, agents exchange only in rounds k with ``k % c == 0`` (the paper's 100 / 50 /
-            25 % communication frequencies are c = 1 / 2 / 4). In between, each agent keeps using
-            the last values it received.
+            25 % communication frequencies are c = 1 / 2 / 4). In between, C-ADMM keeps using
+            the last weights it received and DSGD/DSGT take local steps.
         drop_prob: p in [0, 1), the probability that a link is down in a communication round,
             drawn independently per link and round from the run's seed (both ends agree). An agent
             uses only the neighbours it heard from.
@@ -73,14 +81,6 @@ def trajectory_position(trajectory: np.ndarray, round: int, period: int) -> np.n
     return (1.0 - frac) * traj[lo] + frac * traj[lo + 1]
 
 
-def proximity_edges(positions: np.ndarray, radius: float) -> list[tuple[int, int]]:
-    """Pairs of robots at most ``radius`` apart; positions [n, D]."""
-    pos = np.asarray(positions, dtype=np.float64)
-    dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-    n = len(pos)
-    return [(i, j) for i in range(n) for j in range(i + 1, n) if dist[i, j] <= radius]
-
-
 @dataclass
 class Robots:
     """Robots moving along their camera trajectories (``topology=proximity``).
@@ -100,7 +100,8 @@ class Robots:
         return np.stack([trajectory_position(t, round, self.period) for t in self.trajectories])
 
     def edges(self, round: int) -> list[tuple[int, int]]:
-        return proximity_edges(self.positions(round), self.radius)
+        """The pairs within radio range at ``round``."""
+        return within_radius(self.positions(round), self.radius)
 
 
 class CommSchedule:
@@ -198,6 +199,6 @@ def build_schedule(
         return CommSchedule(Graph(n_agents, ()), comm, seed)
     if topology.name == "proximity":
         robots = Robots(list(trajectories), topology.radius, topology.period)
-        pairs = tuple((i, j) for i in range(n_agents) for j in range(i + 1, n_agents))
-        return CommSchedule(Graph(n_agents, pairs), comm, seed, robots)
+        everyone = Graph(n_agents, tuple(complete_edges(n_agents, topology)))
+        return CommSchedule(everyone, comm, seed, robots)
     return CommSchedule(build_graph(topology, n_agents), comm, seed)

@@ -167,11 +167,17 @@ def disk_positions(n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).random((n, 2))
 
 
+def within_radius(positions: np.ndarray, radius: float) -> Edges:
+    """Pairs of nodes at most ``radius`` apart; positions [n, D]."""
+    pos = np.asarray(positions, dtype=np.float64)
+    dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
+    n = len(pos)
+    return [(i, j) for i in range(n) for j in range(i + 1, n) if dist[i, j] <= radius]
+
+
 def disk_edges(n: int, cfg: TopologyConfig) -> Edges:
     """Nodes at seeded random positions, linked when ``||x_i - x_j|| <= radius``."""
-    pos = disk_positions(n, cfg.seed)
-    dist = np.linalg.norm(pos[:, None, :] - pos[None, :, :], axis=-1)
-    return [(i, j) for i in range(n) for j in range(i + 1, n) if dist[i, j] <= cfg.radius]
+    return within_radius(disk_positions(n, cfg.seed), cfg.radius)
 
 
 def custom_edges(n: int, cfg: TopologyConfig) -> Edges:
