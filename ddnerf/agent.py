@@ -133,11 +133,14 @@ def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> A
 
     def loss_fn() -> torch.Tensor:
         """L_i: mean squared colour error of a fresh batch (coarse + fine pass)."""
-        origins, dirs, rgb = batcher.next()
-        out = render_rays(origins, dirs, model, cfg.model, near, far, white, True, gen)
-        loss = (out["rgb"] - rgb).square().mean()
+        batch = batcher.next()
+        out = render_rays(
+            batch.origins, batch.dirs, model, cfg.model, near, far, white, True, gen,
+            batch.viewdirs,
+        )  # fmt: skip
+        loss = (out["rgb"] - batch.rgb).square().mean()
         if "rgb_coarse" in out:
-            loss = loss + (out["rgb_coarse"] - rgb).square().mean()
+            loss = loss + (out["rgb_coarse"] - batch.rgb).square().mean()
         return loss
 
     exchange = GlooExchange(setup.schedule.potential, info.rank)

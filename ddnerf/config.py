@@ -79,6 +79,12 @@ class Config:
     def __post_init__(self) -> None:
         if self.agents < 1:
             raise ValueError(f"agents={self.agents} must be >= 1")
+        views = self.dataset.num_views
+        if views is not None and views < self.num_agents:
+            raise ValueError(
+                f"dataset.num_views={views} is fewer than the {self.num_agents} agents: "
+                "every agent needs at least one view"
+            )
 
     @property
     def num_agents(self) -> int:

@@ -45,7 +45,8 @@ def test_ray_batcher_triples_are_consistent_and_seeded():
     views = _views()
     batcher = RayBatcher(views, 64, torch.Generator().manual_seed(0))
     assert batcher.num_rays == 12
-    o, d, rgb = batcher.next()
+    o, d, rgb, viewdirs = batcher.next()
+    assert viewdirs is d  # world rays: the field sees the sampling direction
     assert o.shape == d.shape == rgb.shape == (64, 3) and rgb.dtype == torch.float32
     # every colour is unique: its index m = 3 * pixel tells the view and pixel
     m = torch.round(rgb[:, 0] * 36).long() // 3

@@ -2,7 +2,7 @@
 
 from dataclasses import dataclass
 
-from ddnerf.data.load import DATASETS
+from ddnerf.data.load import DATASETS, GENERATED
 from ddnerf.data.partition import PARTITIONS
 
 
@@ -12,22 +12,27 @@ class DatasetConfig:
 
     Attributes:
         name: dataset kind, a key of ``DATASETS``: "procedural" (built-in scene generated
-            from ``scene_seed``, the default so a first run needs no download) or
-            "blender" (NeRF-synthetic layout at ``root``).
-        root: scene folder for "blender" (required). For "procedural", the folder to
-            generate into; None generates into ``<cache_dir>/procedural_<hash>``.
+            from ``scene_seed``, the default so a first run needs no download), "blender"
+            (NeRF-synthetic layout at ``root``) or "llff" (forward-facing LLFF scene).
+        root: scene folder (required except for "procedural"). For "procedural", the
+            folder to generate into; None generates into ``<cache_dir>/procedural_<hash>``.
         downscale: integer factor >= 1; images are shrunk with area averaging and the
-            focal length divided accordingly (2 turns lego's 200x200 into 100x100).
+            focal length divided accordingly (2 turns lego's 200x200 into 100x100). For
+            "llff" it is relative to full resolution and picks ``images_{downscale}/``.
         partition: how training views are split among agents: "interleave",
             "contiguous" (trajectory order) or "spatial" (one azimuth sector each).
         num_views: use only this many training views, chosen by farthest-point
-            sampling of camera centres (sparse-view runs); None keeps all.
+            sampling of camera centres (sparse-view runs, ``partition.select_views``), then
+            split among agents without overlap; None keeps all.
         test_views: number of evenly spaced test-split views used for evaluation;
-            8 on lego gives r_0, r_25, ..., r_175.
+            8 on lego gives r_0, r_25, ..., r_175; None uses the whole test split.
+        hold_every: "llff": every such image (0, k, 2k, ...) is a test view (LLFF custom: 8).
+        ndc: "llff": sample rays in normalised device coordinates (forward-facing scenes).
         white_background: composite RGBA images on white (NeRF-synthetic convention)
             rather than black.
         near: near bound of ray sampling, scene units (cameras of both built-in and
-            Blender scenes sit at radius ~4 around an object of radius ~1.3).
+            Blender scenes sit at radius ~4 around an object of radius ~1.3). "llff"
+            ignores near/far: its bounds come from poses_bounds.npy (or NDC's 0 and 1).
         far: far bound of ray sampling, scene units, > near.
         resolution: procedural image side in pixels (>= 8); 64 keeps CPU runs fast.
         train_views: number of procedural training cameras (>= 1).
@@ -39,7 +44,9 @@ class DatasetConfig:
     downscale: int = 1
     partition: str = "spatial"
     num_views: int | None = None
-    test_views: int = 8
+    test_views: int | None = 8
+    hold_every: int = 8
+    ndc: bool = True
     white_background: bool = True
     near: float = 2.0
     far: float = 6.0
@@ -52,26 +59,28 @@ class DatasetConfig:
             raise ValueError(
                 f"dataset.name={self.name!r} is not a known dataset; valid: {sorted(DATASETS)}"
             )
-        if self.name == "blender" and not self.root:
+        if self.name not in GENERATED and not self.root:
             raise ValueError(
-                "dataset.root is not set: dataset=blender needs dataset.root=PATH (its folder)"
+                f"dataset.root is not set: dataset={self.name} needs dataset.root=PATH (its folder)"
             )
         if self.partition not in PARTITIONS:
             raise ValueError(
                 f"dataset.partition={self.partition!r} is not valid; valid: {sorted(PARTITIONS)}"
             )
-        minimum = {"downscale": 1, "test_views": 1, "resolution": 8, "train_views": 1}
+        minimum = {"downscale": 1, "resolution": 8, "train_views": 1, "hold_every": 2}
         for field, low in minimum.items():
             value = getattr(self, field)
-            if not isinstance(value, int) or isinstance(value, bool) or value < low:
+            if not _is_int(value) or value < low:
                 raise ValueError(f"dataset.{field}={value!r} must be an integer >= {low}")
-        if self.num_views is not None and (
-            not isinstance(self.num_views, int) or self.num_views < 1
-        ):
-            raise ValueError(
-                f"dataset.num_views={self.num_views!r} must be None or an integer >= 1"
-            )
+        for field in ("num_views", "test_views"):
+            value = getattr(self, field)
+            if value is not None and (not _is_int(value) or value < 1):
+                raise ValueError(f"dataset.{field}={value!r} must be null or an integer >= 1")
         if not 0.0 < self.near < self.far:
             raise ValueError(
                 f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far"
             )
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)

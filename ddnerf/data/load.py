@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ddnerf.data.blender import load_blender
+from ddnerf.data.llff import load_llff
 from ddnerf.data.partition import select_views
 from ddnerf.data.procedural import generate_procedural, scene_params
 from ddnerf.data.views import Views
@@ -27,40 +28,67 @@ def procedural_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
     if cfg.root:
         return Path(cfg.root)
     params = scene_params(
-        cfg.scene_seed, cfg.resolution, cfg.train_views, cfg.test_views, cfg.near, cfg.far
+        cfg.scene_seed, cfg.resolution, cfg.train_views, _procedural_tests(cfg), cfg.near, cfg.far
     )
     digest = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:10]
     return Path(cache_dir) / f"procedural_s{cfg.scene_seed}_{digest}"
 
 
-def _scene_folder_procedural(cfg: DatasetConfig, cache_dir: Path) -> Path:
+def _procedural_tests(cfg: DatasetConfig) -> int:
+    """Test cameras the procedural scene is generated with (8 when all are asked for)."""
+    return cfg.test_views or 8
+
+
+def _generate_procedural(cfg: DatasetConfig, cache_dir: Path) -> Path:
     """Generate (or reuse) the procedural scene and return its Blender-layout folder."""
     return generate_procedural(
         procedural_root(cfg, cache_dir),
         seed=cfg.scene_seed,
         resolution=cfg.resolution,
         train_views=cfg.train_views,
-        test_views=cfg.test_views,
+        test_views=_procedural_tests(cfg),
         near=cfg.near,
         far=cfg.far,
     )
 
 
-def _scene_folder_blender(cfg: DatasetConfig, cache_dir: Path) -> Path:
-    """The user's Blender-layout scene folder."""
-    return Path(cfg.root)
+def _blender_splits(folder: Path, cfg: DatasetConfig) -> tuple[Views, Views]:
+    kw = {"downscale": cfg.downscale, "white_background": cfg.white_background}
+    kw.update(near=cfg.near, far=cfg.far)
+    return load_blender(folder, "train", **kw), load_blender(folder, "test", **kw)
 
 
-DATASETS: dict[str, Callable[[DatasetConfig, Path], Path]] = {
-    "procedural": _scene_folder_procedural,
-    "blender": _scene_folder_blender,
+def _read_procedural(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return _blender_splits(_generate_procedural(cfg, cache_dir), cfg)
+
+
+def _read_blender(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return _blender_splits(Path(cfg.root), cfg)
+
+
+def _read_llff(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)
+
+
+Reader = Callable[["DatasetConfig", Path], tuple[Views, Views]]
+
+DATASETS: dict[str, Reader] = {
+    "procedural": _read_procedural,
+    "blender": _read_blender,
+    "llff": _read_llff,
 }
-"""Dataset name -> function ``(cfg, cache_dir) -> folder`` in the Blender layout."""
+"""Dataset name -> reader ``(cfg, cache_dir) -> (train split, whole test split)``."""
+
+GENERATED: dict[str, Callable[[DatasetConfig, Path], Path]] = {
+    "procedural": _generate_procedural,
+}
+"""Datasets written to disk before they are read (once, by one process)."""
 
 
-def prepare_scene(cfg: DatasetConfig, cache_dir: Path) -> Path:
-    """The scene's Blender-layout folder, generated first if it is the procedural scene."""
-    return DATASETS[cfg.name](cfg, Path(cache_dir))
+def prepare_scene(cfg: DatasetConfig, cache_dir: Path) -> None:
+    """Write a generated scene to ``cache_dir`` if the dataset is generated; else nothing."""
+    if cfg.name in GENERATED:
+        GENERATED[cfg.name](cfg, Path(cache_dir))
 
 
 def evenly_spaced(n_total: int, count: int) -> np.ndarray:
@@ -74,7 +102,8 @@ def load_dataset(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
     """Load (train, test) views as configured.
 
     Train is the train split, reduced to ``cfg.num_views`` by ``select_views`` when set.
-    Test is ``cfg.test_views`` evenly spaced views of the test split (``evenly_spaced``).
+    Test is ``cfg.test_views`` evenly spaced views of the test split (``evenly_spaced``), or
+    the whole test split when ``cfg.test_views`` is None.
 
     Args:
         cfg: dataset configuration.
@@ -84,11 +113,14 @@ def load_dataset(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
         DatasetError: the scene on disk is missing or malformed.
         ValueError: more views requested than the split holds.
     """
-    folder = prepare_scene(cfg, cache_dir)
-    kw = {"downscale": cfg.downscale, "white_background": cfg.white_background}
-    kw.update(near=cfg.near, far=cfg.far)
-    train = load_blender(folder, "train", **kw)
+    train, test = DATASETS[cfg.name](cfg, Path(cache_dir))
     if cfg.num_views is not None:
+        if cfg.num_views > len(train):
+            raise ValueError(
+                f"dataset.num_views={cfg.num_views} exceeds the {len(train)} views of the "
+                f"training split of {cfg.root or cfg.name}"
+            )
         train = train.subset(select_views(train.poses, cfg.num_views))
-    test = load_blender(folder, "test", **kw)
-    return train, test.subset(evenly_spaced(len(test), cfg.test_views))
+    if cfg.test_views is not None:
+        test = test.subset(evenly_spaced(len(test), cfg.test_views))
+    return train, test

@@ -4,11 +4,14 @@
 
 Blender / OpenGL convention: the camera looks down its -z axis, +x right, +y up, and
 image row v grows downwards. The ray through the centre of pixel (u, v) is
-``o = t_c2w``, ``d = R_c2w [(u + ½ − W/2) / f, −(v + ½ − H/2) / f, −1]``; ``d`` is not
-normalised, so ``o + t d`` lies at z-depth t in front of the camera.
+``o = t_c2w``, ``d = R_c2w [(u + ½ − c_x) / f_x, −(v + ½ − c_y) / f_y, −1]``; ``d`` is not
+normalised, so ``o + t d`` lies at z-depth t in front of the camera. Without explicit
+intrinsics, f_x = f_y = focal and (c_x, c_y) = (W/2, H/2).
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -16,23 +19,33 @@ from torch import Tensor
 
 from ddnerf.data.views import Views
 
+Intrinsics = float | tuple[float, float, float, float]
+"""A focal length in pixels (principal point at the centre), or (f_x, f_y, c_x, c_y)."""
 
-def camera_rays(height: int, width: int, focal: float, c2w: Tensor) -> tuple[Tensor, Tensor]:
+
+def camera_rays(
+    height: int, width: int, intrinsics: Intrinsics, c2w: Tensor
+) -> tuple[Tensor, Tensor]:
     """Origins and directions of the rays through every pixel centre.
 
     Args:
         height: image height H.
         width: image width W.
-        focal: focal length f in pixels.
+        intrinsics: focal length f in pixels, or (f_x, f_y, c_x, c_y).
         c2w: [4, 4] or [3, 4] camera-to-world matrix.
 
     Returns:
         (origins, dirs), each [H, W, 3] in ``c2w``'s dtype and device; ``dirs`` has
         camera-frame z component −1 (see module doc).
     """
+    if isinstance(intrinsics, (int, float)):
+        fx = fy = float(intrinsics)
+        cx, cy = 0.5 * width, 0.5 * height
+    else:
+        fx, fy, cx, cy = (float(x) for x in intrinsics)
     kw = {"dtype": c2w.dtype, "device": c2w.device}
-    u = (torch.arange(width, **kw) + 0.5 - 0.5 * width) / focal
-    v = (torch.arange(height, **kw) + 0.5 - 0.5 * height) / focal
+    u = (torch.arange(width, **kw) + 0.5 - cx) / fx
+    v = (torch.arange(height, **kw) + 0.5 - cy) / fy
     vv, uu = torch.meshgrid(v, u, indexing="ij")
     d_cam = torch.stack([uu, -vv, -torch.ones_like(uu)], dim=-1)
     dirs = d_cam @ c2w[:3, :3].T
@@ -40,28 +53,93 @@ def camera_rays(height: int, width: int, focal: float, c2w: Tensor) -> tuple[Ten
     return origins, dirs
 
 
-def views_rays(views: Views) -> tuple[Tensor, Tensor, Tensor]:
+def ndc_rays(
+    origins: Tensor, dirs: Tensor, height: int, width: int, fx: float, fy: float, near: float = 1.0
+) -> tuple[Tensor, Tensor]:
+    """Map rays given in a forward-facing camera frame into normalised device coordinates.
+
+    The scene frame must have the cameras looking roughly down −z (LLFF after recentring).
+    Each origin is first moved along its ray to the plane z = −near; then, with
+    a_x = −2 f_x / W, a_y = −2 f_y / H, the projective map sends a point (x, y, z) to
+    (a_x x / z, a_y y / z, 1 + 2 near / z). A ray becomes the straight segment
+    ``o' + t' d'``, t' ∈ [0, 1), from the near plane (z' = −1) to infinity (z' = 1):
+
+        o' = (a_x o_x / o_z, a_y o_y / o_z, 1 + 2 near / o_z)
+        d' = (a_x (d_x / d_z − o_x / o_z), a_y (d_y / d_z − o_y / o_z), −2 near / o_z)
+
+    Args:
+        origins, dirs: [..., 3] rays (dirs need not be unit length; d_z < 0).
+        height, width: image size in pixels.
+        fx, fy: focal lengths in pixels.
+        near: depth of the near plane in scene units (LLFF after rescaling: 1).
+
+    Returns:
+        (origins', dirs') in NDC, same shapes.
+    """
+    t = -(near + origins[..., 2]) / dirs[..., 2]
+    o = origins + t[..., None] * dirs
+    ox, oy, oz = o.unbind(-1)
+    dx, dy, dz = dirs.unbind(-1)
+    ax, ay = -2.0 * fx / width, -2.0 * fy / height
+    o_ndc = torch.stack([ax * ox / oz, ay * oy / oz, 1.0 + 2.0 * near / oz], dim=-1)
+    d_ndc = torch.stack(
+        [ax * (dx / dz - ox / oz), ay * (dy / dz - oy / oz), -2.0 * near / oz], dim=-1
+    )
+    return o_ndc, d_ndc
+
+
+class Rays(NamedTuple):
+    """Rays to render: o + t d for t in [near, far] and the field's view directions.
+
+    ``viewdirs`` is ``dirs`` except for NDC views, where the field is still given the
+    world-space direction of the ray.
+    """
+
+    origins: Tensor
+    dirs: Tensor
+    viewdirs: Tensor
+
+
+def view_rays(views: Views, n: int) -> Rays:
+    """The rays through every pixel of view n, each [H, W, 3] float32 (NDC if ``views.ndc``)."""
+    c2w = torch.from_numpy(np.ascontiguousarray(views.poses[n], dtype=np.float32))
+    camera = views.camera(n)
+    origins, dirs = camera_rays(views.height, views.width, camera, c2w)
+    if not views.ndc:
+        return Rays(origins, dirs, dirs)
+    o_ndc, d_ndc = ndc_rays(origins, dirs, views.height, views.width, camera[0], camera[1])
+    return Rays(o_ndc, d_ndc, dirs)
+
+
+class RayBatch(NamedTuple):
+    """A training batch: rays and the colours seen along them, each [B, 3]."""
+
+    origins: Tensor
+    dirs: Tensor
+    rgb: Tensor
+    viewdirs: Tensor
+
+
+def views_rays(views: Views) -> tuple[Rays, Tensor]:
     """All rays of all views, flattened in (view, row, column) order.
 
     Returns:
-        (origins, dirs, rgb), each float32 [M, 3].
+        (rays with each part [M, 3], rgb float32 [M, 3]).
     """
-    poses = torch.from_numpy(np.ascontiguousarray(views.poses, dtype=np.float32))
-    origins, dirs = [], []
-    for c2w in poses:
-        o, d = camera_rays(views.height, views.width, views.focal, c2w)
-        origins.append(o.reshape(-1, 3))
-        dirs.append(d.reshape(-1, 3))
+    parts = [view_rays(views, n) for n in range(len(views))]
+    origins, dirs = (torch.cat([r[k].reshape(-1, 3) for r in parts]) for k in (0, 1))
+    viewdirs = torch.cat([r.viewdirs.reshape(-1, 3) for r in parts]) if views.ndc else dirs
+    rays = Rays(origins, dirs, viewdirs)
     rgb = torch.from_numpy(np.ascontiguousarray(views.images, dtype=np.float32)).reshape(-1, 3)
-    return torch.cat(origins), torch.cat(dirs), rgb
+    return rays, rgb
 
 
 class RayBatcher:
     """Uniform random batches of rays over all pixels of a set of views.
 
-    All rays are precomputed once (float32, 36 bytes per pixel). Each batch draws B
-    pixel indices uniformly with replacement from the given generator, so the sequence
-    of batches is fixed by the generator's seed.
+    All rays are precomputed once (float32, 36 bytes per pixel; 48 for NDC views). Each
+    batch draws B pixel indices uniformly with replacement from the given generator, so
+    the sequence of batches is fixed by the generator's seed.
 
     Attributes:
         num_rays: M, the number of pixels of all views together.
@@ -70,12 +148,14 @@ class RayBatcher:
     def __init__(self, views: Views, batch_size: int, generator: torch.Generator) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.origins, self.dirs, self.rgb = views_rays(views)
+        self.rays, self.rgb = views_rays(views)
         self.num_rays = int(self.rgb.shape[0])
         self.batch_size = int(batch_size)
         self.generator = generator
 
-    def next(self) -> tuple[Tensor, Tensor, Tensor]:
-        """The next batch: (origins, dirs, rgb), each float32 [B, 3]."""
+    def next(self) -> RayBatch:
+        """The next batch of B rays."""
         idx = torch.randint(self.num_rays, (self.batch_size,), generator=self.generator)
-        return self.origins[idx], self.dirs[idx], self.rgb[idx]
+        o, d = self.rays.origins[idx], self.rays.dirs[idx]
+        same = self.rays.viewdirs is self.rays.dirs
+        return RayBatch(o, d, self.rgb[idx], d if same else self.rays.viewdirs[idx])

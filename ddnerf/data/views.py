@@ -6,6 +6,14 @@ Camera convention (Blender / OpenGL): ``poses[n]`` is a camera-to-world matrix w
 columns are the camera's x (right), y (up) and z (backwards) axes and its centre in
 world coordinates; the camera looks down its own -z axis.
 
+Intrinsics: pixel (u, v) has its centre at (u + ½, v + ½); a camera has focal lengths
+(f_x, f_y) and principal point (c_x, c_y) in pixels. Most scenes have one focal length and
+the principal point at the image centre; ``intrinsics`` holds the general case per view.
+
+NDC (``ndc=True``, forward-facing LLFF scenes): rays are mapped into normalised device
+coordinates of the camera frustum before sampling (``rays.ndc_rays``), so ``near``/``far``
+are 0 and 1 and mean "the near plane" and "infinity".
+
 Depth convention: ``depths[n, v, u]`` is the z-depth of the first surface seen
 through pixel (u, v), i.e. the distance from the camera centre to the hit point
 measured along the camera's -z (viewing) axis, not along the ray, in scene units.
@@ -33,7 +41,8 @@ class Views:
         images: float32 [N, H, W, 3] in [0, 1]; RGBA sources are composited on white
             when the reader was asked for a white background, on black otherwise.
         poses: float32 [N, 4, 4] camera-to-world, Blender convention (see module doc).
-        focal: focal length in pixels at this resolution (square pixels).
+        focal: focal length in pixels at this resolution (square pixels); f_x of view 0
+            when ``intrinsics`` is given.
         height: image height H in pixels.
         width: image width W in pixels.
         near: near bound of the sampling interval along rays, in scene units.
@@ -42,6 +51,9 @@ class Views:
         depths: optional float32 [N, H, W] z-depth (see module doc), 0 = background.
         file_bytes: optional int64 [N], the size on disk of the files each view was read from
             (image plus depth map): what sending the raw data as files would cost.
+        intrinsics: optional float32 [N, 4] (f_x, f_y, c_x, c_y) in pixels per view; None means
+            (focal, focal, W/2, H/2) for every view.
+        ndc: sample along rays in normalised device coordinates (see module doc).
     """
 
     images: np.ndarray
@@ -54,6 +66,8 @@ class Views:
     names: list[str]
     depths: np.ndarray | None = None
     file_bytes: np.ndarray | None = None
+    intrinsics: np.ndarray | None = None
+    ndc: bool = False
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -68,6 +82,13 @@ class Views:
                 f"depths has shape {self.depths.shape}, expected {(n, self.height, self.width)}"
             )
 
+        if self.intrinsics is not None:
+            if self.intrinsics.shape != (n, 4):
+                raise ValueError(f"intrinsics has shape {self.intrinsics.shape}, expected {(n, 4)}")
+            k = self.intrinsics
+            if not np.isfinite(k).all() or (k[:, :2] <= 0).any():
+                raise ValueError("intrinsics must be finite with positive focal lengths")
+
     def __len__(self) -> int:
         return len(self.names)
 
@@ -75,6 +96,13 @@ class Views:
     def centers(self) -> np.ndarray:
         """Camera centres in world coordinates, float32 [N, 3]."""
         return self.poses[:, :3, 3]
+
+    def camera(self, n: int) -> tuple[float, float, float, float]:
+        """(f_x, f_y, c_x, c_y) of view n, in pixels."""
+        if self.intrinsics is None:
+            return (self.focal, self.focal, 0.5 * self.width, 0.5 * self.height)
+        fx, fy, cx, cy = (float(x) for x in self.intrinsics[n])
+        return fx, fy, cx, cy
 
     def subset(self, idx: Sequence[int] | np.ndarray) -> Views:
         """The views at the given indices, in that order (arrays are copied)."""
@@ -90,4 +118,6 @@ class Views:
             names=[self.names[i] for i in idx],
             depths=None if self.depths is None else self.depths[idx],
             file_bytes=None if self.file_bytes is None else self.file_bytes[idx],
+            intrinsics=None if self.intrinsics is None else self.intrinsics[idx],
+            ndc=self.ndc,
         )

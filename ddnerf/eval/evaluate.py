@@ -11,9 +11,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import torch
 
-from ddnerf.data import Views, camera_rays
+from ddnerf.data import Views
+from ddnerf.data.rays import view_rays
 from ddnerf.eval.metrics import lpips_metric, psnr, ssim
 from ddnerf.models import ModelConfig, NeRF
 from ddnerf.rendering import render_image
@@ -33,11 +33,12 @@ def render_views(model: NeRF, cfg: ModelConfig, views: Views, white_background: 
     """Renders every view of ``views``; returns float32 [N, H, W, 3] in [0, 1]."""
     out = []
     model.eval()
-    for pose in views.poses:
-        origins, dirs = camera_rays(views.height, views.width, views.focal, torch.from_numpy(pose))
+    for n in range(len(views)):
+        rays = view_rays(views, n)
         img = render_image(
-            origins, dirs, model, cfg, views.near, views.far, white_background=white_background
-        )["rgb"]
+            rays.origins, rays.dirs, model, cfg, views.near, views.far, white_background,
+            rays.viewdirs,
+        )["rgb"]  # fmt: skip
         out.append(img.clamp(0, 1).numpy())
     model.train()
     return np.stack(out).astype(np.float32)

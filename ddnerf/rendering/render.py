@@ -25,15 +25,18 @@ from ddnerf.rendering.volume import (
 Field = Callable[[Tensor, Tensor], tuple[Tensor, Tensor]]
 
 
-def query_field(field: Field, origins: Tensor, dirs: Tensor, t: Tensor) -> tuple[Tensor, Tensor]:
+def query_field(
+    field: Field, origins: Tensor, dirs: Tensor, t: Tensor, viewdirs: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
     """Evaluate `field` at x = o + t d; returns rgb [N, S, 3] and σ [N, S].
 
-    The field sees one flat batch of N*S points (and the matching directions), so its
-    matrix products are as large as possible.
+    The field sees one flat batch of N*S points (and the matching directions, `viewdirs`
+    [N, 3] when given, else d), so its matrix products are as large as possible.
     """
     n_rays, n_samples = t.shape
     points = points_along_rays(origins, dirs, t).reshape(-1, 3)
-    point_dirs = dirs[:, None, :].expand(n_rays, n_samples, 3).reshape(-1, 3)
+    view = dirs if viewdirs is None else viewdirs
+    point_dirs = view[:, None, :].expand(n_rays, n_samples, 3).reshape(-1, 3)
     rgb, sigma = field(points, point_dirs)
     return rgb.reshape(n_rays, n_samples, 3), sigma.reshape(n_rays, n_samples)
 
@@ -74,9 +77,10 @@ def _render_pass(
     noise_std: float,
     white_background: bool,
     generator: torch.Generator | None,
+    viewdirs: Tensor | None,
 ) -> dict[str, Tensor]:
     """Query the field at depths t and composite the result."""
-    rgb, sigma = query_field(field, origins, dirs, t)
+    rgb, sigma = query_field(field, origins, dirs, t, viewdirs)
     sigma = perturb_density(sigma, noise_std, generator)
     return composite_pass(rgb, sigma, t, dirs, white_background)
 
@@ -107,6 +111,7 @@ def render_rays(
     white_background: bool,
     train: bool,
     generator: torch.Generator | None = None,
+    viewdirs: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Render N rays o + t d, t in [near, far].
 
@@ -125,6 +130,8 @@ def render_rays(
         white_background: composite onto white, Ĉ + (1 − Σ w).
         train: enable sample jitter and density noise (from cfg); off = deterministic.
         generator: source of all randomness when `train`; on the device of `origins`.
+        viewdirs: [N, 3] directions the field's colour branch sees; default `dirs` (NDC
+            rays pass their world-space directions here).
 
     Returns:
         "rgb" [N, 3], "depth" [N] and "acc" [N] of the final pass, plus "rgb_coarse" [N, 3]
@@ -135,14 +142,17 @@ def render_rays(
     t = stratified_samples(
         near, far, origins.shape[0], cfg.n_coarse, perturb, generator, origins.device, origins.dtype
     )
-    coarse = _render_pass(model.coarse, origins, dirs, t, noise_std, white_background, generator)
+    coarse = _render_pass(
+        model.coarse, origins, dirs, t, noise_std, white_background, generator, viewdirs
+    )
     if cfg.n_fine == 0:
         return {k: coarse[k] for k in ("rgb", "depth", "acc")}
     t_fine = importance_samples(t, coarse["weights"], cfg.n_fine, not perturb, generator)
     t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
     fine = _render_pass(
-        model.fine_or_coarse, origins, dirs, t_all, noise_std, white_background, generator
-    )
+        model.fine_or_coarse, origins, dirs, t_all, noise_std, white_background, generator,
+        viewdirs,
+    )  # fmt: skip
     return {
         "rgb": fine["rgb"],
         "depth": fine["depth"],
@@ -160,6 +170,7 @@ def render_image(
     near: float,
     far: float,
     white_background: bool,
+    viewdirs: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Render an image deterministically (train=False), cfg.chunk rays at a time.
 
@@ -167,6 +178,7 @@ def render_image(
         origins: ray origins, [H, W, 3].
         dirs: ray directions, [H, W, 3].
         model, cfg, near, far, white_background: as in `render_rays`.
+        viewdirs: [H, W, 3] directions for the colour branch; default `dirs`.
 
     Returns:
         The outputs of `render_rays`, each reshaped to [H, W, ...].
@@ -176,12 +188,14 @@ def render_image(
     """
     height, width = origins.shape[:2]
     flat_o, flat_d = origins.reshape(-1, 3), dirs.reshape(-1, 3)
+    flat_v = flat_d if viewdirs is None else viewdirs.reshape(-1, 3)
     chunks: dict[str, list[Tensor]] = {}
     for start in range(0, flat_o.shape[0], cfg.chunk):
         stop = start + cfg.chunk
         out = render_rays(
-            flat_o[start:stop], flat_d[start:stop], model, cfg, near, far, white_background, False
-        )
+            flat_o[start:stop], flat_d[start:stop], model, cfg, near, far, white_background,
+            False, viewdirs=flat_v[start:stop],
+        )  # fmt: skip
         for key, value in out.items():
             chunks.setdefault(key, []).append(value)
     return {k: torch.cat(v).reshape(height, width, *v[0].shape[1:]) for k, v in chunks.items()}
