@@ -99,16 +99,27 @@ def read_rgba(path: Path) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def _read_transforms(path: Path) -> tuple[float, list[dict]]:
-    """Parse and check ``transforms_{split}.json``; returns (camera_angle_x, frames)."""
+def read_json(path: Path, what: str) -> dict:
+    """A JSON file whose top level is an object (every reader's camera files).
+
+    Raises:
+        DatasetError: the file is missing, is not JSON, or its top level is not an object;
+            ``what`` names the file's role ("transforms", "cameras", ...).
+    """
     if not path.is_file():
-        raise DatasetError(f"{path}: transforms file does not exist")
+        raise DatasetError(f"{path}: {what} file does not exist")
     try:
         meta = json.loads(path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as err:
         raise DatasetError(f"{path}: invalid JSON ({err})") from err
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: top level must be a JSON object")
+    return meta
+
+
+def _read_transforms(path: Path) -> tuple[float, list[dict]]:
+    """Parse and check ``transforms_{split}.json``; returns (camera_angle_x, frames)."""
+    meta = read_json(path, "transforms")
     for key in ("camera_angle_x", "frames"):
         if key not in meta:
             raise DatasetError(f"{path}: missing key '{key}'")

@@ -13,7 +13,9 @@ class DatasetConfig:
     Attributes:
         name: dataset kind, a key of ``DATASETS``: "procedural" (built-in scene generated
             from ``scene_seed``, the default so a first run needs no download), "blender"
-            (NeRF-synthetic layout at ``root``) or "llff" (forward-facing LLFF scene).
+            (NeRF-synthetic layout at ``root``), "llff" (forward-facing LLFF scene),
+            "nerfstudio" (nerfstudio / instant-ngp ``transforms.json``) or "eyeful"
+            (VR-NeRF Eyeful Tower ``cameras.json`` + ``splits.json``).
         root: scene folder (required except for "procedural"). For "procedural", the
             folder to generate into; None generates into ``<cache_dir>/procedural_<hash>``.
         downscale: integer factor >= 1; images are shrunk with area averaging and the
@@ -26,8 +28,11 @@ class DatasetConfig:
             split among agents without overlap; None keeps all.
         test_views: number of evenly spaced test-split views used for evaluation;
             8 on lego gives r_0, r_25, ..., r_175; None uses the whole test split.
-        hold_every: "llff": every such image (0, k, 2k, ...) is a test view (LLFF custom: 8).
+        hold_every: "llff", and "nerfstudio" without split lists: every such image
+            (0, k, 2k, ...) is a test view (LLFF custom: 8).
         ndc: "llff": sample rays in normalised device coordinates (forward-facing scenes).
+        images: "eyeful": image folder under root, e.g. "images-jpeg-2k"; None picks the
+            smallest JPEG folder present (see ``eyeful.IMAGE_FOLDERS``).
         white_background: composite RGBA images on white (NeRF-synthetic convention)
             rather than black.
         near: near bound of ray sampling, scene units (cameras of both built-in and
@@ -47,6 +52,7 @@ class DatasetConfig:
     test_views: int | None = 8
     hold_every: int = 8
     ndc: bool = True
+    images: str | None = None
     white_background: bool = True
     near: float = 2.0
     far: float = 6.0

@@ -11,7 +11,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ddnerf.data.blender import load_blender
+from ddnerf.data.eyeful import load_eyeful
 from ddnerf.data.llff import load_llff
+from ddnerf.data.nerfstudio import load_nerfstudio
 from ddnerf.data.partition import select_views
 from ddnerf.data.procedural import generate_procedural, scene_params
 from ddnerf.data.views import Views
@@ -70,12 +72,24 @@ def _read_llff(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
     return load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)
 
 
+def _read_nerfstudio(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_nerfstudio(
+        cfg.root, cfg.downscale, cfg.hold_every, cfg.white_background, cfg.near, cfg.far
+    )
+
+
+def _read_eyeful(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_eyeful(cfg.root, cfg.images, cfg.downscale, cfg.white_background, cfg.near, cfg.far)
+
+
 Reader = Callable[["DatasetConfig", Path], tuple[Views, Views]]
 
 DATASETS: dict[str, Reader] = {
     "procedural": _read_procedural,
     "blender": _read_blender,
     "llff": _read_llff,
+    "nerfstudio": _read_nerfstudio,
+    "eyeful": _read_eyeful,
 }
 """Dataset name -> reader ``(cfg, cache_dir) -> (train split, whole test split)``."""
 
