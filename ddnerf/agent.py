@@ -25,17 +25,19 @@ from ddnerf.comm.schedule import CommSchedule, build_schedule
 from ddnerf.config import Config
 from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
 from ddnerf.eval.evaluate import evaluate, save_images
+from ddnerf.eval.gradients import plot_gradients
 from ddnerf.eval.metrics import consensus_distance, lpips_metric
 from ddnerf.eval.report import (
     MetricsLog,
     format_table,
     mean_of,
     plot_curves,
+    read_metrics,
     render_grid,
     write_json_atomic,
 )
 from ddnerf.eval.traffic import communication_summary, format_traffic, raw_data_cost
-from ddnerf.models import build_model
+from ddnerf.models import build_model, density_layers
 from ddnerf.rendering import render_rays
 
 log = logging.getLogger("ddnerf")
@@ -145,7 +147,9 @@ def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> A
 
     exchange = GlooExchange(setup.schedule.potential, info.rank)
     cls = ALGORITHMS[cfg.algorithm.name]
-    return cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
+    algo = cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
+    algo.watch(density_layers(model))
+    return algo
 
 
 def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, setup: Setup):
@@ -160,12 +164,13 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
     for k in range(cfg.train.rounds):
         if info.is_main and algo.communicates:
             _log_connectivity(setup.schedule, k)
-        stats = algo.round(k)
+        last = k == cfg.train.rounds - 1
+        logged = (k + 1) % cfg.train.log_every == 0 or last
+        stats = algo.round(k, grad_norms=logged)
         for key in window:
             window[key] += getattr(stats, key)
         bar.update(1)
-        last = k == cfg.train.rounds - 1
-        if (k + 1) % cfg.train.log_every and not last:
+        if not logged:
             continue
         row: dict[str, Any] = {"round": k + 1, "agent": info.rank, "loss": stats.loss}
         row["objective"] = stats.objective
@@ -175,6 +180,9 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
         row["bytes_received_total"] = algo.exchange.ledger.received
         row["edges_up"] = len(setup.schedule.graph(k).edges)
         row["connected"] = len(setup.schedule.components(k)) == 1
+        if stats.grad_norms is not None:  # per density layer, mean over the round's steps
+            row["grad_data"] = stats.grad_norms["data"]
+            row["grad_objective"] = stats.grad_norms["objective"]
         if cfg.train.eval_every and ((k + 1) % cfg.train.eval_every == 0 or last):
             row["psnr"] = _quick_psnr(cfg, algo, setup)
         window = dict.fromkeys(window, 0)
@@ -241,6 +249,8 @@ def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
     results = _results(cfg, info, setup, algo, per_agent, cons, train_wall_s)
     write_json_atomic(run_dir / "results.json", results)
     plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
+    rows = read_metrics(run_dir / "metrics.jsonl")
+    plot_gradients({f"{cfg.algorithm.name}, agent 0": rows}, run_dir / "gradients.png")
     print(format_table(results, lpips_metric()[1]), flush=True)
     print(format_traffic(results["communication"]), flush=True)
     print(f"results: {run_dir / 'results.json'}", flush=True)

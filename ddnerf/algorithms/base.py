@@ -48,6 +48,10 @@ class RoundStats:
 
     ``loss`` is the data loss averaged over the round's B steps; ``objective`` adds the
     algorithm's own terms (C-ADMM's Θᵀp + ρ Σ_j ||Θ − m_j||²) evaluated after the last step.
+    ``grad_norms``, when asked for, holds per watched layer the L2 norm of the data gradient
+    (``"data"``) and of the direction the optimiser is given (``"objective"``: the gradient of
+    the whole local objective for C-ADMM, ∇L_i for DSGD, the tracker for DSGT), each averaged
+    over the round's steps.
     """
 
     loss: float
@@ -56,6 +60,15 @@ class RoundStats:
     comm_s: float
     bytes_sent: int
     bytes_received: int
+    grad_norms: dict[str, dict[str, float]] | None = None
+
+
+def layer_norms(grad: torch.Tensor, spans: dict[str, list[tuple[int, int]]]) -> dict[str, float]:
+    """``||g[spans of layer]||₂`` for every named layer of the flat gradient [P]."""
+    return {
+        name: math.sqrt(sum(float(grad[a:b].square().sum()) for a, b in parts))
+        for name, parts in spans.items()
+    }
 
 
 class Algorithm:
@@ -96,6 +109,12 @@ class Algorithm:
         self.total_steps = total_rounds * cfg.primal_steps
         self.step_count = 0
         self.optimizer = self._new_optimizer()
+        self._watched: dict[str, list[tuple[int, int]]] = {}
+        self._norm_sums: dict[str, dict[str, float]] | None = None
+
+    def watch(self, layers: dict[str, list[nn.Parameter]]) -> None:
+        """Layers whose gradient norms ``round(k, grad_norms=True)`` reports."""
+        self._watched = {name: [self.flat.span(p) for p in ps] for name, ps in layers.items()}
 
     @property
     def message_bytes(self) -> int:
@@ -129,8 +148,10 @@ class Algorithm:
     def end_round(self, k: int) -> None:
         """Hook after the primal steps of round k (e.g. ρ growth)."""
 
-    def round(self, k: int) -> RoundStats:
+    def round(self, k: int, grad_norms: bool = False) -> RoundStats:
+        """Runs round k; with ``grad_norms``, also measures the watched layers' gradients."""
         sent0, recv0 = self.exchange.ledger.sent, self.exchange.ledger.received
+        self._norm_sums = {"data": {}, "objective": {}} if grad_norms and self._watched else None
         t0 = time.perf_counter()
         self.communicate(k)
         t1 = time.perf_counter()
@@ -142,6 +163,12 @@ class Algorithm:
         objective = total / self.cfg.primal_steps + self.extra_objective()
         self.end_round(k)
         t2 = time.perf_counter()
+        norms = None
+        if self._norm_sums is not None:
+            steps = self.cfg.primal_steps
+            sums = self._norm_sums
+            norms = {kind: {n: v / steps for n, v in d.items()} for kind, d in sums.items()}
+            self._norm_sums = None
         return RoundStats(
             loss=total / self.cfg.primal_steps,
             objective=objective,
@@ -149,6 +176,7 @@ class Algorithm:
             comm_s=t1 - t0,
             bytes_sent=self.exchange.ledger.sent - sent0,
             bytes_received=self.exchange.ledger.received - recv0,
+            grad_norms=norms,
         )
 
     def _step(self) -> float:
@@ -158,7 +186,16 @@ class Algorithm:
         self.flat.zero_grad()
         loss = self.loss_fn()
         loss.backward()
+        self._add_norms("data")
         self.adjust_grad(self.flat.grad)
+        self._add_norms("objective")
         self.optimizer.step()
         self.step_count += 1
         return float(loss.detach())
+
+    def _add_norms(self, kind: str) -> None:
+        if self._norm_sums is None:
+            return
+        sums = self._norm_sums[kind]
+        for name, value in layer_norms(self.flat.grad, self._watched).items():
+            sums[name] = sums.get(name, 0.0) + value

@@ -31,13 +31,21 @@ class FlatParameters:
         self.data = torch.empty(total, dtype=dtype, device=device)
         self.grad = torch.zeros(total, dtype=dtype, device=device)
         offset = 0
+        self._spans: dict[int, tuple[int, int]] = {}
         for p in params:
             n = p.numel()
             self.data[offset : offset + n].copy_(p.data.reshape(-1))
             p.data = self.data[offset : offset + n].view_as(p)
             p.grad = self.grad[offset : offset + n].view_as(p)
+            self._spans[id(p)] = (offset, offset + n)
             offset += n
         self.params = params
+
+    def span(self, param: nn.Parameter) -> tuple[int, int]:
+        """``(start, stop)`` of ``param`` in the flat buffers."""
+        if id(param) not in self._spans:
+            raise ValueError("parameter is not part of this model's flat buffer")
+        return self._spans[id(param)]
 
     @property
     def numel(self) -> int:

@@ -131,3 +131,18 @@ def build_model(cfg: ModelConfig) -> NeRF:
     coarse = build_field(cfg)
     fine = build_field(cfg) if cfg.fine else None
     return NeRF(coarse, fine)
+
+
+def density_layers(model: NeRF) -> dict[str, list[nn.Parameter]]:
+    """The trunk layers that compute density, per field: ``{"coarse.0": [W, b], ...}``.
+
+    These are the paper's "densityNet" layers (Fig. 6): the layers before the density head,
+    in order, for the coarse field and, when there is one, the fine field.
+    """
+    fields = {"coarse": model.coarse, "fine": model.fine}
+    return {
+        f"{name}.{i}": list(layer.parameters())
+        for name, field in fields.items()
+        if field is not None
+        for i, layer in enumerate(getattr(field, "trunk", []))
+    }
