@@ -1,11 +1,13 @@
 """View partitions among agents and farthest-point view selection."""
 
 import itertools
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ddnerf.data import PARTITIONS, partition_views, select_views
+from ddnerf.data import PARTITIONS, DatasetConfig, load_dataset, partition_views, select_views
 
 
 def _poses(centers) -> np.ndarray:
@@ -127,3 +129,22 @@ def test_select_views_errors_name_both_numbers():
         select_views(poses, 6)
     with pytest.raises(ValueError, match="got 0"):
         select_views(poses, 0)
+
+
+LEGO = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[2] / "shared" / "data"))
+LEGO = LEGO / "nerf_synthetic" / "lego"
+
+
+@pytest.mark.skipif(not LEGO.is_dir(), reason="real lego scene not available")
+@pytest.mark.parametrize("count", [4, 12])
+def test_sparse_lego_views_are_spread_and_split_without_overlap(count):
+    train, _ = load_dataset(DatasetConfig(name="blender", root=str(LEGO), downscale=4), "unused")
+    chosen = select_views(train.poses, count)
+    np.testing.assert_array_equal(chosen, select_views(train.poses, count))
+    # cameras sit on a sphere of radius ~4: K spread views are at least a chord apart that the
+    # 2-approximation bound allows (half the spacing of K points on the hemisphere's rim)
+    bound = 0.5 * 2 * 4.0 * np.sin(np.pi / count)
+    assert _min_pairwise(train.poses[chosen, :3, 3]) > bound
+    parts = partition_views(train.poses[chosen], 2, "spatial")
+    assert set(parts[0].tolist()).isdisjoint(parts[1].tolist())
+    assert sorted(np.concatenate(parts).tolist()) == list(range(count))

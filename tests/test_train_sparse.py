@@ -36,6 +36,7 @@ def test_sparse_views_split_without_overlap_and_log_gradients(tmp_path, scene) -
             assert all(v > 0 for v in row[kind].values())
         # C-ADMM's penalty changes the step direction once agents have heard each other
     assert any(r["grad_objective"] != r["grad_data"] for r in rows)
+    assert (tmp_path / "gradients.png").is_file()
 
 
 @pytest.mark.parametrize(
