@@ -1,20 +1,26 @@
-"""The ``ddnerf`` command: ``ddnerf report SWEEP_DIR [SWEEP_DIR ...] --out OUT_DIR``.
+"""The ``ddnerf`` command.
 
-``report`` finds every run folder (one holding ``results.json``) under the folders, and writes
-``OUT_DIR/report.md`` with the tables of ``ddnerf.eval.sweep_tables`` and, next to it, one PNG
-per scene and setting (PSNR against round and against MB received, consensus distance against
-round) and one per C-ADMM setting run under several communication conditions.
+``ddnerf report SWEEP_DIR [SWEEP_DIR ...] --out OUT_DIR`` finds every run folder (one holding
+``results.json``) under the folders, and writes ``OUT_DIR/report.md`` with the tables of
+``ddnerf.eval.sweep_tables`` and, next to it, one PNG per scene and setting (PSNR against round
+and against MB received, consensus distance against round) and one per C-ADMM setting run under
+several communication conditions.
+
+``ddnerf gradients RUN_DIR [RUN_DIR ...] --out PNG`` draws the per-layer gradient norms of the
+runs side by side (paper Fig. 6), e.g. a centralized run beside a multi-agent one.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from ddnerf.eval.sweep import Run, SweepError, collect_runs, comparison_groups
+from ddnerf.eval.gradients import plot_gradients
+from ddnerf.eval.sweep import Run, SweepError, collect_runs, comparison_groups, read_rows
 from ddnerf.eval.sweep_plots import plot_lines
 from ddnerf.eval.sweep_tables import (
     comparison_sentences,
@@ -83,8 +89,42 @@ def _report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _panel_title(run_dir: Path) -> str:
+    """ "cadmm, 2 agents (folder)" from results.json when there is one, else the folder name."""
+    try:
+        res = json.loads((run_dir / "results.json").read_text())
+        agents = res["agents"]
+        return f"{res['algorithm']}, {agents} agent{'' if agents == 1 else 's'} ({run_dir.name})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return run_dir.name
+
+
+def _gradients(args: argparse.Namespace) -> int:
+    panels = {}
+    for run_dir in args.run_dirs:
+        metrics = run_dir / "metrics.jsonl"
+        if not metrics.is_file():
+            raise SweepError(f"{run_dir}: no metrics.jsonl (not a run folder)")
+        rows = [r for r in read_rows(metrics) if r["agent"] == args.agent]
+        if not rows:
+            raise SweepError(f"{metrics}: no rows of agent {args.agent}")
+        if not any("grad_data" in r for r in rows):
+            raise SweepError(f"{metrics}: no gradient norms (grad_data) in its rows")
+        panels[_panel_title(run_dir)] = rows
+    if args.out.suffix.lower() != ".png":
+        raise SweepError(f"{args.out}: the output must be a .png file")
+    tmp = args.out.with_name(f".{args.out.stem}.tmp-{os.getpid()}.png")
+    try:
+        plot_gradients(panels, tmp, agent=args.agent)
+        os.replace(tmp, args.out)  # never half a picture under the final name
+    except OSError as e:
+        raise SweepError(f"{args.out}: cannot write ({e})") from None
+    print(f"{len(panels)} run(s) -> {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """``ddnerf`` with its subcommands (only ``report`` for now)."""
+    """``ddnerf`` with its subcommands ``report`` and ``gradients``."""
     parser = argparse.ArgumentParser(prog="ddnerf", description="Distributed NeRF tools.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     report = commands.add_parser(
@@ -97,6 +137,17 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("--out", required=True, type=Path, metavar="OUT_DIR")
     report.add_argument("--title", default="Sweep report", help="the report's heading")
     report.set_defaults(func=_report)
+    grads = commands.add_parser(
+        "gradients",
+        help="plot per-layer gradient norms of runs side by side (paper Fig. 6)",
+        description="Reads each run folder's metrics.jsonl and draws, one column per run, "
+        "the norms of the data-loss gradient and of the objective's gradient per density "
+        "layer against round.",
+    )
+    grads.add_argument("run_dirs", nargs="+", type=Path, metavar="RUN_DIR")
+    grads.add_argument("--out", required=True, type=Path, metavar="PNG")
+    grads.add_argument("--agent", type=int, default=0, help="whose norms (default 0)")
+    grads.set_defaults(func=_gradients)
     return parser
 
 
