@@ -151,36 +151,17 @@ def load_llff(
         raise DatasetError(f"{root}: hold_every must be >= 2, got {hold_every}")
     poses_path = root / "poses_bounds.npy"
     c2w, hwf, bounds = read_poses_bounds(poses_path)
-    folder, extra = find_images(root, downscale)
-    files = _image_files(folder)
-    if len(files) != len(c2w):
-        raise DatasetError(
-            f"{folder}: holds {len(files)} images but {poses_path} has {len(c2w)} poses"
-        )
-    images = []
-    for path in files:
-        rgb = area_downscale(read_rgba(path)[..., :3], extra)
-        if images and rgb.shape != images[0].shape:
-            raise DatasetError(
-                f"{path}: image size {rgb.shape[:2]} differs from {images[0].shape[:2]}"
-            )
-        images.append(rgb)
-    height, width = images[0].shape[:2]
+    images, files = read_images(root, downscale, len(c2w), poses_path)
+    height, width = images.shape[1:3]
     fx = hwf[0, 2] * width / hwf[0, 1]
     fy = hwf[0, 2] * height / hwf[0, 0]
-
-    scale = 1.0 / (BOUND_MARGIN * bounds.min())
-    c2w = llff_to_views_axes(c2w)
-    c2w[:, :, 3] *= scale
-    bounds = bounds * scale
-    poses = recenter(c2w).astype(np.float32)
+    poses, bounds = normalise_poses(c2w, bounds)
     near, far = (0.0, 1.0) if ndc else (0.9 * float(bounds.min()), float(bounds.max()))
-
     intrinsics = None
     if not np.isclose(fx, fy, rtol=1e-6):
         intrinsics = np.tile([fx, fy, 0.5 * width, 0.5 * height], (len(files), 1))
     views = Views(
-        images=np.stack(images).astype(np.float32),
+        images=images,
         poses=poses,
         focal=float(fx),
         height=height,
@@ -199,3 +180,37 @@ def load_llff(
             f"{root}: {len(files)} image(s) leave no training view with hold_every={hold_every}"
         )
     return views.subset(train), views.subset(test)
+
+
+def read_images(
+    root: Path, downscale: int, count: int, poses_path: Path
+) -> tuple[np.ndarray, list[Path]]:
+    """The scene's images as float32 [N, H, W, 3] at ``downscale``, and their files.
+
+    Raises:
+        DatasetError: no image folder, a count other than the ``count`` poses, an undecodable
+            image, or images of different sizes.
+    """
+    folder, extra = find_images(root, downscale)
+    files = _image_files(folder)
+    if len(files) != count:
+        raise DatasetError(
+            f"{folder}: holds {len(files)} images but {poses_path} has {count} poses"
+        )
+    images: list[np.ndarray] = []
+    for path in files:
+        rgb = area_downscale(read_rgba(path)[..., :3], extra)
+        if images and rgb.shape != images[0].shape:
+            raise DatasetError(
+                f"{path}: image size {rgb.shape[:2]} differs from {images[0].shape[:2]}"
+            )
+        images.append(rgb)
+    return np.stack(images).astype(np.float32), files
+
+
+def normalise_poses(c2w: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Steps 1-3 of the module doc: [N, 3, 4] LLFF poses -> float32 [N, 4, 4], scaled bounds."""
+    scale = 1.0 / (BOUND_MARGIN * bounds.min())
+    c2w = llff_to_views_axes(c2w)
+    c2w[:, :, 3] *= scale
+    return recenter(c2w).astype(np.float32), bounds * scale
