@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from ddnerf.data import PARTITIONS, DatasetConfig, load_dataset, partition_views, select_views
+from ddnerf.data.partition import hold_out
 
 
 def _poses(centers) -> np.ndarray:
@@ -148,3 +149,11 @@ def test_sparse_lego_views_are_spread_and_split_without_overlap(count):
     parts = partition_views(train.poses[chosen], 2, "spatial")
     assert set(parts[0].tolist()).isdisjoint(parts[1].tolist())
     assert sorted(np.concatenate(parts).tolist()) == list(range(count))
+
+
+def test_hold_out_takes_every_kth_image_as_test():
+    train, test = hold_out(10, 8)
+    assert test.tolist() == [0, 8]
+    assert train.tolist() == [1, 2, 3, 4, 5, 6, 7, 9]
+    with pytest.raises(ValueError, match="hold_every=1"):
+        hold_out(10, 1)

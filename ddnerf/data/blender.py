@@ -117,6 +117,35 @@ def read_json(path: Path, what: str) -> dict:
     return meta
 
 
+def scene_folder(root: str | Path, downscale: int) -> Path:
+    """``root`` as a Path, checked to be a folder, with ``downscale`` an integer >= 1.
+
+    Raises:
+        DatasetError: the folder is missing or the downscale is not an integer >= 1.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise DatasetError(f"{root}: dataset folder does not exist")
+    if int(downscale) != downscale or downscale < 1:
+        raise DatasetError(f"{root}: downscale must be an integer >= 1, got {downscale}")
+    return root
+
+
+def read_npy(path: Path, what: str) -> np.ndarray:
+    """A ``.npy`` array read without pickles.
+
+    Raises:
+        DatasetError: the file is missing or is not a readable ``.npy`` array; ``what`` names
+            the file's role ("depth", "poses").
+    """
+    if not path.is_file():
+        raise DatasetError(f"{path}: {what} file does not exist")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as err:
+        raise DatasetError(f"{path}: {what} file could not be read ({err})") from err
+
+
 def _read_transforms(path: Path) -> tuple[float, list[dict]]:
     """Parse and check ``transforms_{split}.json``; returns (camera_angle_x, frames)."""
     meta = read_json(path, "transforms")
@@ -147,12 +176,7 @@ def _resolve(root: Path, file_path: str, default_suffix: str) -> Path:
 
 def _read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
     """Read a float32 [H, W] ``.npy`` z-depth map and check its shape."""
-    if not path.is_file():
-        raise DatasetError(f"{path}: depth file does not exist")
-    try:
-        depth = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise DatasetError(f"{path}: depth file could not be read ({err})") from err
+    depth = read_npy(path, "depth")
     if depth.shape != shape:
         raise DatasetError(f"{path}: depth has shape {depth.shape}, image is {shape}")
     return depth.astype(np.float32)
@@ -212,11 +236,7 @@ def load_blender(
         DatasetError: missing folder or file, bad JSON, undecodable image, image sizes
             that differ within the split, or a downscale larger than the image.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder does not exist")
-    if int(downscale) != downscale or downscale < 1:
-        raise DatasetError(f"{root}: downscale must be an integer >= 1, got {downscale}")
+    root = scene_folder(root, downscale)
     downscale = int(downscale)
     transforms = root / f"transforms_{split}.json"
     angle, frames = _read_transforms(transforms)

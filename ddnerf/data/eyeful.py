@@ -46,7 +46,7 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from ddnerf.data.blender import read_json, read_rgba
+from ddnerf.data.blender import read_json, read_rgba, scene_folder
 from ddnerf.data.lens import Lens, as_matrix, build_views, to_pinhole, unique_names
 from ddnerf.data.views import DatasetError, Views
 
@@ -173,11 +173,7 @@ def load_eyeful(
             an unknown cameraId, a missing image folder or image, non-finite K or T, singular T,
             an unknown distortion model, or images of different sizes.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder does not exist")
-    if int(downscale) != downscale or downscale < 1:
-        raise DatasetError(f"{root}: downscale must be an integer >= 1, got {downscale}")
+    root = scene_folder(root, downscale)
     cameras_path = root / "cameras.json"
     cameras = read_cameras(cameras_path)
     train_ids, test_ids = read_splits(root / "splits.json", cameras, cameras_path)

@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.blender import area_downscale, read_rgba
+from ddnerf.data.blender import area_downscale, read_npy, read_rgba, scene_folder
+from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -77,12 +78,7 @@ def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         DatasetError: missing or unreadable file, shape other than [N, 17], non-finite or
             non-positive values where they must be positive.
     """
-    if not path.is_file():
-        raise DatasetError(f"{path}: poses file does not exist")
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise DatasetError(f"{path}: could not be read as a .npy array ({err})") from err
+    arr = read_npy(path, "poses")
     if arr.ndim != 2 or arr.shape[1] != 17 or arr.shape[0] < 1:
         raise DatasetError(
             f"{path}: has shape {list(arr.shape)}, expected [N, 17] (a 3x5 pose and 2 bounds "
@@ -144,13 +140,14 @@ def load_llff(
         DatasetError: bad poses file, no image folder, an image count that differs from
             the poses, undecodable images or images of different sizes.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder does not exist")
-    if hold_every < 2:
-        raise DatasetError(f"{root}: hold_every must be >= 2, got {hold_every}")
+    root = scene_folder(root, downscale)
     poses_path = root / "poses_bounds.npy"
     c2w, hwf, bounds = read_poses_bounds(poses_path)
+    train, test = hold_out(len(c2w), hold_every)
+    if train.size == 0:
+        raise DatasetError(
+            f"{root}: {len(c2w)} image(s) leave no training view with hold_every={hold_every}"
+        )
     images, files = read_images(root, downscale, len(c2w), poses_path)
     height, width = images.shape[1:3]
     fx = hwf[0, 2] * width / hwf[0, 1]
@@ -173,12 +170,6 @@ def load_llff(
         intrinsics=None if intrinsics is None else intrinsics.astype(np.float32),
         ndc=ndc,
     )
-    test = np.arange(0, len(files), hold_every)
-    train = np.setdiff1d(np.arange(len(files)), test)
-    if train.size == 0:
-        raise DatasetError(
-            f"{root}: {len(files)} image(s) leave no training view with hold_every={hold_every}"
-        )
     return views.subset(train), views.subset(test)
 
 

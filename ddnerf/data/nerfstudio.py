@@ -49,8 +49,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ddnerf.data.blender import read_json, read_rgba
+from ddnerf.data.blender import read_json, read_rgba, scene_folder
 from ddnerf.data.lens import Camera, Lens, as_matrix, build_views, to_pinhole, unique_names
+from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger(__name__)
@@ -173,8 +174,7 @@ def split_indices(meta: dict, keys: list[set[str]], hold_every: int, path: Path)
         index = {key: i for i, ks in enumerate(keys) for key in ks}
         train, test = (_listed(meta, k, index, path) for k in ("train_filenames", test_key))
     else:
-        test = list(range(0, len(keys), hold_every))
-        train = [i for i in range(len(keys)) if i % hold_every]
+        train, test = (idx.tolist() for idx in hold_out(len(keys), hold_every))
     for split, idx in (("train", train), ("test", test)):
         if not idx:
             raise DatasetError(
@@ -240,11 +240,7 @@ def load_nerfstudio(
             camera model, split lists), missing or undecodable images, images of different
             sizes, or an empty split.
     """
-    root = Path(root)
-    if not root.is_dir():
-        raise DatasetError(f"{root}: dataset folder does not exist")
-    if int(downscale) != downscale or downscale < 1 or hold_every < 2:
-        raise DatasetError(f"{root}: need integer downscale >= 1 and hold_every >= 2")
+    root = scene_folder(root, downscale)
     path = root / "transforms.json"
     meta = read_transforms(path)
     frames = meta["frames"]

@@ -92,6 +92,19 @@ def partition_views(poses: np.ndarray, n_agents: int, mode: str) -> list[np.ndar
     return [np.asarray(p, dtype=np.int64) for p in PARTITIONS[mode](np.asarray(poses), n_agents)]
 
 
+def hold_out(count: int, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) indices of ``count`` images when every ``every``-th one (0, k, 2k, ...) is
+    a test view: the LLFF custom, with k = 8.
+
+    Raises:
+        ValueError: ``every`` < 2.
+    """
+    if every < 2:
+        raise ValueError(f"hold_every={every} must be >= 2")
+    idx = np.arange(count)
+    return idx[idx % every != 0], idx[::every]
+
+
 def select_views(poses: np.ndarray, num_views: int) -> np.ndarray:
     """Choose ``num_views`` well-spread views by farthest-point sampling of camera centres.
 
