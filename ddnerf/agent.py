@@ -3,6 +3,11 @@
 Every rank runs ``run_agent``. Rank 0 also writes the run folder's shared files (metrics.jsonl,
 results.json, plots) from what it gathers; the gathers are bookkeeping collectives, never the
 algorithm's own traffic, which goes only through the exchange.
+
+Each agent checkpoints every ``train.checkpoint_every`` rounds and resumes from the newest round
+every agent has (``ddnerf.checkpoint``). It stops, with one line naming the cause, when a
+neighbour stalls or leaves (exit code 3) or when its loss is not finite (exit code 4, with its
+last good state on disk); bad input stops the run before training (exit code 2).
 """
 
 from __future__ import annotations
@@ -10,7 +15,8 @@ from __future__ import annotations
 import logging
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -18,9 +24,11 @@ import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
 
+from ddnerf import checkpoint
 from ddnerf.algorithms import ALGORITHMS, Algorithm
+from ddnerf.algorithms.base import NonFiniteLoss
 from ddnerf.comm import dist
-from ddnerf.comm.exchange import GlooExchange
+from ddnerf.comm.exchange import GlooExchange, PeerError
 from ddnerf.comm.schedule import CommSchedule, build_schedule
 from ddnerf.config import Config
 from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
@@ -37,6 +45,7 @@ from ddnerf.eval.report import (
     write_json_atomic,
 )
 from ddnerf.eval.traffic import communication_summary, format_traffic, raw_data_cost
+from ddnerf.faults import Faults
 from ddnerf.models import build_model, density_layers
 from ddnerf.rendering import render_rays
 
@@ -58,6 +67,85 @@ class Setup:
     raw: dict[str, Any]
 
 
+@dataclass
+class Progress:
+    """What the round loop carries from round to round besides the algorithm's state.
+
+    Attributes:
+        window: compute and communication seconds and bytes since the last logged round.
+        consensus: the consensus distance at the last logged round.
+        train_s: seconds of training in earlier attempts of this run (before a resume).
+        resumed_from: the rounds this run resumed from, in order.
+    """
+
+    window: dict[str, float] = field(default_factory=lambda: dict.fromkeys(WINDOW, 0))
+    consensus: float = float("nan")
+    train_s: float = 0.0
+    resumed_from: list[int] = field(default_factory=list)
+
+
+WINDOW = ("compute_s", "comm_s", "bytes_sent", "bytes_received")
+
+
+@dataclass
+class Run:
+    """One agent's run: its config and place in the group, data, algorithm and bookkeeping."""
+
+    cfg: Config
+    info: dist.DistInfo
+    run_dir: Path
+    setup: Setup
+    algo: Algorithm
+    gen: torch.Generator  # the agent's ray sampling
+    faults: Faults
+    t_start: float
+    progress: Progress = field(default_factory=Progress)
+    last_good: dict[str, Any] | None = None  # the snapshot at the start of the current round
+
+    @cached_property
+    def config(self) -> dict[str, Any]:
+        """The resolved config as plain dicts (stored with every checkpoint)."""
+        return _config_dict(self.cfg)
+
+    @cached_property
+    def identity(self) -> dict[str, Any]:
+        """What a checkpoint must match to be resumed by this run."""
+        return {
+            "agents": self.info.world_size,
+            "rank": self.info.rank,
+            "algorithm": self.cfg.algorithm.name,
+            "parameters": self.algo.flat.numel,
+            "model": self.config["model"],
+        }
+
+    def elapsed(self) -> float:
+        """Seconds of training so far, over every attempt of this run."""
+        return self.progress.train_s + time.perf_counter() - self.t_start
+
+    def snapshot(self, k: int) -> dict[str, Any]:
+        """The checkpoint of this agent at the start of round k (copies, not views)."""
+        return {
+            "format": checkpoint.FORMAT,
+            "identity": self.identity,
+            "config": self.config,
+            "round": k,
+            "algorithm": self.algo.state_dict(),
+            "rng": {"batches": self.gen.get_state(), "torch": torch.get_rng_state()},
+            "ledger": self.algo.exchange.ledger.state_dict(),
+            "progress": {**asdict(self.progress), "train_s": self.elapsed()},
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continues from a ``snapshot``."""
+        self.algo.load_state_dict(state["algorithm"])
+        self.gen.set_state(state["rng"]["batches"])
+        torch.set_rng_state(state["rng"]["torch"])
+        self.algo.exchange.ledger.load_state_dict(state["ledger"])
+        self.progress = Progress(**state["progress"])
+        self.progress.resumed_from.append(int(state["round"]))
+        self.t_start = time.perf_counter()
+
+
 def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     """Runs this rank's agent to the end. Returns the process exit code (0 on success).
 
@@ -70,17 +158,28 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     if setup is None:
         return 2
     torch.manual_seed(cfg.seed)  # the same Θ⁰ on every agent
-    model = build_model(cfg.model)
-    algo = _build_algorithm(cfg, info, setup, model)
+    run = _build(cfg, info, run_dir, setup, build_model(cfg.model), t_start)
+    start = _agreed_resume(run)
+    if start is None:
+        return 2
+    run.faults.arm(resumed=start > 0)
     if info.is_main:
+        algo = run.algo
         log.info(
             "%s: %d agent(s), %s %s, %d parameters (%.2f MB per message)",
             cfg.algorithm.name, info.world_size, _topology_name(cfg, algo),
             "moving robots" if setup.schedule.robots else list(setup.schedule.potential.edges),
             algo.flat.numel, algo.message_bytes / 1e6,
         )  # fmt: skip
-    cons = _train(cfg, info, run_dir, algo, setup)
-    _finish(cfg, info, run_dir, algo, setup, cons, time.perf_counter() - t_start)
+    try:
+        _train(run, start)
+    except PeerError as e:
+        print(f"ddnerf: error: {e}; stopping", file=sys.stderr, flush=True)
+        return 3
+    except NonFiniteLoss as e:
+        _stop_non_finite(run, e)
+        return 4
+    _finish(run)
     # nobody leaves while rank 0 still writes: a peer closing its sockets early can abort
     # the others' gloo transport
     dist.barrier()
@@ -128,10 +227,11 @@ def _topology_name(cfg: Config, algo: Algorithm) -> str:
     return cfg.topology.name if algo.communicates else "none"
 
 
-def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> Algorithm:
+def _build(cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model, t_start) -> Run:
     gen = torch.Generator().manual_seed(cfg.seed * 7919 + info.rank + 1)
     batcher = RayBatcher(setup.train, cfg.train.batch_rays, gen)
     near, far, white = setup.train.near, setup.train.far, cfg.dataset.white_background
+    faults = Faults(cfg.fault, info.rank)
 
     def loss_fn() -> torch.Tensor:
         """L_i: mean squared colour error of a fresh batch (coarse + fine pass)."""
@@ -143,28 +243,137 @@ def _build_algorithm(cfg: Config, info: dist.DistInfo, setup: Setup, model) -> A
         loss = (out["rgb"] - batch.rgb).square().mean()
         if "rgb_coarse" in out:
             loss = loss + (out["rgb_coarse"] - batch.rgb).square().mean()
-        return loss
+        return faults.loss(loss)
 
-    exchange = GlooExchange(setup.schedule.potential, info.rank)
+    exchange = GlooExchange(setup.schedule.potential, info.rank, timeout_s=cfg.comm.timeout_s)
+    exchange.outgoing = faults.outgoing
     cls = ALGORITHMS[cfg.algorithm.name]
     algo = cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
     algo.watch(density_layers(model))
-    return algo
+    return Run(cfg, info, run_dir, setup, algo, gen, faults, t_start)
 
 
-def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, setup: Setup):
-    """The round loop. Returns the final consensus distance."""
-    metrics = MetricsLog(run_dir / "metrics.jsonl") if info.is_main else None
+def _agreed_resume(run: Run) -> int | None:
+    """The round to start from: 0, or the newest round every agent has a checkpoint of, with
+    this agent's state restored from it. None (on every rank) when any rank cannot resume,
+    after rank 0 printed why."""
+    rank, run_dir = run.info.rank, run.run_dir
+    found = dist.all_gather_objects(
+        (checkpoint.rounds_of(run_dir, rank), checkpoint.read_stopped(run_dir))
+    )
+    stopped = next((s for _, s in found if s is not None), None)
+    if stopped is not None:
+        if run.info.is_main:
+            print(
+                f"ddnerf: error: {run_dir / checkpoint.STOPPED}: this run was stopped "
+                f"({stopped.get('reason', 'no reason recorded')}); not resuming it. Start a new "
+                "run folder, or delete that file to resume from the last checkpoint anyway",
+                file=sys.stderr,
+            )  # fmt: skip
+        return None
+    k = checkpoint.newest_common([rounds for rounds, _ in found])
+    mine = found[rank][0]
+    # without a common round, an agent's own files must still be this run's (a crash while the
+    # first checkpoint was written), not another team's: those are never overwritten
+    newest = k if k is not None else (max(mine) if mine else None)
+    error, changed = None, []
+    if newest is not None:
+        path = checkpoint.agent_path(run_dir, newest, rank)
+        try:
+            state = checkpoint.load(path)
+            checkpoint.check_identity(path, state["identity"], run.identity)
+            if k is not None:
+                run.restore(state)
+                changed = _changed_settings(state.get("config", {}), run.config)
+        except (checkpoint.CheckpointError, KeyError, ValueError, RuntimeError) as e:
+            error = str(e) if isinstance(e, checkpoint.CheckpointError) else f"{path}: {e}"
+    errors = [e for e in dist.all_gather_objects(error) if e is not None]
+    if errors:
+        if run.info.is_main:
+            print(f"ddnerf: error: {errors[0]}", file=sys.stderr)
+        return None
+    if k is None:
+        return 0
+    if run.info.is_main:
+        log.info("resuming from round %d (%s)", k, checkpoint.round_dir(run_dir, k))
+        if changed:
+            log.warning(
+                "resuming with settings other than the checkpoint's: %s", "; ".join(changed)
+            )
+    return k
+
+
+IGNORED_ON_RESUME = ("fault.", "train.progress", "train.timeout_s", "comm.timeout_s")
+
+
+def _config_dict(cfg: Config) -> dict[str, Any]:
+    return OmegaConf.to_container(OmegaConf.structured(cfg))
+
+
+def _changed_settings(stored: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """``key: old -> new`` for each setting that differs (faults and waits aside)."""
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out = {}
+        for key, value in d.items():
+            if isinstance(value, dict):
+                out.update(flat(value, f"{prefix}{key}."))
+            else:
+                out[f"{prefix}{key}"] = value
+        return out
+
+    old, new = flat(stored), flat(now)
+    keys = sorted(set(old) | set(new))
+    return [
+        f"{key}: {old.get(key)} -> {new.get(key)}"
+        for key in keys
+        if old.get(key) != new.get(key) and not key.startswith(IGNORED_ON_RESUME)
+    ]
+
+
+def _save_checkpoint(run: Run, state: dict[str, Any]) -> None:
+    """Writes this agent's file of ``state``'s round; once every agent has, drops older rounds."""
+    k = state["round"]
+    checkpoint.save(checkpoint.agent_path(run.run_dir, k, run.info.rank), state)
+    dist.checkin(run.cfg.comm.timeout_s, f"round {k}'s checkpoint")
+    checkpoint.prune(run.run_dir, run.info.rank, keep_from=k)
+
+
+def _stop_non_finite(run: Run, err: NonFiniteLoss) -> None:
+    """Saves the state at the start of the failed round, marks the run stopped, says so."""
+    k, rank = run.faults.round, run.info.rank
+    path = checkpoint.agent_path(run.run_dir, k, rank)
+    checkpoint.save(path, run.last_good)
+    reason = f"agent {rank}: {err} in round {k}"
+    checkpoint.write_stopped(
+        run.run_dir, {"agent": rank, "round": k, "reason": reason, "checkpoint": str(path)}
+    )
+    print(
+        f"ddnerf: error: {reason}; stopped. Its last good state (the start of round {k}) is "
+        f"{path}; {checkpoint.STOPPED} keeps a restart from resuming this run",
+        file=sys.stderr, flush=True,
+    )  # fmt: skip
+
+
+def _train(run: Run, start: int) -> None:
+    """The round loop, from round ``start`` to the end; checkpoints along the way."""
+    cfg, info, algo, setup = run.cfg, run.info, run.algo, run.setup
+    rounds, every = cfg.train.rounds, cfg.train.checkpoint_every
+    path = run.run_dir / "metrics.jsonl"
+    metrics = MetricsLog(path, keep_through=start if start else None) if info.is_main else None
     bar = tqdm(
-        total=cfg.train.rounds, desc="rounds", unit="round", dynamic_ncols=True,
+        total=rounds, initial=start, desc="rounds", unit="round", dynamic_ncols=True,
         disable=not (info.is_main and cfg.train.progress), file=sys.stderr,
     )  # fmt: skip
-    window = {"compute_s": 0.0, "comm_s": 0.0, "bytes_sent": 0, "bytes_received": 0}
-    cons = float("nan")
-    for k in range(cfg.train.rounds):
+    window = run.progress.window
+    for k in range(start, rounds):
+        run.last_good = run.snapshot(k)  # what a non-finite loss in round k falls back to
+        if every and k > start and k % every == 0:
+            _save_checkpoint(run, run.last_good)
+        run.faults.at_round_start(k)
         if info.is_main and algo.communicates:
             _log_connectivity(setup.schedule, k)
-        last = k == cfg.train.rounds - 1
+        last = k == rounds - 1
         logged = (k + 1) % cfg.train.log_every == 0 or last
         stats = algo.round(k, grad_norms=logged)
         for key in window:
@@ -172,12 +381,14 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
         bar.update(1)
         if not logged:
             continue
+        dist.checkin(cfg.comm.timeout_s, f"round {k + 1}'s metrics")
         row: dict[str, Any] = {"round": k + 1, "agent": info.rank, "loss": stats.loss}
         row["objective"] = stats.objective
-        cons = _consensus(algo)
-        row["consensus_distance"] = cons
+        run.progress.consensus = dist.guarded(f"round {k + 1}'s metrics", _consensus, algo)
+        row["consensus_distance"] = run.progress.consensus
         row.update(window, bytes_sent_total=algo.exchange.ledger.sent)
         row["bytes_received_total"] = algo.exchange.ledger.received
+        row["messages_rejected"] = len(algo.exchange.ledger.rejected)
         row["edges_up"] = len(setup.schedule.graph(k).edges)
         row["connected"] = len(setup.schedule.components(k)) == 1
         if stats.grad_norms is not None:  # per density layer, mean over the round's steps
@@ -185,15 +396,18 @@ def _train(cfg: Config, info: dist.DistInfo, run_dir: Path, algo: Algorithm, set
             row["grad_objective"] = stats.grad_norms["objective"]
         if cfg.train.eval_every and ((k + 1) % cfg.train.eval_every == 0 or last):
             row["psnr"] = _quick_psnr(cfg, algo, setup)
-        window = dict.fromkeys(window, 0)
-        rows = dist.gather_objects(row)
+        window.update(dict.fromkeys(window, 0))
+        rows = dist.guarded(f"round {k + 1}'s metrics", dist.gather_objects, row)
         if metrics is not None:
             metrics.write(rows)
             bar.set_postfix_str(" ".join(f"{r['loss']:.4f}" for r in rows), refresh=False)
     bar.close()
     if metrics is not None:
         metrics.close()
-    return cons
+    if start < rounds:  # the trained model, as a checkpoint of the end of the run
+        _save_checkpoint(run, run.snapshot(rounds))
+    run.progress.train_s = run.elapsed()
+    run.t_start = time.perf_counter()
 
 
 def _log_connectivity(schedule: CommSchedule, k: int) -> None:
@@ -224,8 +438,9 @@ def _quick_psnr(cfg: Config, algo: Algorithm, setup: Setup) -> float:
     return evaluate(algo.model, cfg.model, setup.test, white, with_lpips=False).psnr
 
 
-def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
+def _finish(run: Run) -> None:
     """Evaluates every agent on the same test views; rank 0 writes results.json and the table."""
+    cfg, info, run_dir, algo, setup = run.cfg, run.info, run.run_dir, run.algo, run.setup
     renders = run_dir / "renders"
     res = evaluate(
         algo.model, cfg.model, setup.test, cfg.dataset.white_background,
@@ -239,6 +454,8 @@ def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
         "lpips": res.lpips,
         "bytes_sent": algo.exchange.ledger.sent,
         "bytes_received": algo.exchange.ledger.received,
+        "messages_rejected": len(algo.exchange.ledger.rejected),
+        "rejections": [list(r) for r in algo.exchange.ledger.rejected],
         "per_view_psnr": res.per_view_psnr,
     }
     per_agent = dist.gather_objects(mine)
@@ -246,7 +463,7 @@ def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
         return
     save_images(renders / "gt", setup.test.names, setup.test.images)
     render_grid(renders, info.world_size, setup.test.names, run_dir / "renders.png")
-    results = _results(cfg, info, setup, algo, per_agent, cons, train_wall_s)
+    results = _results(run, per_agent)
     write_json_atomic(run_dir / "results.json", results)
     plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
     rows = read_metrics(run_dir / "metrics.jsonl")
@@ -256,7 +473,8 @@ def _finish(cfg, info, run_dir, algo, setup, cons, train_wall_s: float) -> None:
     print(f"results: {run_dir / 'results.json'}", flush=True)
 
 
-def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
+def _results(run: Run, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
+    cfg, info, setup, algo = run.cfg, run.info, run.setup, run.algo
     return {
         "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
         "algorithm": cfg.algorithm.name,
@@ -268,11 +486,13 @@ def _results(cfg, info, setup, algo, per_agent, cons, wall_s) -> dict[str, Any]:
         },
         "per_agent": per_agent,
         "mean": {key: mean_of([a[key] for a in per_agent]) for key in ("psnr", "ssim", "lpips")},
-        "consensus_distance": cons,
+        "consensus_distance": run.progress.consensus,
         "iterations": cfg.train.rounds * cfg.algorithm.primal_steps,
         "rounds": cfg.train.rounds,
         "model_bytes": algo.flat.nbytes,
-        "wall_s": wall_s,  # start of the agent to the end of training (final eval excluded)
+        # start of the agent to the end of training (final eval excluded), over every attempt
+        "wall_s": run.progress.train_s,
+        "resumed_from": run.progress.resumed_from,
         "test_views": setup.test.names,
         "communication": communication_summary(
             setup.schedule,

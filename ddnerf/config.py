@@ -13,11 +13,13 @@ from typing import Any
 
 from hydra.core.config_store import ConfigStore
 from omegaconf import DictConfig, OmegaConf
+from omegaconf.errors import OmegaConfBaseException
 
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig
 from ddnerf.data.config import DatasetConfig
+from ddnerf.faults import FaultConfig
 from ddnerf.models.config import ModelConfig
 
 
@@ -34,7 +36,11 @@ class TrainConfig:
         threads: torch threads per agent; null gives each agent its share of the machine's cores
             (cores // agents on this machine, at least 1), so agents do not oversubscribe.
         progress: show a progress bar on rank 0.
-        timeout_s: seconds a blocking collective or exchange may wait before the run fails.
+        timeout_s: seconds the group's set-up and final evaluation may wait for a slow agent
+            before the run fails (waits for neighbours during training: ``comm.timeout_s``).
+        checkpoint_every: rounds between checkpoints (0: none but the final one). A run started
+            in a run folder that holds checkpoints resumes from the newest round every agent
+            has (``ddnerf.checkpoint``).
     """
 
     rounds: int = 150
@@ -44,6 +50,7 @@ class TrainConfig:
     threads: int | None = None
     progress: bool = True
     timeout_s: float = 600.0
+    checkpoint_every: int = 50
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
@@ -55,6 +62,8 @@ class TrainConfig:
             raise ValueError(f"train.threads={self.threads} must be >= 1 or null")
         if not self.timeout_s > 0:
             raise ValueError(f"train.timeout_s={self.timeout_s} must be > 0")
+        if self.checkpoint_every < 0:
+            raise ValueError(f"train.checkpoint_every={self.checkpoint_every} must be >= 0")
 
 
 @dataclass
@@ -65,6 +74,7 @@ class Config:
         agents: number of agent processes (robots). ``algorithm=centralized`` always runs one
             agent holding every training view.
         seed: seeds Θ⁰ (identical on every agent) and each agent's ray sampling.
+        fault: a fault to inject on purpose (``ddnerf.faults``; none by default).
     """
 
     agents: int = 3
@@ -75,10 +85,16 @@ class Config:
     topology: TopologyConfig = field(default_factory=TopologyConfig)
     comm: CommConfig = field(default_factory=CommConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    fault: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
         if self.agents < 1:
             raise ValueError(f"agents={self.agents} must be >= 1")
+        if self.fault.any and self.fault.rank >= self.num_agents:
+            raise ValueError(
+                f"fault.rank={self.fault.rank} is not an agent of this run "
+                f"(agents 0..{self.num_agents - 1})"
+            )
         views = self.dataset.num_views
         if views is not None and views < self.num_agents:
             raise ValueError(
@@ -98,7 +114,22 @@ def register() -> None:
 
 
 def to_config(cfg: DictConfig | dict[str, Any]) -> Config:
-    """Build the validated dataclasses; a bad value raises ValueError naming its field."""
-    if isinstance(cfg, dict):
-        cfg = OmegaConf.merge(OmegaConf.structured(Config), cfg)
-    return OmegaConf.to_object(cfg)
+    """Build the validated dataclasses.
+
+    Raises:
+        ValueError: one line naming the field, for an unknown key, a value of the wrong type
+            or a value out of range.
+    """
+    try:
+        if isinstance(cfg, dict):
+            cfg = OmegaConf.merge(OmegaConf.structured(Config), cfg)
+        return OmegaConf.to_object(cfg)
+    except OmegaConfBaseException as e:
+        raise ValueError(_one_line(e)) from None
+
+
+def _one_line(e: OmegaConfBaseException) -> str:
+    """OmegaConf's first message line, with the full key it names."""
+    first = str(e).splitlines()[0].strip() if str(e) else type(e).__name__
+    key = getattr(e, "full_key", None)
+    return f"{key}: {first}" if key and key not in first else first

@@ -13,7 +13,7 @@ from gloo import run_group
 from quadratic import make_agent, problem, trajectory
 
 from ddnerf.algorithms import AlgorithmConfig
-from ddnerf.comm.exchange import GlooExchange, LoopbackHub
+from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule, Robots
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
@@ -130,7 +130,8 @@ def test_ledger_with_every_4_is_exactly_a_quarter() -> None:
         return hub.run(agent)
 
     full, quarter = sent(1), sent(4)
-    assert full[0] == (40 * 2 * 4 * 8, 40 * 2 * 4 * 8)  # rounds × neighbours × DIM × float64
+    message = HEADER_BYTES + 4 * 8  # header and DIM float64
+    assert full[0] == (40 * 2 * message, 40 * 2 * message)  # rounds × neighbours × message
     for a in range(3):
         assert quarter[a][0] * 4 == full[a][0] and quarter[a][1] * 4 == full[a][1]
 
@@ -146,7 +147,9 @@ def test_dsgt_sends_twice_the_bytes_of_dsgd() -> None:
 
         return hub.run(agent)[0]
 
-    assert received(DSGT) == 2 * received(DSGD) == 2 * 10 * 2 * 4 * 8
+    # one message per neighbour and round: DSGT's payload is twice DSGD's, the header the same
+    assert received(DSGD) == 10 * 2 * (HEADER_BYTES + 4 * 8)
+    assert received(DSGT) == 10 * 2 * (HEADER_BYTES + 2 * 4 * 8)
 
 
 def proximity_schedule() -> CommSchedule:

@@ -1,13 +1,22 @@
 """Neighbour exchange over real gloo processes and the in-process loopback hub."""
 
 import socket
+import time
 
 import pytest
 import torch
 from gloo import run_group
 
 from ddnerf.comm import dist as ddist
-from ddnerf.comm.exchange import ByteLedger, GlooExchange, LoopbackHub
+from ddnerf.comm.exchange import (
+    HEADER_BYTES,
+    ByteLedger,
+    GlooExchange,
+    LoopbackHub,
+    PeerLost,
+    PeerTimeout,
+    message_problem,
+)
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 ROUNDS = 3
@@ -54,7 +63,8 @@ def expected(name: str, n: int, rank: int, size: int, dtype: torch.dtype) -> dic
     received = [
         {j: (dtype, payload(j, rnd, size, dtype).tolist()) for j in nbrs} for rnd in range(ROUNDS)
     ]
-    nbytes = size * torch.tensor([], dtype=dtype).element_size() * len(nbrs)
+    per_message = HEADER_BYTES + size * torch.tensor([], dtype=dtype).element_size()
+    nbytes = per_message * len(nbrs)
     ledger = (nbytes * ROUNDS, nbytes * ROUNDS, [(rnd, nbytes, nbytes) for rnd in range(ROUNDS)])
     return {"received": received, "ledger": ledger}
 
@@ -83,13 +93,13 @@ def test_gloo_exchange_matches_hand_values_and_loopback(world_size, tmp_path):
 def test_loopback_complete_four_agents_by_hand():
     g = build_graph(TopologyConfig(name="complete"), 4)
     res = LoopbackHub(g).run(run_rounds, 2, torch.float32)
-    # agent 2 in round 1 gets j*1000 + 1 + [0, 1] from each j != 2; 2 floats * 4 B * 3 nbrs
+    # agent 2 in round 1 gets j*1000 + 1 + [0, 1] from each j != 2; (32 B + 2 floats * 4 B) * 3
     assert res[2]["received"][1] == {
         0: (torch.float32, [1.0, 2.0]),
         1: (torch.float32, [1001.0, 1002.0]),
         3: (torch.float32, [3001.0, 3002.0]),
     }
-    assert res[2]["ledger"] == (24 * ROUNDS, 24 * ROUNDS, [(r, 24, 24) for r in range(ROUNDS)])
+    assert res[2]["ledger"] == (120 * ROUNDS, 120 * ROUNDS, [(r, 120, 120) for r in range(ROUNDS)])
 
 
 def test_loopback_returns_private_copies():
@@ -104,14 +114,96 @@ def test_loopback_returns_private_copies():
     assert LoopbackHub(g).run(agent) == [[1.0] * 3, [0.0] * 3]
 
 
-def test_loopback_size_mismatch_raises_instead_of_hanging():
-    def agent(ex):
-        return ex.exchange(torch.zeros(2 + ex.rank), 0)
+GARBAGE = {
+    "nan": lambda buf: torch.full_like(buf, float("nan")),
+    "size": lambda buf: torch.cat([buf, buf[:2]]),
+    "dtype": lambda buf: buf.to(torch.float64),
+    "round": None,  # the header names another round: see bad_neighbour_agent
+}
+REASONS = {
+    "nan": "3 of its 3 values are not finite",
+    "size": "it holds 5 values, not 3",
+    "dtype": "its dtype is float64, not float32",
+}
 
-    hub = LoopbackHub(build_graph(TopologyConfig(name="line"), 2), timeout_s=10)
-    with pytest.raises(RuntimeError, match="loopback agents failed") as err:
-        hub.run(agent)
-    assert "neighbour" in str(err.value.__cause__)
+
+def bad_neighbour_agent(ex, kind: str) -> list:
+    """Agent 1 sends garbage of ``kind`` in round 1 only; returns what each round delivered."""
+    if ex.rank == 1 and kind in GARBAGE and GARBAGE[kind] is not None:
+        ex.outgoing = lambda rnd, peer, buf: GARBAGE[kind](buf) if rnd == 1 else buf
+    got = []
+    for rnd in range(3):
+        out = ex.exchange(torch.full((3,), float(10 * ex.rank + rnd)), rnd)
+        got.append({j: t.tolist() for j, t in out.items()})
+    return [got, [list(r) for r in ex.ledger.rejected], ex.ledger.received]
+
+
+def _gloo_bad_neighbour(rank: int, world_size: int, kind: str) -> list:
+    ex = GlooExchange(build_graph(TopologyConfig(name="line"), world_size), rank, timeout_s=30)
+    return bad_neighbour_agent(ex, kind)
+
+
+@pytest.mark.parametrize("kind", ["nan", "size", "dtype"])
+def test_bad_buffer_is_rejected_and_the_link_counts_as_down(kind, tmp_path):
+    loop = LoopbackHub(build_graph(TopologyConfig(name="line"), 2)).run(bad_neighbour_agent, kind)
+    real = run_group(_gloo_bad_neighbour, 2, tmp_path, kind, timeout_s=90)
+    for res in (loop, real):
+        (got0, rejected0, received0), (got1, rejected1, _) = res
+        # agent 0 hears agent 1 in rounds 0 and 2 only; agent 1 hears agent 0 every round
+        assert got0 == [{1: [10.0] * 3}, {}, {1: [12.0] * 3}]
+        assert got1 == [{0: [float(r)] * 3} for r in range(3)]
+        assert rejected0 == [[1, 1, REASONS[kind]]] and rejected1 == []
+        bad_bytes = {"nan": 12, "size": 20, "dtype": 24}[kind]
+        assert received0 == 3 * HEADER_BYTES + 2 * 12 + bad_bytes  # a rejected message arrived
+
+
+def test_message_problem_checks_round_size_dtype_and_values():
+    good = torch.ones(4)
+    assert message_problem(good, 7, 4, torch.float32, 7) is None
+    assert message_problem(good, 6, 4, torch.float32, 7) == "it is from round 6, not 7"
+    assert message_problem(good, 7, 5, torch.float32, 7) == "it holds 4 values, not 5"
+    assert "float64" in message_problem(good.double(), 7, 4, torch.float32, 7)
+    inf = torch.tensor([1.0, float("inf"), 2.0, float("-inf")])
+    assert message_problem(inf, 7, 4, torch.float32, 7) == "2 of its 4 values are not finite"
+    ints = torch.arange(4, dtype=torch.int32)
+    assert message_problem(ints, 7, 4, torch.int32, 7) is None
+
+
+def _stalling_pair(rank: int, world_size: int, stall_s: float) -> dict:
+    ex = GlooExchange(build_graph(TopologyConfig(name="line"), 2), rank, timeout_s=1.5)
+    ex.exchange(torch.ones(3), 0)
+    if rank == 1:
+        time.sleep(stall_s)  # stops answering in round 1
+        return {}
+    start = time.monotonic()
+    try:
+        ex.exchange(torch.ones(3), 1)
+    except PeerTimeout as e:
+        return {"error": str(e), "peer": e.peer, "waited": time.monotonic() - start}
+    return {"error": None}
+
+
+def test_stalled_neighbour_raises_within_the_timeout_naming_it(tmp_path):
+    res = run_group(_stalling_pair, 2, tmp_path, 6.0, timeout_s=90)[0]
+    assert res["peer"] == 1 and "neighbour 1 sent nothing for 1.5 s in round 1" in res["error"]
+    assert 1.4 < res["waited"] < 5.0
+
+
+def _leaving_pair(rank: int, world_size: int) -> dict:
+    ex = GlooExchange(build_graph(TopologyConfig(name="line"), 2), rank, timeout_s=30)
+    ex.exchange(torch.ones(3), 0)
+    if rank == 1:
+        return {}  # leaves: the group is destroyed and its connections close
+    try:
+        ex.exchange(torch.ones(3), 1)
+    except PeerLost as e:
+        return {"error": str(e), "peer": e.peer}
+    return {"error": None}
+
+
+def test_neighbour_that_dies_is_named(tmp_path):
+    res = run_group(_leaving_pair, 2, tmp_path, timeout_s=90)[0]
+    assert res["peer"] == 1 and "neighbour 1 left in round 1" in res["error"]
 
 
 def test_exchange_rejects_non_flat_buffer():

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from ddnerf.comm.exchange import HEADER_BYTES
+
 REPO = Path(__file__).resolve().parents[1]
 TINY = [
     "model=tiny",
@@ -71,8 +73,10 @@ def test_results_follow_the_output_contract(two_agent_runs) -> None:
     for a in res["per_agent"]:
         assert a["lpips"] is None  # no LPIPS weights here: null, never a made-up number
         assert 5 < a["psnr"] < 60 and 0 < a["ssim"] <= 1
-        # 40 rounds, one neighbour: every round sends and receives the whole model once
-        assert a["bytes_sent"] == a["bytes_received"] == 40 * res["model_bytes"]
+        # 40 rounds, one neighbour: every round sends and receives the model and a header once
+        message = res["model_bytes"] + HEADER_BYTES
+        assert a["bytes_sent"] == a["bytes_received"] == 40 * message
+        assert a["messages_rejected"] == 0 and a["rejections"] == []
     rows = metrics(two_agent_runs["cadmm"])
     assert {r["agent"] for r in rows} == {0, 1}
     assert sorted({r["round"] for r in rows}) == list(range(5, 41, 5))

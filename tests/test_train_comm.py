@@ -7,6 +7,8 @@ import json
 import pytest
 from test_train import TINY, metrics, run
 
+from ddnerf.comm.exchange import HEADER_BYTES
+
 TWO = ["agents=2", "train.rounds=8", "train.log_every=2"]
 
 
@@ -20,10 +22,11 @@ def test_dsgd_and_dsgt_runs_count_their_messages(tmp_path, algo, copies) -> None
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = results(tmp_path)
     comm = res["communication"]
-    assert comm["message_bytes"] == copies * res["model_bytes"]  # DSGT sends x − αy and y
+    # DSGT sends x − αy and y in one message
+    assert comm["message_bytes"] == copies * res["model_bytes"] + HEADER_BYTES
     for a in res["per_agent"]:  # 8 rounds, one neighbour
         assert a["bytes_received"] == 8 * comm["message_bytes"]
-    assert comm["per_round_received"] == [copies * res["model_bytes"]] * 2
+    assert comm["per_round_received"] == [comm["message_bytes"]] * 2
     # raw data: 8 procedural views of 16×16, RGB and depth as float32
     assert comm["raw_views"] == 8 and comm["raw_has_depth"]
     assert comm["raw_float32_bytes"] == 8 * 16 * 16 * 4 * 4
@@ -37,10 +40,10 @@ def test_every_4_sends_a_quarter_and_logs_it(tmp_path) -> None:
     res = results(tmp_path)
     assert res["communication"]["rounds_communicated"] == 2  # rounds 0 and 4
     for a in res["per_agent"]:
-        assert a["bytes_received"] == 2 * res["model_bytes"]
+        assert a["bytes_received"] == 2 * (res["model_bytes"] + HEADER_BYTES)
     rows = metrics(tmp_path)
     assert [r["bytes_received_total"] for r in rows if r["agent"] == 0] == [
-        res["model_bytes"] * n for n in (1, 1, 2, 2)
+        (res["model_bytes"] + HEADER_BYTES) * n for n in (1, 1, 2, 2)
     ]
 
 

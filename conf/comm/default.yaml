@@ -3,3 +3,6 @@
 # ends agree).
 every: 1
 drop_prob: 0.0
+# Seconds to wait for a neighbour's message (or the others at a round's bookkeeping) before
+# stopping with a message naming the agent that stalled.
+timeout_s: 120.0

@@ -18,14 +18,40 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import nn
 
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.algorithms.flat import FlatParameters
-from ddnerf.comm.exchange import Exchange
+from ddnerf.comm.exchange import HEADER_BYTES, Exchange
 from ddnerf.comm.schedule import CommSchedule
+
+
+class NonFiniteLoss(ArithmeticError):
+    """The data loss or its gradient is not finite; the step was not taken.
+
+    Attributes:
+        step: The optimiser step (counted from the start of training) that failed.
+        what: ``"loss"`` or ``"gradient"``.
+    """
+
+    def __init__(self, what: str, value: float, step: int) -> None:
+        super().__init__(f"non-finite {what} ({value}) at optimiser step {step}")
+        self.what, self.value, self.step = what, value, step
+
+
+def clone_state(value: Any) -> Any:
+    """A deep copy of nested dicts, lists and tuples of tensors and numbers."""
+    if isinstance(value, torch.Tensor):
+        return value.detach().clone()
+    if isinstance(value, dict):
+        return {k: clone_state(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(clone_state(v) for v in value)
+    return value
+
 
 LossFn = Callable[[], torch.Tensor]
 """Samples a fresh batch and returns the (differentiable) data loss L_i on it."""
@@ -90,6 +116,8 @@ class Algorithm:
 
     communicates = True
     """False for algorithms that never talk (centralized, independent)."""
+    state_fields: tuple[str, ...] = ()
+    """The subclass's own attributes that a checkpoint must hold to continue exactly."""
 
     def __init__(
         self,
@@ -118,8 +146,35 @@ class Algorithm:
 
     @property
     def message_bytes(self) -> int:
-        """Bytes of one message to one neighbour (the flat parameters by default)."""
-        return self.flat.nbytes if self.communicates else 0
+        """Bytes of one message to one neighbour: the flat parameters and the header."""
+        return self.flat.nbytes + HEADER_BYTES if self.communicates else 0
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue exactly from here: Θ, the step count, the optimiser's
+        state and ``state_fields``; copies, not views of the live tensors."""
+        state = {
+            "params": self.flat.data,
+            "step_count": self.step_count,
+            "optimizer": self.optimizer.state_dict(),
+        }
+        state.update({name: getattr(self, name) for name in self.state_fields})
+        return clone_state(state)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores what ``state_dict`` returned (of an algorithm built the same way)."""
+        params = state["params"]
+        if params.shape != self.flat.data.shape or params.dtype != self.flat.data.dtype:
+            raise ValueError(
+                f"the state holds {params.numel()} {params.dtype} parameters; this model has "
+                f"{self.flat.numel} {self.flat.data.dtype}"
+            )
+        with torch.no_grad():
+            self.flat.data.copy_(params)
+        self.step_count = int(state["step_count"])
+        self.optimizer = self._new_optimizer()
+        self.optimizer.load_state_dict(clone_state(state["optimizer"]))
+        for name in self.state_fields:
+            setattr(self, name, clone_state(state[name]))
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
         lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
@@ -185,13 +240,19 @@ class Algorithm:
             group["lr"] = lr
         self.flat.zero_grad()
         loss = self.loss_fn()
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise NonFiniteLoss("loss", value, self.step_count)
         loss.backward()
+        if not bool(torch.isfinite(self.flat.grad).all()):
+            bad = int((~torch.isfinite(self.flat.grad)).sum())
+            raise NonFiniteLoss("gradient", float(bad), self.step_count)
         self._add_norms("data")
         self.adjust_grad(self.flat.grad)
         self._add_norms("objective")
         self.optimizer.step()
         self.step_count += 1
-        return float(loss.detach())
+        return value
 
     def _add_norms(self, kind: str) -> None:
         if self._norm_sums is None:

@@ -60,6 +60,10 @@ class CADMM(Algorithm):
     same subproblem.
     """
 
+    state_fields = (
+        "rho", "link_duals", "link_anchors", "dual", "degree", "anchors", "anchor_sq",
+    )  # fmt: skip
+
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.rho = self.cfg.rho

@@ -19,7 +19,7 @@ from __future__ import annotations
 import torch
 
 from ddnerf.algorithms.base import Algorithm
-from ddnerf.comm.topology import MIXING_WEIGHTS
+from ddnerf.comm.topology import MIXING_WEIGHTS, Graph
 
 
 def mix(own: torch.Tensor, heard: dict[int, torch.Tensor], row: list[float], rank: int):
@@ -33,13 +33,19 @@ def mix(own: torch.Tensor, heard: dict[int, torch.Tensor], row: list[float], ran
 class DSGD(Algorithm):
     """Mix with the neighbours' weights once per round, then B local steps."""
 
-    def mixing_row(self, k: int) -> list[float]:
-        """Row ``rank`` of the mixing matrix of round k's graph."""
-        w = MIXING_WEIGHTS[self.cfg.mixing](self.schedule.graph(k))
-        return [float(v) for v in w[self.exchange.rank]]
+    def mixing_row(self, k: int, heard: dict[int, torch.Tensor]) -> list[float]:
+        """Row ``rank`` of the mixing matrix of round k's graph, less the links whose message
+        was rejected (as if they were down: the row still sums to 1)."""
+        graph, rank = self.schedule.graph(k), self.exchange.rank
+        unheard = set(graph.neighbors(rank)) - set(heard)
+        if unheard:
+            keep = tuple(e for e in graph.edges if not (rank in e and set(e) & unheard))
+            graph = Graph(graph.n, keep)
+        w = MIXING_WEIGHTS[self.cfg.mixing](graph)
+        return [float(v) for v in w[rank]]
 
     def communicate(self, k: int) -> None:
         theta = self.flat.data
         heard = self.heard(k, theta.detach())
         if heard:
-            theta.copy_(mix(theta.detach(), heard, self.mixing_row(k), self.exchange.rank))
+            theta.copy_(mix(theta.detach(), heard, self.mixing_row(k, heard), self.exchange.rank))

@@ -18,6 +18,7 @@ from __future__ import annotations
 import torch
 
 from ddnerf.algorithms.dsgd import DSGD, mix
+from ddnerf.comm.exchange import HEADER_BYTES
 
 
 class DSGT(DSGD):
@@ -27,6 +28,8 @@ class DSGT(DSGD):
     next round turns it into the new x.
     """
 
+    state_fields = ("tracker", "last_grad")
+
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.tracker = torch.zeros_like(self.flat.data)  # y; y⁰ = g⁰ after the first step
@@ -34,14 +37,14 @@ class DSGT(DSGD):
 
     @property
     def message_bytes(self) -> int:
-        return 2 * self.flat.nbytes  # x − α y and y
+        return 2 * self.flat.nbytes + HEADER_BYTES  # x − α y and y, one message
 
     def communicate(self, k: int) -> None:
         p = self.flat.numel
         heard = self.heard(k, torch.cat([self.flat.data.detach(), self.tracker]))
         if not heard:
             return
-        row, rank = self.mixing_row(k), self.exchange.rank
+        row, rank = self.mixing_row(k, heard), self.exchange.rank
         self.flat.data.copy_(
             mix(self.flat.data.detach(), {j: b[:p] for j, b in heard.items()}, row, rank)
         )

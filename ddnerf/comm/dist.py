@@ -13,8 +13,10 @@ When no group has been initialised, every collective behaves as on a one-rank gr
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
+import time
 from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
@@ -22,6 +24,8 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+
+from ddnerf.comm.exchange import PeerError, PeerLost, PeerTimeout
 
 _TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
 _temp_store_dir: str | None = None
@@ -95,7 +99,14 @@ def init_from_env(timeout_s: float = 600.0, use_cuda: bool = False) -> DistInfo:
     _check_not_initialised()
     timeout = timedelta(seconds=timeout_s)
     if launched_by_torchrun():
-        dist.init_process_group("gloo", init_method="env://", timeout=timeout)
+        store = _attempt_store(timeout)
+        if store is None:
+            dist.init_process_group("gloo", init_method="env://", timeout=timeout)
+        else:
+            rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+            dist.init_process_group(
+                "gloo", store=store, rank=rank, world_size=world, timeout=timeout
+            )
         local_rank = int(os.environ.get("LOCAL_RANK", dist.get_rank()))
         local_world = int(os.environ.get("LOCAL_WORLD_SIZE", dist.get_world_size()))
         return _info(local_rank, local_world, use_cuda)
@@ -103,6 +114,23 @@ def init_from_env(timeout_s: float = 600.0, use_cuda: bool = False) -> DistInfo:
     store = dist.FileStore(str(Path(_temp_store_dir) / "store"), 1)
     dist.init_process_group("gloo", store=store, rank=0, world_size=1, timeout=timeout)
     return _info(0, 1, use_cuda)
+
+
+def _attempt_store(timeout: timedelta) -> dist.Store | None:
+    """Under torchrun, torchrun's own store with a prefix for this restart attempt.
+
+    torchrun keeps one store for every attempt of a job; without a prefix, the ranks of a
+    restarted group can read the addresses the killed group left there and fail to connect
+    (pytorch/pytorch#135712). None when torchrun does not share its store (plain ``env://``).
+    """
+    if os.environ.get("TORCHELASTIC_USE_AGENT_STORE") != "True":
+        return None
+    attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")
+    store = dist.TCPStore(
+        os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), is_master=False,
+        timeout=timeout,
+    )  # fmt: skip
+    return dist.PrefixStore(f"ddnerf/attempt-{attempt}", store)
 
 
 def init_group(
@@ -268,3 +296,120 @@ def all_mean(t: torch.Tensor) -> torch.Tensor:
         dist.all_reduce(x, op=dist.ReduceOp.SUM)
         x /= _world()
     return x.to(t.device)
+
+
+_CHECKIN_TAG = 3
+
+
+def checkin(timeout_s: float, what: str) -> None:
+    """Every rank reports to rank 0 and waits for its answer, each wait bounded by ``timeout_s``.
+
+    A barrier that names who is missing: rank 0 waits up to ``timeout_s`` for each rank, then
+    tells the ranks that arrived which ones did not, and everyone raises. Without a group, or
+    with one rank, it returns at once.
+
+    Args:
+        timeout_s: Seconds to wait for the other ranks.
+        what: What the ranks meet for, for the message (e.g. "round 40's metrics").
+
+    Raises:
+        PeerTimeout: some rank did not arrive (named), or rank 0 did not answer.
+        PeerLost: a rank's connection closed.
+
+    Note:
+        Blocks all ranks.
+    """
+    if not dist.is_initialized() or _world() == 1:
+        return
+    rank, world = _rank(), _world()
+    if rank == 0:
+        _checkin_main(timeout_s, what, world)
+        return
+    token = torch.tensor([rank], dtype=torch.int64)
+    answer = torch.zeros(world, dtype=torch.int64)
+    _wait_p2p(_post(dist.isend, token, 0, what), 0, timeout_s, what)
+    # rank 0 answers after waiting up to timeout_s for the slowest rank
+    _wait_p2p(_post(dist.irecv, answer, 0, what), 0, 2 * timeout_s + 5, what)
+    lost = [r for r in range(world) if answer[r] == 2]
+    if lost:
+        raise PeerLost(f"agent {rank}: agent {_names(lost)} left before {what}", lost[0])
+    missing = [r for r in range(world) if answer[r] == 1]
+    if missing:
+        raise PeerTimeout(
+            f"agent {rank}: agent {_names(missing)} did not reach {what} within {timeout_s:g} s "
+            "(comm.timeout_s): it stalled",
+            missing[0],
+        )
+
+
+def _checkin_main(timeout_s: float, what: str, world: int) -> None:
+    deadline = time.monotonic() + timeout_s
+    missing, lost = [], []
+    for r in range(1, world):
+        try:
+            work = _post(dist.irecv, torch.zeros(1, dtype=torch.int64), r, what)
+            _wait_p2p(work, r, max(deadline - time.monotonic(), 0.001), what)
+        except PeerTimeout:
+            missing.append(r)
+        except PeerLost:
+            lost.append(r)
+    answer = torch.zeros(world, dtype=torch.int64)
+    answer[missing] = 1
+    answer[lost] = 2
+    for r in range(1, world):
+        if r not in missing and r not in lost:
+            try:
+                _wait_p2p(_post(dist.isend, answer, r, what), r, timeout_s, what)
+            except PeerError:
+                lost.append(r)
+    if lost:
+        raise PeerLost(f"agent 0: agent {_names(lost)} left before {what}", lost[0])
+    if missing:
+        raise PeerTimeout(
+            f"agent 0: agent {_names(missing)} did not reach {what} within {timeout_s:g} s "
+            "(comm.timeout_s): it stalled",
+            missing[0],
+        )
+
+
+def _names(ranks: list[int]) -> str:
+    return ", ".join(map(str, ranks)) if len(ranks) == 1 else "s " + ", ".join(map(str, ranks))
+
+
+def _post(op, tensor: torch.Tensor, peer: int, what: str):
+    try:
+        return op(tensor, peer, tag=_CHECKIN_TAG)
+    except RuntimeError:
+        raise PeerLost(
+            f"agent {_rank()}: agent {peer} left at {what}: its connection closed", peer
+        ) from None
+
+
+def _wait_p2p(work, peer: int, timeout_s: float, what: str) -> None:
+    me = _rank()
+    try:
+        work.wait(timedelta(seconds=timeout_s))
+    except RuntimeError as e:
+        if "timed out" in str(e).lower():
+            raise PeerTimeout(
+                f"agent {me}: agent {peer} did not answer at {what} within {timeout_s:g} s "
+                "(comm.timeout_s)",
+                peer,
+            ) from None
+        raise PeerLost(
+            f"agent {me}: agent {peer} left at {what}: its connection closed", peer
+        ) from None
+
+
+def guarded(what: str, fn, *args):
+    """``fn(*args)``, a bookkeeping collective; if the group broke (an agent left), raises a
+    one-line :class:`PeerLost` instead of gloo's message."""
+    try:
+        return fn(*args)
+    except PeerError:
+        raise
+    except RuntimeError as e:
+        if not dist.is_initialized():
+            raise
+        first = re.sub(r"\[[^\]]*\.cc:\d+\] ", "", str(e).splitlines()[0] if str(e) else "")
+        raise PeerLost(f"agent {_rank()}: the group failed at {what} ({first})", -1) from None

@@ -7,17 +7,25 @@ neighbours that both ends of every link agree on. Two implementations share thes
 
 - :class:`GlooExchange`: real processes, torch.distributed point-to-point messages.
 - :class:`LoopbackHub`: K agents as threads of one process, for tests and simulation.
+
+A message is a 32-byte header (format, round, element count, dtype) and the payload. A neighbour
+is not trusted: a payload of the wrong round, size or dtype, or with a non-finite value, is
+rejected (never returned to the algorithm), logged and counted in the ledger, and the round goes
+on as if that link were down. A neighbour that sends nothing for ``timeout_s`` raises
+:class:`PeerTimeout`, one whose connection closes raises :class:`PeerLost`; both name it.
 """
 
 # Shapes: P flat buffer elements, K neighbours of this agent
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from datetime import timedelta
 from typing import Any
 
 import torch
@@ -25,22 +33,77 @@ import torch.distributed as dist
 
 from ddnerf.comm.topology import Graph
 
+log = logging.getLogger("ddnerf")
+
+HEADER_BYTES = 32
+"""Bytes of a message header: four int64 (format, round, element count, dtype code)."""
+FORMAT = 0x64646E01  # "ddn" and the wire-format version, 1
+DTYPES: tuple[torch.dtype, ...] = (
+    torch.float32, torch.float64, torch.float16, torch.bfloat16,
+    torch.int8, torch.uint8, torch.int32, torch.int64,
+)  # fmt: skip
+"""Payload dtypes a header can name, by code (the index)."""
+
+Outgoing = Callable[[int, int, torch.Tensor], torch.Tensor]
+"""``(round, peer, buf) -> what is actually sent to peer``; for fault injection (ddnerf.faults)."""
+
+
+class PeerError(RuntimeError):
+    """A neighbour failed the exchange; ``peer`` is its rank. The message is one line."""
+
+    def __init__(self, message: str, peer: int) -> None:
+        super().__init__(message)
+        self.peer = peer
+
+
+class PeerTimeout(PeerError):
+    """A neighbour sent nothing for ``timeout_s`` seconds: it stalled, or its link did."""
+
+
+class PeerLost(PeerError):
+    """A neighbour's connection closed: it crashed or stopped."""
+
+
+def message_problem(
+    got: torch.Tensor, got_round: int, want_numel: int, want_dtype: torch.dtype, round: int
+) -> str | None:
+    """Why a received payload must not be used, or None when it is fine.
+
+    Checks, in order: the round it was sent for, its element count, its dtype, and (floating
+    point) that every value is finite.
+    """
+    if got_round != round:
+        return f"it is from round {got_round}, not {round}"
+    if got.numel() != want_numel:
+        return f"it holds {got.numel()} values, not {want_numel}"
+    if got.dtype != want_dtype:
+        return f"its dtype is {str(got.dtype).removeprefix('torch.')}, not " + str(
+            want_dtype
+        ).removeprefix("torch.")
+    if got.is_floating_point():
+        bad = int((~torch.isfinite(got)).sum())
+        if bad:
+            return f"{bad} of its {got.numel()} values are not finite"
+    return None
+
 
 @dataclass
 class ByteLedger:
-    """Bytes this agent sent to and received from its neighbours.
+    """Bytes this agent sent to and received from its neighbours, headers included.
 
     Attributes:
         sent: Total bytes sent, summed over neighbours and calls.
-        received: Total bytes received.
+        received: Total bytes received (rejected messages too: they did arrive).
         seconds: Total wall-clock seconds spent inside ``exchange``.
         per_round: One ``(round, sent, received)`` entry per exchange call, in call order.
+        rejected: One ``(round, peer, reason)`` entry per rejected message.
     """
 
     sent: int = 0
     received: int = 0
     seconds: float = 0.0
     per_round: list[tuple[int, int, int]] = field(default_factory=list)
+    rejected: list[tuple[int, int, str]] = field(default_factory=list)
 
     def record(self, round: int, sent: int, received: int, seconds: float = 0.0) -> None:
         """Adds one exchange call to the totals and to ``per_round``."""
@@ -57,13 +120,32 @@ class ByteLedger:
             out[r] = (s0 + s, v0 + v)
         return out
 
+    def state_dict(self) -> dict[str, Any]:
+        """Plain lists and numbers, for a checkpoint."""
+        return {
+            "sent": self.sent,
+            "received": self.received,
+            "seconds": self.seconds,
+            "per_round": [list(e) for e in self.per_round],
+            "rejected": [list(e) for e in self.rejected],
+        }
 
-def _check_buffer(buf: torch.Tensor) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restores what ``state_dict`` returned."""
+        self.sent, self.received = int(state["sent"]), int(state["received"])
+        self.seconds = float(state["seconds"])
+        self.per_round = [tuple(e) for e in state["per_round"]]
+        self.rejected = [tuple(e) for e in state["rejected"]]
+
+
+def _check_buffer(buf: torch.Tensor, what: str = "exchange buffer") -> None:
     if buf.dim() != 1 or not buf.is_contiguous():
         raise ValueError(
-            f"exchange buffer must be 1-D and contiguous, got shape {tuple(buf.shape)} "
+            f"{what} must be 1-D and contiguous, got shape {tuple(buf.shape)} "
             f"(contiguous={buf.is_contiguous()})"
         )
+    if buf.dtype not in DTYPES:
+        raise ValueError(f"{what} has dtype {buf.dtype}; the wire format carries {DTYPES}")
 
 
 def _nbytes(t: torch.Tensor) -> int:
@@ -77,7 +159,9 @@ class Exchange(ABC):
         graph: The communication graph.
         rank: This agent's node in ``graph``.
         neighbors: Sorted neighbour ranks.
-        ledger: Bytes sent and received so far.
+        ledger: Bytes sent and received so far, and the messages rejected.
+        outgoing: Optional ``(round, peer, buf) -> tensor`` applied to what is sent (fault
+            injection); None sends ``buf`` itself.
     """
 
     def __init__(self, graph: Graph, rank: int) -> None:
@@ -87,6 +171,7 @@ class Exchange(ABC):
         self.rank = rank
         self.neighbors = graph.neighbors(rank)
         self.ledger = ByteLedger()
+        self.outgoing: Outgoing | None = None
 
     def exchange(
         self, buf: torch.Tensor, round: int, peers: list[int] | None = None
@@ -94,25 +179,28 @@ class Exchange(ABC):
         """Sends ``buf`` (P,) to every peer and returns each peer's (P,) buffer.
 
         Synchronous snapshot: every agent sends its round-``round`` value and receives the
-        peers' round-``round`` values; all peers must pass buffers of the same size and dtype.
-        Counts ``P * element_size`` bytes per peer as sent and the same per peer as received.
-        An agent without peers returns ``{}`` and records zeros.
+        peers' round-``round`` values. A peer's payload of another round, size or dtype, or with
+        a non-finite value, is left out of the result (as if the link were down), logged, and
+        recorded in ``ledger.rejected``. Counts ``HEADER_BYTES`` plus the payload bytes per
+        message, sent and received. An agent without peers returns ``{}`` and records zeros.
 
         Args:
             buf: Flat contiguous 1-D buffer; it is not modified.
-            round: Round index, recorded in the ledger.
+            round: Round index, sent in the header and recorded in the ledger.
             peers: The neighbours to talk to this round (default: all of them). Each end of a
-                link must name the other, or both wait forever.
+                link must name the other, or both wait until the timeout.
 
         Returns:
-            ``{peer rank: tensor}``, tensors on ``buf``'s device. See the implementation
-            for how long they stay valid.
+            ``{peer rank: tensor}`` for the accepted messages, tensors on ``buf``'s device. See
+            the implementation for how long they stay valid.
 
         Raises:
             ValueError: a peer that is not a neighbour in the graph.
+            PeerTimeout: a peer sent nothing within the timeout.
+            PeerLost: a peer's connection closed.
 
         Note:
-            Blocks until every peer has made the matching call.
+            Blocks until every peer has made the matching call (or the timeout).
         """
         _check_buffer(buf)
         peers = self.neighbors if peers is None else sorted(peers)
@@ -122,30 +210,59 @@ class Exchange(ABC):
                 f"agent {self.rank} was asked to exchange with {sorted(strangers)}, which are "
                 f"not its neighbours {self.neighbors}"
             )
+        out = {j: self._outgoing(round, j, buf) for j in peers}
         start = time.perf_counter()
-        received = self._exchange(buf, peers)
+        arrived = self._exchange(out, round)
+        accepted = {}
+        for j, (got_round, got) in arrived.items():
+            problem = message_problem(got, got_round, buf.numel(), buf.dtype, round)
+            if problem is None:
+                accepted[j] = got
+                continue
+            self.ledger.rejected.append((round, j, problem))
+            log.warning(
+                "agent %d: round %d: rejected the message from neighbour %d (%s); the link "
+                "counts as down this round", self.rank, round, j, problem,
+            )  # fmt: skip
         self.ledger.record(
             round,
-            sent=_nbytes(buf) * len(received),
-            received=sum(_nbytes(t) for t in received.values()),
+            sent=sum(HEADER_BYTES + _nbytes(t) for t in out.values()),
+            received=sum(HEADER_BYTES + _nbytes(t) for _, t in arrived.values()),
             seconds=time.perf_counter() - start,
         )
-        return received
+        return accepted
+
+    def _outgoing(self, round: int, peer: int, buf: torch.Tensor) -> torch.Tensor:
+        if self.outgoing is None:
+            return buf
+        sent = self.outgoing(round, peer, buf)
+        _check_buffer(sent, "an outgoing buffer")
+        return sent
 
     @abstractmethod
-    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
-        """Moves the buffers to and from ``peers`` (possibly none)."""
+    def _exchange(
+        self, out: dict[int, torch.Tensor], round: int
+    ) -> dict[int, tuple[int, torch.Tensor]]:
+        """Sends ``out[j]`` to each peer j (possibly none); returns ``{j: (round, payload)}``
+        as each peer's header announced them."""
 
 
 class GlooExchange(Exchange):
     """Neighbour exchange over the current torch.distributed group, point to point.
 
-    Each call posts one ``isend`` of ``buf`` and one ``irecv`` per neighbour in a single
-    ``batch_isend_irecv`` and waits for all of them; no collective is involved. Receive buffers
-    are preallocated per (size, dtype) and alternate between two sets: the tensors returned by
-    one call stay valid through the next call and may be overwritten by the call after that
-    (the second later call with the same size and dtype); clone them to keep them longer.
-    CUDA buffers are staged through host memory, as gloo sends from host memory.
+    Each call posts, per peer, an ``isend`` of the header and of the payload and an ``irecv``
+    of the peer's header; once a header arrives, an ``irecv`` of the payload it announces (gloo
+    has no batched point-to-point, so the ops are posted one by one). No collective is
+    involved. Receive buffers of the expected size and dtype are preallocated and alternate
+    between two sets: the tensors returned by one call stay valid through the next call and may
+    be overwritten by the call after that; clone them to keep them longer. CUDA buffers are
+    staged through host memory, as gloo sends from host memory.
+
+    Args:
+        graph: The communication graph (its size must be the group's).
+        rank: This process's rank (default: the group's).
+        timeout_s: How long a call waits for any peer, seconds; None waits as long as the
+            process group's own timeout.
 
     Note:
         The constructor is a barrier over the whole group (every rank must construct its
@@ -153,7 +270,12 @@ class GlooExchange(Exchange):
         the group set up.
     """
 
-    def __init__(self, graph: Graph, rank: int | None = None) -> None:
+    HEADER_TAG, PAYLOAD_TAG = 1, 2
+    MAX_GROWTH = 4  # a header announcing more than 4x the expected bytes is unreadable
+
+    def __init__(
+        self, graph: Graph, rank: int | None = None, timeout_s: float | None = None
+    ) -> None:
         if not dist.is_initialized():
             raise RuntimeError("GlooExchange needs an initialised process group (ddnerf.comm.dist)")
         rank = dist.get_rank() if rank is None else rank
@@ -163,6 +285,7 @@ class GlooExchange(Exchange):
                 f"world_size={dist.get_world_size()} and rank={dist.get_rank()}"
             )
         super().__init__(graph, rank)
+        self.timeout_s = timeout_s
         self._buffers: dict[tuple[int, torch.dtype], list[dict[int, torch.Tensor]]] = {}
         self._turn: dict[tuple[int, torch.dtype], int] = {}
         dist.barrier()
@@ -177,16 +300,86 @@ class GlooExchange(Exchange):
         self._turn[key] ^= 1
         return self._buffers[key][self._turn[key]]
 
-    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
-        if not peers:
+    def _exchange(
+        self, out: dict[int, torch.Tensor], round: int
+    ) -> dict[int, tuple[int, torch.Tensor]]:
+        if not out:
             return {}
-        send = buf.detach().cpu()
-        recv = self._recv_buffers(send.numel(), send.dtype)
-        ops = [dist.P2POp(dist.isend, send, j) for j in peers]
-        ops += [dist.P2POp(dist.irecv, recv[j], j) for j in peers]
-        for work in dist.batch_isend_irecv(ops):
-            work.wait()
-        return {j: recv[j].to(buf.device) for j in peers}
+        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
+        send = {j: t.detach().cpu() for j, t in out.items()}
+        heads = {j: torch.empty(4, dtype=torch.int64) for j in send}
+        send_works = []
+        for j, t in send.items():
+            head = torch.tensor([FORMAT, round, t.numel(), DTYPES.index(t.dtype)])
+            send_works.append((j, self._post(dist.isend, head, j, self.HEADER_TAG, round)))
+            send_works.append((j, self._post(dist.isend, t, j, self.PAYLOAD_TAG, round)))
+        works = {j: self._post(dist.irecv, heads[j], j, self.HEADER_TAG, round) for j in send}
+        for j, work in works.items():
+            self._wait(work, j, round, deadline)
+        # the expected shape is what this agent sends itself (the same for every peer unless
+        # a fault injection tampers with it)
+        own = next(iter(out.values()))
+        expected = self._recv_buffers(own.numel(), own.dtype)
+        payloads, works = {}, {}
+        for j, head in heads.items():
+            numel, dtype = self._read_header(head, j, round, _nbytes(own))
+            fits = numel == own.numel() and dtype == own.dtype
+            payloads[j] = expected[j] if fits else torch.empty(numel, dtype=dtype)
+            works[j] = self._post(dist.irecv, payloads[j], j, self.PAYLOAD_TAG, round)
+        for j, work in works.items():
+            self._wait(work, j, round, deadline)
+        for j, work in send_works:
+            self._wait(work, j, round, deadline)
+        return {j: (int(heads[j][1]), payloads[j].to(own.device)) for j in payloads}
+
+    def _read_header(
+        self, head: torch.Tensor, peer: int, round: int, expected_bytes: int
+    ) -> tuple[int, torch.dtype]:
+        """The announced payload (count, dtype). A header that cannot be honoured is fatal:
+        the payload that follows it could not be drained."""
+        fmt, _, numel, code = (int(v) for v in head)
+        readable = fmt == FORMAT and 0 <= code < len(DTYPES) and numel >= 0
+        if readable:
+            size = numel * torch.tensor([], dtype=DTYPES[code]).element_size()
+            readable = size <= self.MAX_GROWTH * max(expected_bytes, 1024)
+        if not readable:
+            raise PeerError(
+                f"agent {self.rank}: neighbour {peer} sent an unreadable message header in "
+                f"round {round} (format {fmt:#x}, {numel} values, dtype code {code}); stopping, "
+                "as what follows it cannot be read",
+                peer,
+            )
+        return numel, DTYPES[code]
+
+    def _post(self, op, tensor: torch.Tensor, peer: int, tag: int, round: int):
+        """Posts one isend or irecv; a connection already closed names the peer."""
+        try:
+            return op(tensor, peer, tag=tag)
+        except RuntimeError:
+            raise self._lost(peer, round) from None
+
+    def _lost(self, peer: int, round: int) -> PeerLost:
+        return PeerLost(
+            f"agent {self.rank}: neighbour {peer} left in round {round}: its connection "
+            "closed (it crashed or stopped)",
+            peer,
+        )
+
+    def _wait(self, work, peer: int, round: int, deadline: float | None) -> None:
+        """Waits for one send or receive; a timeout or a closed connection names the peer."""
+        try:
+            if deadline is None:
+                work.wait()
+            else:
+                work.wait(timedelta(seconds=max(deadline - time.monotonic(), 0.001)))
+        except RuntimeError as e:
+            if "timed out" in str(e).lower():
+                raise PeerTimeout(
+                    f"agent {self.rank}: neighbour {peer} sent nothing for {self.timeout_s:g} s "
+                    f"in round {round} (comm.timeout_s): it stalled or its link is down",
+                    peer,
+                ) from None
+            raise self._lost(peer, round) from None
 
 
 class LoopbackExchange(Exchange):
@@ -196,17 +389,19 @@ class LoopbackExchange(Exchange):
         super().__init__(hub.graph, rank)
         self._hub = hub
 
-    def _exchange(self, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
-        return self._hub._swap(self.rank, buf, peers)
+    def _exchange(
+        self, out: dict[int, torch.Tensor], round: int
+    ) -> dict[int, tuple[int, torch.Tensor]]:
+        return self._hub._swap(self.rank, out, round)
 
 
 class LoopbackHub:
     """In-process exchange among ``graph.n`` agents that run as threads.
 
-    Same semantics as :class:`GlooExchange`: each agent posts a clone of its buffer, all wait at
-    a barrier, each reads (clones) its peers' posts, and all wait at a second barrier so
-    that no post is replaced before everyone has read it. Every agent of the graph must call
-    ``exchange`` the same number of times, with or without peers that round.
+    Same semantics as :class:`GlooExchange`: each agent posts a clone of what it sends to each
+    peer, all wait at a barrier, each reads (clones) its peers' posts, and all wait at a second
+    barrier so that no post is replaced before everyone has read it. Every agent of the graph
+    must call ``exchange`` the same number of times, with or without peers that round.
     A failing agent breaks the barriers, so the others raise instead of waiting forever.
 
     Args:
@@ -217,27 +412,25 @@ class LoopbackHub:
     def __init__(self, graph: Graph, timeout_s: float = 60.0) -> None:
         self.graph = graph
         self._barrier = threading.Barrier(graph.n, timeout=timeout_s)
-        self._posts: dict[int, torch.Tensor] = {}
+        self._posts: dict[tuple[int, int], tuple[int, torch.Tensor]] = {}
 
     def exchange_for(self, rank: int) -> Exchange:
         """The exchange of agent ``rank``; create one per agent and use it from one thread."""
         return LoopbackExchange(self, rank)
 
-    def _swap(self, rank: int, buf: torch.Tensor, peers: list[int]) -> dict[int, torch.Tensor]:
+    def _swap(
+        self, rank: int, out: dict[int, torch.Tensor], round: int
+    ) -> dict[int, tuple[int, torch.Tensor]]:
         try:
-            self._posts[rank] = buf.detach().clone()
+            for j, t in out.items():
+                self._posts[(rank, j)] = (round, t.detach().clone())
             self._barrier.wait()
-            out = {}
-            for j in peers:
-                post = self._posts[j]
-                if post.shape != buf.shape or post.dtype != buf.dtype:
-                    raise ValueError(
-                        f"agent {rank} sends {tuple(buf.shape)} {buf.dtype} but neighbour {j} "
-                        f"sends {tuple(post.shape)} {post.dtype}"
-                    )
-                out[j] = post.clone().to(buf.device)
+            got = {}
+            for j, t in out.items():
+                sent_round, post = self._posts[(j, rank)]
+                got[j] = (sent_round, post.clone().to(t.device))
             self._barrier.wait()
-            return out
+            return got
         except BaseException:
             self._barrier.abort()
             raise

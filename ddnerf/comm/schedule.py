@@ -39,16 +39,22 @@ class CommConfig:
         drop_prob: p in [0, 1), the probability that a link is down in a communication round,
             drawn independently per link and round from the run's seed (both ends agree). An agent
             uses only the neighbours it heard from.
+        timeout_s: how long an agent waits for a neighbour's message, or for the other agents
+            at a round's bookkeeping, before it stops with a message naming the agent that
+            stalled (seconds).
     """
 
     every: int = 1
     drop_prob: float = 0.0
+    timeout_s: float = 120.0
 
     def __post_init__(self) -> None:
         if self.every < 1:
             raise ValueError(f"comm.every={self.every} must be >= 1")
         if not 0.0 <= self.drop_prob < 1.0:
             raise ValueError(f"comm.drop_prob={self.drop_prob} must be in [0, 1)")
+        if not self.timeout_s > 0:
+            raise ValueError(f"comm.timeout_s={self.timeout_s} must be > 0")
 
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:

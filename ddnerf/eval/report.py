@@ -27,11 +27,24 @@ def _jsonable(x: Any) -> Any:
 
 
 class MetricsLog:
-    """Appends one JSON line per logged round per agent to ``metrics.jsonl``."""
+    """Appends one JSON line per logged round per agent to ``metrics.jsonl``.
 
-    def __init__(self, path: Path) -> None:
+    Args:
+        path: The file; a new run starts it afresh.
+        keep_through: A resumed run keeps the rows of rounds up to this one (dropping later
+            rows, and a line cut short by a crash) and appends after them.
+    """
+
+    def __init__(self, path: Path, keep_through: int | None = None) -> None:
         self.path = path
-        self._file = path.open("w", buffering=1)
+        if keep_through is not None and path.exists():
+            kept = [r for r in _readable_rows(path) if r.get("round", 0) <= keep_through]
+            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+            tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
+            os.replace(tmp, path)
+            self._file = path.open("a", buffering=1)
+        else:
+            self._file = path.open("w", buffering=1)
 
     def write(self, rows: list[dict[str, Any]]) -> None:
         for row in rows:
@@ -46,6 +59,16 @@ def _finite(row: dict[str, Any]) -> dict[str, Any]:
     return {
         k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in row.items()
     }
+
+
+def _readable_rows(path: Path) -> list[dict[str, Any]]:
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            continue  # the last line of a killed run may be cut short
+    return rows
 
 
 def read_metrics(path: Path) -> list[dict[str, Any]]:
