@@ -60,8 +60,8 @@ class TrainConfig:
             raise ValueError(f"train.eval_every={self.eval_every} must be >= 0")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"train.threads={self.threads} must be >= 1 or null")
-        if not self.timeout_s > 0:
-            raise ValueError(f"train.timeout_s={self.timeout_s} must be > 0")
+        if not 0 < self.timeout_s < 1e9:
+            raise ValueError(f"train.timeout_s={self.timeout_s} must be a finite number > 0")
         if self.checkpoint_every < 0:
             raise ValueError(f"train.checkpoint_every={self.checkpoint_every} must be >= 0")
 
@@ -132,4 +132,8 @@ def _one_line(e: OmegaConfBaseException) -> str:
     """OmegaConf's first message line, with the full key it names."""
     first = str(e).splitlines()[0].strip() if str(e) else type(e).__name__
     key = getattr(e, "full_key", None)
+    if not key:  # a merge error names the schema, not the key: find the group it belongs to
+        fields = Config.__dataclass_fields__.items()
+        schemas = {getattr(f.type, "__name__", str(f.type)): name for name, f in fields}
+        key = next((g for schema, g in schemas.items() if f"subclass of {schema}." in first), None)
     return f"{key}: {first}" if key and key not in first else first

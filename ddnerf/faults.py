@@ -56,8 +56,8 @@ class FaultConfig:
                 raise ValueError(f"fault.{name}={value} must be >= 0 or null")
         if self.garbage not in GARBAGE:
             raise ValueError(f"fault.garbage={self.garbage!r} is unknown; valid: {list(GARBAGE)}")
-        if not self.stall_s > 0:
-            raise ValueError(f"fault.stall_s={self.stall_s} must be > 0")
+        if not 0 < self.stall_s < 1e9:
+            raise ValueError(f"fault.stall_s={self.stall_s} must be a finite number > 0")
 
     @property
     def any(self) -> bool:

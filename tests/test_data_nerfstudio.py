@@ -306,6 +306,10 @@ BAD_CASES = {
         lambda r: _edit(r, _frame(4, file_path="./images/frame_0.png")),
         "transforms.json: several frames.*frame_0.png",
     ),
+    "same_image_with_suffix": (  # frame 3's file_path has no suffix: it finds this file
+        lambda r: _edit(r, _frame(0, file_path="images/frame_3.png")),
+        "transforms.json: frames 0 and 3 name the same image 'images/frame_3.png'",
+    ),
 }
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -64,5 +65,6 @@ class AlgorithmConfig:
         if self.primal_steps < 1:
             raise ValueError(f"algorithm.primal_steps={self.primal_steps} must be >= 1")
         for field_name in ("rho", "rho_growth", "lr", "lr_final"):
-            if not getattr(self, field_name) > 0:
-                raise ValueError(f"algorithm.{field_name}={getattr(self, field_name)} must be > 0")
+            value = getattr(self, field_name)
+            if not (value > 0 and math.isfinite(value)):
+                raise ValueError(f"algorithm.{field_name}={value} must be a finite number > 0")

@@ -53,8 +53,8 @@ class CommConfig:
             raise ValueError(f"comm.every={self.every} must be >= 1")
         if not 0.0 <= self.drop_prob < 1.0:
             raise ValueError(f"comm.drop_prob={self.drop_prob} must be in [0, 1)")
-        if not self.timeout_s > 0:
-            raise ValueError(f"comm.timeout_s={self.timeout_s} must be > 0")
+        if not 0 < self.timeout_s < 1e9:
+            raise ValueError(f"comm.timeout_s={self.timeout_s} must be a finite number > 0")
 
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:

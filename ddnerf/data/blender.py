@@ -25,6 +25,9 @@ import numpy as np
 
 from ddnerf.data.views import DatasetError, Views
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+"""Views hold float32: a pose or camera value beyond this would be stored as infinity."""
+
 
 def composite(rgba: np.ndarray, white_background: bool) -> np.ndarray:
     """Composite straight (non-premultiplied) RGBA over a constant background.
@@ -72,17 +75,35 @@ def downscale_depth(depth: np.ndarray, factor: int) -> np.ndarray:
     return np.where(den > 0, num / np.maximum(den, 1e-12), 0.0).astype(np.float32)
 
 
-def read_rgba(path: Path) -> np.ndarray:
+def require_file(path: Path, what: str, named_by: str | None = None) -> None:
+    """Raise DatasetError unless ``path`` is a file.
+
+    Args:
+        what: the file's role in the message ("image", "depth", "transforms", ...).
+        named_by: the metadata entry that names the file, e.g. "frame 2 of transforms.json".
+    """
+    if not path.is_file():
+        raise DatasetError(f"{path}: {what} file does not exist{_by(named_by)}")
+
+
+def _by(named_by: str | None) -> str:
+    """The " (named by ...)" end of a message about a file, or nothing."""
+    return f" (named by {named_by})" if named_by else ""
+
+
+def read_rgba(path: Path, named_by: str | None = None) -> np.ndarray:
     """Read an image file as float32 RGBA [H, W, 4] in [0, 1]; alpha 1 when absent.
 
     Raises:
-        DatasetError: the file is missing or does not decode.
+        DatasetError: the file is missing (see ``require_file`` for ``named_by``) or does not
+            decode.
     """
-    if not path.is_file():
-        raise DatasetError(f"{path}: image file does not exist")
+    require_file(path, "image", named_by)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
-        raise DatasetError(f"{path}: image could not be decoded (truncated or not an image)")
+        raise DatasetError(
+            f"{path}: image could not be decoded (truncated or not an image){_by(named_by)}"
+        )
     scale = float(np.iinfo(raw.dtype).max) if np.issubdtype(raw.dtype, np.integer) else 1.0
     img = raw.astype(np.float32) / scale
     if img.ndim == 2:
@@ -106,11 +127,10 @@ def read_json(path: Path, what: str) -> dict:
         DatasetError: the file is missing, is not JSON, or its top level is not an object;
             ``what`` names the file's role ("transforms", "cameras", ...).
     """
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file does not exist")
+    require_file(path, what)
     try:
         meta = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+    except (ValueError, RecursionError) as err:  # also bad UTF-8 and over-long integers
         raise DatasetError(f"{path}: invalid JSON ({err})") from err
     if not isinstance(meta, dict):
         raise DatasetError(f"{path}: top level must be a JSON object")
@@ -131,19 +151,99 @@ def scene_folder(root: str | Path, downscale: int) -> Path:
     return root
 
 
-def read_npy(path: Path, what: str) -> np.ndarray:
-    """A ``.npy`` array read without pickles.
+def read_npy(path: Path, what: str, named_by: str | None = None) -> np.ndarray:
+    """A ``.npy`` array of real numbers (bool, integer or float), read without pickles.
 
     Raises:
-        DatasetError: the file is missing or is not a readable ``.npy`` array; ``what`` names
-            the file's role ("depth", "poses").
+        DatasetError: the file is missing (see ``require_file`` for ``what`` and ``named_by``),
+            is not a readable ``.npy`` array, or holds something other than real numbers.
     """
-    if not path.is_file():
-        raise DatasetError(f"{path}: {what} file does not exist")
+    require_file(path, what, named_by)
     try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
-        raise DatasetError(f"{path}: {what} file could not be read ({err})") from err
+        arr = np.load(path, allow_pickle=False)
+    except Exception as err:
+        # np.load parses the header with ast.literal_eval, so a damaged file raises whatever
+        # that raises (SyntaxError, tokenize.TokenError, ...), besides ValueError and EOFError
+        raise DatasetError(f"{path}: {what} file could not be read ({err}){_by(named_by)}") from err
+    if not isinstance(arr, np.ndarray):  # an .npz archive
+        raise DatasetError(f"{path}: {what} file is not a single .npy array{_by(named_by)}")
+    if arr.dtype.kind not in "biuf":
+        raise DatasetError(
+            f"{path}: {what} file holds {arr.dtype} values, not real numbers{_by(named_by)}"
+        )
+    return arr
+
+
+def _shown(value: object, limit: int = 40) -> str:
+    """``repr(value)``, cut to ``limit`` characters (values come from arbitrary JSON)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def read_number(value: object, what: str) -> float:
+    """A JSON value that must be a finite number (not a bool), as a float.
+
+    Raises:
+        DatasetError: starting with ``what`` (e.g. "path: frame 2 'fl_x'"), for any other value.
+    """
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    try:
+        finite = number and math.isfinite(value)
+    except OverflowError:  # an integer beyond float range
+        finite = False
+    if not finite:
+        raise DatasetError(f"{what} must be a finite number, got {_shown(value)}")
+    return float(value)
+
+
+def focal_from_angle(angle: float, size: float, what: str) -> float:
+    """``f = ½ size / tan(½ angle)``: the focal length of a field of view ``angle`` in radians.
+
+    Raises:
+        DatasetError: starting with ``what``, unless 0 < angle < π and f is a positive float32.
+    """
+    if not 0.0 < angle < math.pi:
+        raise DatasetError(f"{what} = {angle} is not in (0, π) radians")
+    tan = math.tan(0.5 * angle)
+    focal = 0.5 * size / tan if tan > 0.0 else math.inf
+    if not 0.0 < focal <= FLOAT32_MAX:
+        raise DatasetError(f"{what} = {angle} gives the focal length {focal:g} pixels")
+    return focal
+
+
+def finite_float32(values: object) -> bool:
+    """Whether every value is finite once stored as float32 (|x| <= ``FLOAT32_MAX``)."""
+    with np.errstate(invalid="ignore"):
+        v = np.asarray(values, dtype=np.float64)
+        return bool((np.abs(v) <= FLOAT32_MAX).all())  # false for nan and inf too
+
+
+def as_matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
+    """``value`` (parsed JSON) as a float64 matrix of ``shape``, finite in float32.
+
+    Raises:
+        DatasetError: naming ``path`` and ``what`` (e.g. "frame 2 'transform_matrix'"), for
+            another shape, entries that are not numbers, or entries beyond float32.
+    """
+    try:
+        m = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):  # not numbers, ragged, or ints beyond float
+        m = None
+    if m is None or m.shape != shape:
+        raise DatasetError(f"{path}: {what} is not a {shape[0]}x{shape[1]} matrix of numbers")
+    if not finite_float32(m):
+        raise DatasetError(f"{path}: {what} has non-finite values (or beyond float32)")
+    return m
+
+
+def non_empty_string(frame: dict, key: str, path: Path, what: str) -> str:
+    """``frame[key]``, checked to be a non-empty string; ``what`` names the entry in messages."""
+    value = frame[key]
+    if not isinstance(value, str) or not value:
+        raise DatasetError(
+            f"{path}: {what} '{key}' must be a non-empty string, got {_shown(value)}"
+        )
+    return value
 
 
 def _read_transforms(path: Path) -> tuple[float, list[dict]]:
@@ -152,45 +252,55 @@ def _read_transforms(path: Path) -> tuple[float, list[dict]]:
     for key in ("camera_angle_x", "frames"):
         if key not in meta:
             raise DatasetError(f"{path}: missing key '{key}'")
+    angle = read_number(meta["camera_angle_x"], f"{path}: 'camera_angle_x'")
     frames = meta["frames"]
     if not isinstance(frames, list) or not frames:
         raise DatasetError(f"{path}: 'frames' must be a non-empty list")
     for i, frame in enumerate(frames):
+        if not isinstance(frame, dict):
+            raise DatasetError(f"{path}: frame {i} is not a JSON object")
         for key in ("file_path", "transform_matrix"):
-            if not isinstance(frame, dict) or key not in frame:
+            if key not in frame:
                 raise DatasetError(f"{path}: frame {i} is missing key '{key}'")
-        if np.asarray(frame["transform_matrix"]).shape != (4, 4):
-            raise DatasetError(f"{path}: frame {i} 'transform_matrix' is not 4x4")
+        for key in ("file_path", "depth_file_path"):
+            if key in frame:
+                non_empty_string(frame, key, path, f"frame {i}")
+        as_matrix(frame["transform_matrix"], (4, 4), path, f"frame {i} 'transform_matrix'")
     with_depth = ["depth_file_path" in f for f in frames]
     if any(with_depth) and not all(with_depth):
         i = with_depth.index(False)
         raise DatasetError(f"{path}: frame {i} lacks 'depth_file_path' while others have it")
-    return float(meta["camera_angle_x"]), frames
+    return angle, frames
 
 
 def _resolve(root: Path, file_path: str, default_suffix: str) -> Path:
     """Path of a frame file relative to ``root``, adding ``default_suffix`` if it has none."""
     path = root / file_path
-    return path if path.suffix else path.with_name(path.name + default_suffix)
+    return path if path.suffix else path.parent / (path.name + default_suffix)
 
 
-def _read_depth(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    """Read a float32 [H, W] ``.npy`` z-depth map and check its shape."""
-    depth = read_npy(path, "depth")
+def _read_depth(path: Path, shape: tuple[int, int], named_by: str) -> np.ndarray:
+    """Read a float32 [H, W] ``.npy`` z-depth map and check its shape and values."""
+    depth = read_npy(path, "depth", named_by)
     if depth.shape != shape:
-        raise DatasetError(f"{path}: depth has shape {depth.shape}, image is {shape}")
+        raise DatasetError(
+            f"{path}: depth has shape {depth.shape}, image is {shape}{_by(named_by)}"
+        )
+    if not finite_float32(depth) or (depth < 0).any():
+        raise DatasetError(f"{path}: depth must be finite and >= 0 (0: background){_by(named_by)}")
     return depth.astype(np.float32)
 
 
 def _read_frames(
-    root: Path, frames: list[dict], downscale: int, white_background: bool
+    root: Path, transforms: Path, frames: list[dict], downscale: int, white_background: bool
 ) -> tuple[list[np.ndarray], list[np.ndarray], list[str], list[int]]:
     """Read, composite and downscale every frame; returns (images, depths, names, file sizes)."""
     images, depths, names, sizes = [], [], [], []
     full_shape = None
-    for frame in frames:
+    for i, frame in enumerate(frames):
         path = _resolve(root, frame["file_path"], ".png")
-        rgba = read_rgba(path)
+        named_by = f"frame {i} of {transforms.name}"
+        rgba = read_rgba(path, named_by)
         if full_shape is None:
             full_shape = rgba.shape[:2]
             if min(full_shape) < downscale:
@@ -201,7 +311,7 @@ def _read_frames(
         sizes.append(path.stat().st_size)
         if "depth_file_path" in frame:
             depth_path = root / frame["depth_file_path"]
-            depth = _read_depth(depth_path, full_shape)
+            depth = _read_depth(depth_path, full_shape, named_by)
             depths.append(downscale_depth(depth, downscale))
             sizes[-1] += depth_path.stat().st_size
         names.append(path.stem)
@@ -233,20 +343,24 @@ def load_blender(
         far: far bound stored in the returned views.
 
     Raises:
-        DatasetError: missing folder or file, bad JSON, undecodable image, image sizes
-            that differ within the split, or a downscale larger than the image.
+        DatasetError: missing folder or file, bad JSON, a malformed frame (paths, matrix),
+            ``camera_angle_x`` not in (0, π), undecodable image, image sizes that differ
+            within the split, a depth map of another size or with negative or non-finite
+            values, or a downscale larger than the image.
     """
     root = scene_folder(root, downscale)
     downscale = int(downscale)
     transforms = root / f"transforms_{split}.json"
     angle, frames = _read_transforms(transforms)
-    images, depths, names, sizes = _read_frames(root, frames, downscale, white_background)
+    images, depths, names, sizes = _read_frames(
+        root, transforms, frames, downscale, white_background
+    )
     height, width = images[0].shape[:2]
     poses = np.stack([np.asarray(f["transform_matrix"], dtype=np.float32) for f in frames])
     return Views(
         images=np.stack(images).astype(np.float32),
         poses=poses,
-        focal=0.5 * width / math.tan(0.5 * angle),
+        focal=focal_from_angle(angle, width, f"{transforms}: 'camera_angle_x'"),
         height=height,
         width=width,
         near=float(near),

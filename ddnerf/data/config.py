@@ -1,5 +1,6 @@
 """Configuration schema of the dataset component (Hydra group ``dataset``)."""
 
+import math
 from dataclasses import dataclass
 
 from ddnerf.data.load import DATASETS, GENERATED
@@ -38,7 +39,7 @@ class DatasetConfig:
         near: near bound of ray sampling, scene units (cameras of both built-in and
             Blender scenes sit at radius ~4 around an object of radius ~1.3). "llff"
             ignores near/far: its bounds come from poses_bounds.npy (or NDC's 0 and 1).
-        far: far bound of ray sampling, scene units, > near.
+        far: far bound of ray sampling, scene units, > near and finite.
         resolution: procedural image side in pixels (>= 8); 64 keeps CPU runs fast.
         train_views: number of procedural training cameras (>= 1).
         scene_seed: seed of the procedural scene and its training cameras.
@@ -82,9 +83,9 @@ class DatasetConfig:
             value = getattr(self, field)
             if value is not None and (not _is_int(value) or value < 1):
                 raise ValueError(f"dataset.{field}={value!r} must be null or an integer >= 1")
-        if not 0.0 < self.near < self.far:
+        if not 0.0 < self.near < self.far < math.inf:
             raise ValueError(
-                f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far"
+                f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far < inf"
             )
 
 

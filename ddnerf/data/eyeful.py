@@ -46,8 +46,15 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from ddnerf.data.blender import read_json, read_rgba, scene_folder
-from ddnerf.data.lens import Lens, as_matrix, build_views, to_pinhole, unique_names
+from ddnerf.data.blender import (
+    as_matrix,
+    finite_float32,
+    read_json,
+    read_number,
+    read_rgba,
+    scene_folder,
+)
+from ddnerf.data.lens import Lens, build_views, to_pinhole, unique_names
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger(__name__)
@@ -134,21 +141,24 @@ def camera_geometry(cam: dict, path: Path) -> tuple[tuple, tuple, np.ndarray, Le
     what = f"camera {cam['cameraId']!r}"
     k = as_matrix(cam["K"], (3, 3), path, f"{what} 'K'").T
     t = as_matrix(cam["T"], (4, 4), path, f"{what} 'T'").T
-    size = cam["width"], cam["height"]
-    if not all(isinstance(s, (int, float)) and not isinstance(s, bool) and s > 0 for s in size):
+    size = tuple(read_number(cam[key], f"{path}: {what} '{key}'") for key in ("width", "height"))
+    if min(size) <= 0:
         raise DatasetError(f"{path}: {what} 'width' and 'height' must be positive, got {size}")
     if k[0, 0] <= 0 or k[1, 1] <= 0:
         raise DatasetError(f"{path}: {what} 'K' has non-positive focal lengths")
-    if np.linalg.cond(t) > 1e12:
+    if not np.linalg.cond(t) <= 1e12:  # also nan, from an overflow
         raise DatasetError(f"{path}: {what} 'T' is singular")
+    c2w = eyeful_pose(t)
+    if not finite_float32(c2w):
+        raise DatasetError(f"{path}: {what} 'T' has an inverse beyond float32")
     try:
         coeffs = np.asarray(cam["distortion"], dtype=np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond float range
         coeffs = np.full(1, np.nan)
     if coeffs.ndim != 1 or not np.isfinite(coeffs).all():
         raise DatasetError(f"{path}: {what} 'distortion' must be a list of finite numbers")
     lens, dropped = eyeful_lens(cam["distortionModel"], coeffs.tolist(), f"{path}: {what}")
-    return (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), size, eyeful_pose(t), lens, dropped
+    return (k[0, 0], k[1, 1], k[0, 2], k[1, 2]), size, c2w, lens, dropped
 
 
 def load_eyeful(
@@ -184,11 +194,14 @@ def load_eyeful(
     for cid in ids:
         camera, size, c2w, lens, lost = camera_geometry(cameras[cid], cameras_path)
         path = folder / f"{cid}.jpg"
-        rgba = read_rgba(path)
+        rgba = read_rgba(path, f"camera {cid!r} of {cameras_path.name}")
         if first is not None and rgba.shape[:2] != first:
             raise DatasetError(f"{path}: image size {rgba.shape[:2]} differs from {first}")
         first = rgba.shape[:2]
-        rgb, camera = to_pinhole(path, rgba, camera, size, lens, int(downscale), white_background)
+        source = f"{cameras_path}: camera {cid!r}"
+        rgb, camera = to_pinhole(
+            path, rgba, camera, size, lens, int(downscale), white_background, source
+        )
         out.append(rgb)
         intrinsics.append(camera)
         poses.append(c2w)

@@ -14,8 +14,9 @@ is (c_x − ½, c_y − ½) in its coordinates, hence the ½-pixel shift wheneve
 intrinsics.
 
 ``to_pinhole`` is the path of one RGBA image in a reader: scale the intrinsics to the image on
-disk, undistort, composite over the background and shrink by ``downscale``. ``as_matrix``,
-``unique_names`` and ``build_views`` are the small checks and assembly both readers share.
+disk, undistort, composite over the background and shrink by ``downscale``. ``unique_names`` and
+``build_views`` are the small assembly steps both readers share (the checks of metadata values,
+``as_matrix`` and ``read_number``, are in ``blender`` with the other shared helpers).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ddnerf.data.blender import area_downscale
+from ddnerf.data.blender import area_downscale, finite_float32
 from ddnerf.data.views import DatasetError, Views
 
 ASPECT_TOLERANCE = 0.02
@@ -72,6 +73,17 @@ def scale_camera(camera: Camera, sx: float, sy: float) -> Camera:
     return fx * sx, fy * sy, cx * sx, cy * sy
 
 
+def _check_camera(camera: Camera, size: tuple[int, int], source: str) -> Camera:
+    """``camera`` unless its values overflow float32 or its focal lengths are not positive."""
+    if not (finite_float32(camera) and np.float32(camera[0]) > 0 and np.float32(camera[1]) > 0):
+        shown = ", ".join(f"{x:.4g}" for x in camera)
+        raise DatasetError(
+            f"{source}: intrinsics (f_x, f_y, c_x, c_y) = ({shown}) for the {size[0]}x{size[1]} "
+            "image need finite values and positive focal lengths"
+        )
+    return camera
+
+
 def to_pinhole(
     path: Path,
     rgba: np.ndarray,
@@ -80,6 +92,7 @@ def to_pinhole(
     lens: Lens,
     downscale: int,
     white_background: bool,
+    source: str,
 ) -> tuple[np.ndarray, Camera]:
     """One RGBA image read from ``path`` as a pinhole image, shrunk by ``downscale``.
 
@@ -92,43 +105,36 @@ def to_pinhole(
     background (black, or white with ``white_background``).
 
     Args:
-        camera: intrinsics for an image of ``calib_size`` = (width, height).
+        camera: intrinsics for an image of ``calib_size`` = (width, height), both > 0.
+        source: where the intrinsics come from, e.g. "path/cameras.json: camera '10/a'"; it
+            starts the messages about them.
 
     Returns:
         (float32 [H // downscale, W // downscale, 3] image, its intrinsics).
 
     Raises:
-        DatasetError: ``downscale`` exceeds the image size, or the image's aspect ratio differs
-            from ``calib_size``'s by more than ``ASPECT_TOLERANCE``.
+        DatasetError: ``downscale`` exceeds the image size, the image's aspect ratio differs
+            from ``calib_size``'s by more than ``ASPECT_TOLERANCE``, or the scaled intrinsics
+            overflow float32 or have a focal length that is not positive.
     """
     h, w = rgba.shape[:2]
     if min(h, w) < downscale:
         raise DatasetError(f"{path}: downscale {downscale} exceeds image size {(h, w)}")
-    sx, sy = w / calib_size[0], h / calib_size[1]
-    if abs(sx / sy - 1.0) > ASPECT_TOLERANCE:
+    with np.errstate(over="ignore", invalid="ignore"):  # overflows: see _check_camera
+        sx, sy = w / np.float64(calib_size[0]), h / np.float64(calib_size[1])
+        aspect = sx / sy
+    if np.isfinite(aspect) and abs(aspect - 1.0) > ASPECT_TOLERANCE:
         raise DatasetError(
-            f"{path}: image is {w}x{h} but its intrinsics are for {calib_size[0]:g}x"
-            f"{calib_size[1]:g}; the aspect ratios differ"
+            f"{source}: intrinsics are for a {calib_size[0]:g}x{calib_size[1]:g} image but "
+            f"{path.name} is {w}x{h}; the aspect ratios differ"
         )
-    camera = scale_camera(camera, sx, sy)
+    camera = _check_camera(scale_camera(camera, float(sx), float(sy)), (w, h), source)
     alpha = rgba[..., 3:]
     pm = undistort(np.concatenate([rgba[..., :3] * alpha, alpha], axis=-1), camera, lens)
     rgb = pm[..., :3] + (1.0 - pm[..., 3:]) if white_background else pm[..., :3]
     rgb = area_downscale(np.ascontiguousarray(rgb, dtype=np.float32), downscale)
-    return rgb, scale_camera(camera, rgb.shape[1] / w, rgb.shape[0] / h)
-
-
-def as_matrix(value: object, shape: tuple[int, int], path: Path, what: str) -> np.ndarray:
-    """``value`` as a finite float64 matrix of ``shape``; else DatasetError naming ``what``."""
-    try:
-        m = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        m = None
-    if m is None or m.shape != shape:
-        raise DatasetError(f"{path}: {what} is not a {shape[0]}x{shape[1]} matrix of numbers")
-    if not np.isfinite(m).all():
-        raise DatasetError(f"{path}: {what} has non-finite values")
-    return m
+    small = scale_camera(camera, rgb.shape[1] / w, rgb.shape[0] / h)
+    return rgb, _check_camera(small, (rgb.shape[1], rgb.shape[0]), source)
 
 
 def unique_names(paths: list[PurePosixPath]) -> list[str]:

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.blender import area_downscale, read_npy, read_rgba, scene_folder
+from ddnerf.data.blender import area_downscale, finite_float32, read_npy, read_rgba, scene_folder
 from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
@@ -75,8 +75,8 @@ def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         (c2w [N, 3, 4] in LLFF axes, hwf [N, 3] full-resolution (H, W, f), bounds [N, 2]).
 
     Raises:
-        DatasetError: missing or unreadable file, shape other than [N, 17], non-finite or
-            non-positive values where they must be positive.
+        DatasetError: missing or unreadable file, values that are not real numbers, shape other
+            than [N, 17], non-finite or non-positive values where they must be positive.
     """
     arr = read_npy(path, "poses")
     if arr.ndim != 2 or arr.shape[1] != 17 or arr.shape[0] < 1:
@@ -137,8 +137,9 @@ def load_llff(
         ndc: sample in normalised device coordinates (forward-facing scenes).
 
     Raises:
-        DatasetError: bad poses file, no image folder, an image count that differs from
-            the poses, undecodable images or images of different sizes.
+        DatasetError: bad poses file (also: too few poses for a training view, poses that
+            cannot be recentred, a focal length out of range), no image folder, an image count
+            that differs from the poses, undecodable images or images of different sizes.
     """
     root = scene_folder(root, downscale)
     poses_path = root / "poses_bounds.npy"
@@ -146,13 +147,19 @@ def load_llff(
     train, test = hold_out(len(c2w), hold_every)
     if train.size == 0:
         raise DatasetError(
-            f"{root}: {len(c2w)} image(s) leave no training view with hold_every={hold_every}"
+            f"{poses_path}: {len(c2w)} pose(s) leave no training view with hold_every={hold_every}"
         )
+    poses, bounds = checked_normalise_poses(c2w, bounds, poses_path)
     images, files = read_images(root, downscale, len(c2w), poses_path)
     height, width = images.shape[1:3]
-    fx = hwf[0, 2] * width / hwf[0, 1]
-    fy = hwf[0, 2] * height / hwf[0, 0]
-    poses, bounds = normalise_poses(c2w, bounds)
+    with np.errstate(over="ignore", under="ignore"):
+        fx = hwf[0, 2] * width / hwf[0, 1]
+        fy = hwf[0, 2] * height / hwf[0, 0]
+    if not (finite_float32([fx, fy]) and np.float32(fx) > 0 and np.float32(fy) > 0):
+        raise DatasetError(
+            f"{poses_path}: (H, W, focal) = {hwf[0].tolist()} gives focal lengths ({fx:g}, "
+            f"{fy:g}) for the {width}x{height} images"
+        )
     near, far = (0.0, 1.0) if ndc else (0.9 * float(bounds.min()), float(bounds.max()))
     intrinsics = None
     if not np.isclose(fx, fy, rtol=1e-6):
@@ -197,6 +204,28 @@ def read_images(
             )
         images.append(rgb)
     return np.stack(images).astype(np.float32), files
+
+
+def checked_normalise_poses(
+    c2w: np.ndarray, bounds: np.ndarray, path: Path
+) -> tuple[np.ndarray, np.ndarray]:
+    """``normalise_poses``, or DatasetError naming ``path`` when the result is not finite.
+
+    That happens for degenerate rotations (the average camera has no axes: zero or parallel
+    columns) and for extreme values (translations or bounds that overflow when scaled).
+    """
+    with np.errstate(all="ignore"):
+        try:
+            poses, scaled = normalise_poses(c2w, bounds)
+            finite = finite_float32(poses) and finite_float32(scaled)
+        except np.linalg.LinAlgError:  # the average camera is singular
+            finite = False
+    if not finite:
+        raise DatasetError(
+            f"{path}: the poses cannot be scaled and recentred (degenerate rotations, or "
+            "translations or bounds too large or small)"
+        )
+    return poses, scaled
 
 
 def normalise_poses(c2w: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -42,15 +42,22 @@ Both ways each split keeps the order of ``frames``.
 from __future__ import annotations
 
 import logging
-import math
 import posixpath
 from pathlib import Path, PurePosixPath
 from typing import NamedTuple
 
 import numpy as np
 
-from ddnerf.data.blender import read_json, read_rgba, scene_folder
-from ddnerf.data.lens import Camera, Lens, as_matrix, build_views, to_pinhole, unique_names
+from ddnerf.data.blender import (
+    as_matrix,
+    focal_from_angle,
+    non_empty_string,
+    read_json,
+    read_number,
+    read_rgba,
+    scene_folder,
+)
+from ddnerf.data.lens import Camera, Lens, build_views, to_pinhole, unique_names
 from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
@@ -81,8 +88,7 @@ def read_transforms(path: Path) -> dict:
         for key in ("file_path", "transform_matrix"):
             if key not in frame:
                 raise DatasetError(f"{path}: frame {i} is missing key '{key}'")
-        if not isinstance(frame["file_path"], str) or not frame["file_path"]:
-            raise DatasetError(f"{path}: frame {i} 'file_path' must be a non-empty string")
+        non_empty_string(frame, "file_path", path, f"frame {i}")
         as_matrix(frame["transform_matrix"], (4, 4), path, f"frame {i} 'transform_matrix'")
     return meta
 
@@ -95,17 +101,23 @@ def file_keys(file_path: str) -> set[str]:
     return keys
 
 
-def resolve_image(root: Path, file_path: str) -> str:
+def resolve_image(root: Path, file_path: str, named_by: str) -> str:
     """``file_path``, or ``file_path`` + the first of ``IMAGE_SUFFIXES`` that exists under ``root``
-    when it has no image extension and does not exist as is."""
+    when it has no image extension and does not exist as is.
+
+    Raises:
+        DatasetError: none of them exists; ``named_by`` says which frame names the file.
+    """
     path = root / file_path
     if path.is_file() or path.suffix.lower() in IMAGE_SUFFIXES:
         return file_path
     for suffix in IMAGE_SUFFIXES:
         if (root / (file_path + suffix)).is_file():
             return file_path + suffix
-    tried = ", ".join(IMAGE_SUFFIXES)
-    raise DatasetError(f"{path}: image file does not exist (also tried {tried})")
+    tried = ", ".join(path.name + s for s in IMAGE_SUFFIXES)
+    raise DatasetError(
+        f"{path}: image file does not exist (also tried {tried}; named by {named_by})"
+    )
 
 
 CAMERA_KEYS = ("w", "h", "fl_x", "fl_y", "camera_angle_x", "camera_angle_y", "cx", "cy")
@@ -123,12 +135,7 @@ def frame_keys(meta: dict, frame: dict) -> dict:
 
 
 def _number(keys: dict, key: str, default: float | None, where: str) -> float | None:
-    if key not in keys:
-        return default
-    v = keys[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise DatasetError(f"{where} '{key}' must be a finite number, got {v!r}")
-    return float(v)
+    return default if key not in keys else read_number(keys[key], f"{where} '{key}'")
 
 
 def _focal(keys: dict, key: str, angle_key: str, size: float, where: str) -> float | None:
@@ -136,9 +143,7 @@ def _focal(keys: dict, key: str, angle_key: str, size: float, where: str) -> flo
     f = _number(keys, key, None, where)
     angle = _number(keys, angle_key, None, where)
     if f is None and angle is not None:
-        if not 0.0 < angle < math.pi:
-            raise DatasetError(f"{where} '{angle_key}' = {angle} is not in (0, π) radians")
-        f = 0.5 * size / math.tan(0.5 * angle)
+        f = focal_from_angle(angle, size, f"{where} '{angle_key}'")
     if f is not None and f <= 0.0:
         raise DatasetError(f"{where} '{key}' = {f} must be positive")
     return f
@@ -158,7 +163,7 @@ def frame_camera(keys: dict, image_size: tuple[int, int], where: str) -> tuple[C
     fy = _focal(keys, "fl_y", "camera_angle_y", h, where) or fx
     camera = (fx, fy, _number(keys, "cx", 0.5 * w, where), _number(keys, "cy", 0.5 * h, where))
     name = keys.get("camera_model", "OPENCV")
-    if name not in CAMERA_MODELS:
+    if not isinstance(name, str) or name not in CAMERA_MODELS:
         raise DatasetError(
             f"{where} camera_model {name!r} is not supported; valid: {sorted(CAMERA_MODELS)}"
         )
@@ -206,16 +211,21 @@ class Frame(NamedTuple):
 
 def read_frame(root: Path, meta: dict, i: int, downscale: int, white_background: bool) -> Frame:
     """Frame i of ``transforms.json`` through steps 1-3 of the module doc."""
-    file_path = resolve_image(root, meta["frames"][i]["file_path"])
-    rgba = read_rgba(root / file_path)
+    named_by = f"frame {i} of transforms.json"
+    file_path = resolve_image(root, meta["frames"][i]["file_path"], named_by)
+    rgba = read_rgba(root / file_path, named_by)
     keys = frame_keys(meta, meta["frames"][i])
     where = f"{root / 'transforms.json'}: frame {i}"
     camera, calib, lens = frame_camera(keys, (rgba.shape[1], rgba.shape[0]), where)
     ignored = lens.model == "opencv" and bool(_number(keys, "k4", 0.0, where))
     rgb, camera = to_pinhole(
-        root / file_path, rgba, camera, calib, lens, downscale, white_background
+        root / file_path, rgba, camera, calib, lens, downscale, white_background, where
     )
     return Frame(file_path, rgb, camera, rgba.shape[:2], ignored)
+
+
+def _same_file(a: str, b: str) -> bool:
+    return posixpath.normpath(a) == posixpath.normpath(b)
 
 
 def load_nerfstudio(
@@ -237,8 +247,8 @@ def load_nerfstudio(
 
     Raises:
         DatasetError: missing or malformed ``transforms.json`` (frames, matrices, intrinsics,
-            camera model, split lists), missing or undecodable images, images of different
-            sizes, or an empty split.
+            camera model, split lists, two frames naming one image), missing or undecodable
+            images, images of different sizes, or an empty split.
     """
     root = scene_folder(root, downscale)
     path = root / "transforms.json"
@@ -251,9 +261,14 @@ def load_nerfstudio(
     train, test = split_indices(meta, [file_keys(f["file_path"]) for f in frames], hold_every, path)
     used = sorted(set(train) | set(test))
 
-    read = []
+    read: list[Frame] = []
     for i in used:
         frame = read_frame(root, meta, i, int(downscale), white_background)
+        same = [k for k, f in zip(used, read) if _same_file(f.file_path, frame.file_path)]
+        if same:  # e.g. "images/a" and "images/a.png"
+            raise DatasetError(
+                f"{path}: frames {same[0]} and {i} name the same image {frame.file_path!r}"
+            )
         if read and frame.disk_shape != read[0].disk_shape:
             raise DatasetError(
                 f"{root / frame.file_path}: image size {frame.disk_shape} differs from "

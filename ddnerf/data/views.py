@@ -30,7 +30,14 @@ import numpy as np
 
 
 class DatasetError(ValueError):
-    """Bad dataset on disk; the message names the file and the problem."""
+    """Bad dataset on disk; the message names the file and the problem, on one line.
+
+    The message is shown to the user as one ``ddnerf: error:`` line, so line breaks and other
+    unprintable characters (from file names or JSON strings quoted in it) are escaped.
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__("".join(c if c.isprintable() else ascii(c)[1:-1] for c in message))
 
 
 @dataclass

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -60,7 +61,7 @@ class ModelConfig:
         _check_min("depth", self.depth, 1)
         _check_min("width", self.width, 1)
         for skip in self.skips:
-            if not 0 <= skip <= self.depth - 2:
+            if not _is_int(skip) or not 0 <= skip <= self.depth - 2:
                 raise ValueError(
                     f"model.skips entries must lie in [0, depth - 2 = {self.depth - 2}], "
                     f"got skips={list(self.skips)!r}"
@@ -73,17 +74,25 @@ class ModelConfig:
         _check_min("n_fine", self.n_fine, 0)
         if self.n_fine > 0 and self.n_coarse < 3:
             raise ValueError(
-                "model.n_fine > 0 draws from the weights of interior coarse samples and "
-                f"needs n_coarse >= 3, got n_coarse={self.n_coarse!r}"
+                "model.n_coarse must be >= 3 when model.n_fine > 0 (the fine samples are drawn "
+                f"from the weights of interior coarse samples), got n_coarse={self.n_coarse!r}"
             )
         if self.fine and self.n_fine == 0:
-            raise ValueError("model.fine=True needs n_fine > 0, got n_fine=0")
-        if not self.raw_noise_std >= 0.0:
-            raise ValueError(f"model.raw_noise_std must be >= 0, got {self.raw_noise_std!r}")
+            raise ValueError(
+                "model.n_fine must be > 0 when model.fine=True (or set model.fine=False), got 0"
+            )
+        if not 0.0 <= self.raw_noise_std < math.inf:
+            raise ValueError(
+                f"model.raw_noise_std must be finite and >= 0, got {self.raw_noise_std!r}"
+            )
         _check_min("chunk", self.chunk, 1)
 
 
 def _check_min(name: str, value: int, minimum: int) -> None:
     """Raise ValueError unless `value` is an int (not bool) of at least `minimum`."""
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+    if not _is_int(value) or value < minimum:
         raise ValueError(f"model.{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
