@@ -191,7 +191,8 @@ def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | No
     once and every rank returns None, so no rank is left waiting for the others."""
     error, setup = None, None
     data_dir = run_dir / "data"
-    if info.is_main:  # the procedural scene is generated once, by rank 0
+    if info.local_rank == 0:  # the procedural scene is generated once per machine (a copy
+        # published at the same moment by another machine sharing the folder is accepted)
         _, error = _try(lambda: prepare_scene(cfg.dataset, data_dir))
     dist.barrier()
     if error is None:

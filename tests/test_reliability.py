@@ -139,20 +139,23 @@ def _free_port() -> int:
 
 
 def test_two_nodes_on_one_machine(tmp_path):
-    """Two torchrun invocations, one agent each, meeting at a c10d rendezvous on 127.0.0.1."""
-    port = _free_port()
-    env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo")
-    procs = []
-    for node in (0, 1):
-        cmd = [sys.executable, "-m", "torch.distributed.run", "--nnodes", "2"]
-        cmd += ["--node_rank", str(node), "--nproc_per_node", "1", "--rdzv_backend", "c10d"]
-        cmd += ["--rdzv_endpoint", f"127.0.0.1:{port}", "--rdzv_id", "ddnerf-test"]
-        cmd += ["-m", "ddnerf.train"] + BASE + [f"hydra.run.dir={tmp_path}"]
-        procs.append(
-            subprocess.Popen(
-                cmd, cwd=REPO, env=env, text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE
-            )
-        )
+    """launch/multi_node.sh run twice, as nodes 0 and 1 of a c10d rendezvous on 127.0.0.1."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo", NNODES="2")
+    env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(tmp_path))
+    env.update(MAX_RESTARTS="0", RDZV_ID=f"test-{os.getpid()}")
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
+    script = str(REPO / "launch" / "multi_node.sh")
+    procs = [
+        subprocess.Popen(
+            ["bash", script, *BASE],
+            cwd=REPO,
+            env=dict(env, NODE_RANK=str(node)),
+            text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )  # fmt: skip
+        for node in (0, 1)
+    ]
     outs = [p.communicate(timeout=300) for p in procs]
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
