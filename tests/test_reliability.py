@@ -145,9 +145,10 @@ def test_two_nodes_on_one_machine(tmp_path):
     env.update(MAX_RESTARTS="0", RDZV_ID=f"test-{os.getpid()}")
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
     script = str(REPO / "launch" / "multi_node.sh")
+    args = [a for a in BASE if not a.startswith("agents=")]  # the script sets agents
     procs = [
         subprocess.Popen(
-            ["bash", script, *BASE],
+            ["bash", script, *args],
             cwd=REPO,
             env=dict(env, NODE_RANK=str(node)),
             text=True,
