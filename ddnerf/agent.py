@@ -129,7 +129,9 @@ class Run:
             "identity": self.identity,
             "config": self.config,
             "round": k,
-            "algorithm": self.algo.state_dict(),
+            # the tensors of the previous round's snapshot are reused: it is saved or dropped
+            # before the next one is taken
+            "algorithm": self.algo.state_dict(into=(self.last_good or {}).get("algorithm")),
             "rng": {"batches": self.gen.get_state(), "torch": torch.get_rng_state()},
             "ledger": self.algo.exchange.ledger.state_dict(),
             "progress": {**asdict(self.progress), "train_s": self.elapsed()},

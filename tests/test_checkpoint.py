@@ -184,3 +184,18 @@ def test_trajectory_helper_still_matches_round_by_round():
     traj = hub.run(lambda ex: trajectory(make_agent(ex.rank, 3, ex, cfg, ROUNDS, sched), ROUNDS))
     straight = _run(cfg, None, None, 0)
     assert all(np.array_equal(traj[r], straight[r][0]) for r in range(3))
+
+
+def test_clone_state_into_an_earlier_copy_reuses_its_tensors_and_never_aliases():
+    from ddnerf.algorithms.base import clone_state
+
+    live = {"a": torch.ones(3), "b": [torch.zeros(2), 5], "c": {1: torch.arange(4.0)}}
+    first = clone_state(live)
+    live["a"] += 1
+    again = clone_state(live, into=first)
+    assert again["a"] is first["a"] and again["c"][1] is first["c"][1]  # no new tensors
+    assert torch.equal(again["a"], torch.full((3,), 2.0)) and again["b"][1] == 5
+    live["a"] += 1  # the copy does not follow the live tensor
+    assert torch.equal(again["a"], torch.full((3,), 2.0))
+    bigger = clone_state({"a": torch.ones(5)}, into=first)  # another shape: a new tensor
+    assert bigger["a"].shape == (5,) and first["a"].shape == (3,)

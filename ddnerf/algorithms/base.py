@@ -42,14 +42,23 @@ class NonFiniteLoss(ArithmeticError):
         self.what, self.value, self.step = what, value, step
 
 
-def clone_state(value: Any) -> Any:
-    """A deep copy of nested dicts, lists and tuples of tensors and numbers."""
+def clone_state(value: Any, into: Any = None) -> Any:
+    """A deep copy of nested dicts, lists and tuples of tensors and numbers.
+
+    With ``into``, an earlier copy of the same structure, tensors of matching shape and dtype
+    are copied into its tensors instead of new ones (no allocation: cheap every round).
+    """
     if isinstance(value, torch.Tensor):
+        fits = isinstance(into, torch.Tensor) and into.shape == value.shape
+        if fits and into.dtype == value.dtype:
+            return into.copy_(value.detach())
         return value.detach().clone()
     if isinstance(value, dict):
-        return {k: clone_state(v) for k, v in value.items()}
+        old = into if isinstance(into, dict) else {}
+        return {k: clone_state(v, old.get(k)) for k, v in value.items()}
     if isinstance(value, list | tuple):
-        return type(value)(clone_state(v) for v in value)
+        old = into if isinstance(into, list | tuple) and len(into) == len(value) else ()
+        return type(value)(clone_state(v, old[i] if old else None) for i, v in enumerate(value))
     return value
 
 
@@ -149,16 +158,17 @@ class Algorithm:
         """Bytes of one message to one neighbour: the flat parameters and the header."""
         return self.flat.nbytes + HEADER_BYTES if self.communicates else 0
 
-    def state_dict(self) -> dict[str, Any]:
+    def state_dict(self, into: dict[str, Any] | None = None) -> dict[str, Any]:
         """Everything needed to continue exactly from here: Θ, the step count, the optimiser's
-        state and ``state_fields``; copies, not views of the live tensors."""
+        state and ``state_fields``; copies, not views of the live tensors (written into the
+        tensors of ``into``, an earlier result, where they fit)."""
         state = {
             "params": self.flat.data,
             "step_count": self.step_count,
             "optimizer": self.optimizer.state_dict(),
         }
         state.update({name: getattr(self, name) for name in self.state_fields})
-        return clone_state(state)
+        return clone_state(state, into)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restores what ``state_dict`` returned (of an algorithm built the same way)."""
