@@ -176,7 +176,8 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     try:
         _train(run, start)
     except PeerError as e:
-        print(f"ddnerf: error: {e}; stopping", file=sys.stderr, flush=True)
+        dist.announce_stop(str(e))
+        _error(f"{e}; stopping")
         return 3
     except NonFiniteLoss as e:
         _stop_non_finite(run, e)
@@ -202,9 +203,16 @@ def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | No
     errors = [e for e in dist.all_gather_objects(error) if e is not None]
     if errors:
         if info.is_main:
-            print(f"ddnerf: error: {errors[0]}", file=sys.stderr)
+            _error(errors[0])
         return None
     return setup
+
+
+def _error(line: str) -> None:
+    """``ddnerf: error: <line>`` on stderr in one write, so agents sharing a terminal or a log
+    never interleave their lines."""
+    sys.stderr.write(f"ddnerf: error: {line}\n")
+    sys.stderr.flush()
 
 
 def _try(fn):
@@ -267,12 +275,11 @@ def _agreed_resume(run: Run) -> int | None:
     stopped = next((s for _, s in found if s is not None), None)
     if stopped is not None:
         if run.info.is_main:
-            print(
-                f"ddnerf: error: {run_dir / checkpoint.STOPPED}: this run was stopped "
+            _error(
+                f"{run_dir / checkpoint.STOPPED}: this run was stopped "
                 f"({stopped.get('reason', 'no reason recorded')}); not resuming it. Start a new "
-                "run folder, or delete that file to resume from the last checkpoint anyway",
-                file=sys.stderr,
-            )  # fmt: skip
+                "run folder, or delete that file to resume from the last checkpoint anyway"
+            )
         return None
     k = checkpoint.newest_common([rounds for rounds, _ in found])
     mine = found[rank][0]
@@ -293,7 +300,7 @@ def _agreed_resume(run: Run) -> int | None:
     errors = [e for e in dist.all_gather_objects(error) if e is not None]
     if errors:
         if run.info.is_main:
-            print(f"ddnerf: error: {errors[0]}", file=sys.stderr)
+            _error(errors[0])
         return None
     if k is None:
         return 0
@@ -348,14 +355,14 @@ def _stop_non_finite(run: Run, err: NonFiniteLoss) -> None:
     path = checkpoint.agent_path(run.run_dir, k, rank)
     checkpoint.save(path, run.last_good)
     reason = f"agent {rank}: {err} in round {k}"
+    dist.announce_stop(reason)
     checkpoint.write_stopped(
         run.run_dir, {"agent": rank, "round": k, "reason": reason, "checkpoint": str(path)}
     )
-    print(
-        f"ddnerf: error: {reason}; stopped. Its last good state (the start of round {k}) is "
-        f"{path}; {checkpoint.STOPPED} keeps a restart from resuming this run",
-        file=sys.stderr, flush=True,
-    )  # fmt: skip
+    _error(
+        f"{reason}; stopped. Its last good state (the start of round {k}) is {path}; "
+        f"{checkpoint.STOPPED} keeps a restart from resuming this run"
+    )
 
 
 def _train(run: Run, start: int) -> None:

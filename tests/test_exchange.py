@@ -291,3 +291,45 @@ def test_cpu_share_and_set_threads_reject_zero():
 def test_init_group_rejects_bad_rank(tmp_path):
     with pytest.raises(ValueError, match="rank=2"):
         ddist.init_group(2, 2, tmp_path / "store")
+
+
+def _checkin_with_a_straggler(rank: int, world_size: int, late: int) -> dict:
+    ddist.checkin(10, "the first meeting")  # everyone arrives
+    if rank == late:
+        time.sleep(5)
+        return {}
+    try:
+        ddist.checkin(1.0, "round 3's metrics")
+    except PeerTimeout as e:
+        return {"error": str(e), "peer": e.peer}
+    return {"error": None}
+
+
+@pytest.mark.parametrize("late", [2, 0])
+def test_checkin_names_the_agent_that_does_not_arrive(late, tmp_path):
+    res = run_group(_checkin_with_a_straggler, 3, tmp_path, late, timeout_s=90)
+    for rank in {0, 1, 2} - {late}:
+        assert res[rank]["peer"] == late, res[rank]
+        assert f"agent {late} did not reach round 3's metrics within 1 s" in res[rank]["error"]
+
+
+def _checkin_after_a_stop(rank: int, world_size: int) -> dict:
+    ddist.checkin(10, "the first meeting")
+    if rank == 1:
+        ddist.announce_stop("agent 1: non-finite loss in round 3")
+        return {}
+    start = time.monotonic()
+    try:
+        ddist.checkin(30, "round 3's metrics")
+    except PeerLost as e:
+        return {"error": str(e), "peer": e.peer, "waited": time.monotonic() - start}
+    return {"error": None}
+
+
+def test_checkin_stops_at_once_when_an_agent_announced_its_stop(tmp_path):
+    res = run_group(_checkin_after_a_stop, 3, tmp_path, timeout_s=90)
+    for rank in (0, 2):
+        assert res[rank]["peer"] == 1 and res[rank]["waited"] < 10
+        assert res[rank]["error"] == (
+            f"agent {rank}: agent 1 stopped (non-finite loss in round 3) before round 3's metrics"
+        )

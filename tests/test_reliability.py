@@ -120,7 +120,8 @@ def test_non_finite_loss_stops_with_the_last_good_state_and_no_resume(tmp_path):
     assert "ddnerf: error: agent 1: non-finite loss (nan) at optimiser step 20 in round 4" in (
         proc.stderr
     )
-    assert "agent 0: neighbour 1 left" in proc.stderr or "agent 1 left" in proc.stderr
+    # agent 0 stops at once, naming agent 1 (in the exchange, or at a checkpoint's check-in)
+    assert "agent 0: neighbour 1 left" in proc.stderr or "agent 0: agent 1 stopped (" in proc.stderr
     assert not (tmp_path / "results.json").exists()
     stopped = json.loads((tmp_path / checkpoint.STOPPED).read_text())
     assert stopped["agent"] == 1 and stopped["round"] == 4

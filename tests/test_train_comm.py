@@ -70,7 +70,7 @@ def test_moving_robots_out_of_range_keep_training_and_say_so(tmp_path) -> None:
     [
         (["comm.every=0"], "comm.every=0 must be >= 1"),
         (["comm.drop_prob=1.0"], "comm.drop_prob=1.0 must be in [0, 1)"),
-        (["algorithm=dsgd", "algorithm.lr=0"], "algorithm.lr=0.0 must be > 0"),
+        (["algorithm=dsgd", "algorithm.lr=0"], "algorithm.lr=0.0 must be a finite number > 0"),
         (["algorithm=dsgd", "algorithm.mixing=nonsense"], "algorithm.mixing='nonsense'"),
         (["topology=proximity", "topology.radius=-1"], "topology.radius=-1.0 must be > 0"),
         (["comm=nonsense"], "comm=nonsense is unknown; valid: default"),

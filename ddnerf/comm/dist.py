@@ -29,6 +29,8 @@ from ddnerf.comm.exchange import PeerError, PeerLost, PeerTimeout
 
 _TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
 _temp_store_dir: str | None = None
+_store: dist.Store | None = None  # the group's store: check-ins and stop notices
+_checkins = 0  # check-ins so far; every rank makes the same calls, so the counts agree
 
 
 @dataclass(frozen=True)
@@ -102,17 +104,23 @@ def init_from_env(timeout_s: float = 600.0, use_cuda: bool = False) -> DistInfo:
         store = _attempt_store(timeout)
         if store is None:
             dist.init_process_group("gloo", init_method="env://", timeout=timeout)
+            store = dist.TCPStore(
+                os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), is_master=False,
+                timeout=timeout,
+            )  # fmt: skip
         else:
             rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
             dist.init_process_group(
                 "gloo", store=store, rank=rank, world_size=world, timeout=timeout
             )
+        _keep(store)
         local_rank = int(os.environ.get("LOCAL_RANK", dist.get_rank()))
         local_world = int(os.environ.get("LOCAL_WORLD_SIZE", dist.get_world_size()))
         return _info(local_rank, local_world, use_cuda)
     _temp_store_dir = tempfile.mkdtemp(prefix="ddnerf_store_")
     store = dist.FileStore(str(Path(_temp_store_dir) / "store"), 1)
     dist.init_process_group("gloo", store=store, rank=0, world_size=1, timeout=timeout)
+    _keep(store)
     return _info(0, 1, use_cuda)
 
 
@@ -131,6 +139,12 @@ def _attempt_store(timeout: timedelta) -> dist.Store | None:
         timeout=timeout,
     )  # fmt: skip
     return dist.PrefixStore(f"ddnerf/attempt-{attempt}", store)
+
+
+def _keep(store: dist.Store) -> None:
+    global _store, _checkins
+    _store = dist.PrefixStore("ddnerf/", store)
+    _checkins = 0
 
 
 def init_group(
@@ -164,6 +178,7 @@ def init_group(
     dist.init_process_group(
         "gloo", store=store, rank=rank, world_size=world_size, timeout=timedelta(seconds=timeout_s)
     )
+    _keep(store)
     return _info(rank, local_world_size or world_size, use_cuda)
 
 
@@ -187,7 +202,8 @@ def agree_under_torchrun(key: str, proposal: str, timeout_s: float = 300.0) -> s
 
 def destroy() -> None:
     """Destroys the process group (if any) and removes a temporary store folder."""
-    global _temp_store_dir
+    global _temp_store_dir, _store
+    _store = None
     if dist.is_initialized():
         dist.destroy_process_group()
     if _temp_store_dir is not None:
@@ -298,107 +314,60 @@ def all_mean(t: torch.Tensor) -> torch.Tensor:
     return x.to(t.device)
 
 
-_CHECKIN_TAG = 3
-
-
 def checkin(timeout_s: float, what: str) -> None:
-    """Every rank reports to rank 0 and waits for its answer, each wait bounded by ``timeout_s``.
+    """Waits for every rank to check in, at most ``timeout_s``; names the ranks that do not.
 
-    A barrier that names who is missing: rank 0 waits up to ``timeout_s`` for each rank, then
-    tells the ranks that arrived which ones did not, and everyone raises. Without a group, or
-    with one rank, it returns at once.
+    A barrier through the group's store rather than gloo (a gloo wait that times out breaks
+    the connections it shares with the others): each rank sets its own key of this check-in
+    and polls for the others'. A rank that stopped on purpose (``announce_stop``) makes
+    everyone stop at once, with its reason. Without a group, or with one rank, it returns.
 
     Args:
         timeout_s: Seconds to wait for the other ranks.
         what: What the ranks meet for, for the message (e.g. "round 40's metrics").
 
     Raises:
-        PeerTimeout: some rank did not arrive (named), or rank 0 did not answer.
-        PeerLost: a rank's connection closed.
+        PeerTimeout: some rank did not check in (named).
+        PeerLost: some rank announced that it stopped (named, with its reason).
 
     Note:
-        Blocks all ranks.
+        Blocks all ranks. Every rank must make the same sequence of calls.
     """
-    if not dist.is_initialized() or _world() == 1:
+    global _checkins
+    if not dist.is_initialized() or _world() == 1 or _store is None:
         return
-    rank, world = _rank(), _world()
-    if rank == 0:
-        _checkin_main(timeout_s, what, world)
-        return
-    token = torch.tensor([rank], dtype=torch.int64)
-    answer = torch.zeros(world, dtype=torch.int64)
-    _wait_p2p(_post(dist.isend, token, 0, what), 0, timeout_s, what)
-    # rank 0 answers after waiting up to timeout_s for the slowest rank
-    _wait_p2p(_post(dist.irecv, answer, 0, what), 0, 2 * timeout_s + 5, what)
-    lost = [r for r in range(world) if answer[r] == 2]
-    if lost:
-        raise PeerLost(f"agent {rank}: agent {_names(lost)} left before {what}", lost[0])
-    missing = [r for r in range(world) if answer[r] == 1]
-    if missing:
-        raise PeerTimeout(
-            f"agent {rank}: agent {_names(missing)} did not reach {what} within {timeout_s:g} s "
-            "(comm.timeout_s): it stalled",
-            missing[0],
-        )
-
-
-def _checkin_main(timeout_s: float, what: str, world: int) -> None:
+    _checkins += 1
+    keys = [f"checkin/{_checkins}/{r}" for r in range(_world())]
+    _store.set(keys[_rank()], "1")
     deadline = time.monotonic() + timeout_s
-    missing, lost = [], []
-    for r in range(1, world):
+    pause = 0.001
+    while not _store.check(keys):
+        if _store.check(["stopped"]):
+            who, _, why = _store.get("stopped").decode().partition(": ")
+            peer = int(who.removeprefix("agent ")) if who.removeprefix("agent ").isdigit() else -1
+            raise PeerLost(f"agent {_rank()}: {who} stopped ({why}) before {what}", peer)
+        if time.monotonic() > deadline:
+            missing = [r for r, key in enumerate(keys) if not _store.check([key])]
+            raise PeerTimeout(
+                f"agent {_rank()}: agent {_names(missing)} did not reach {what} within "
+                f"{timeout_s:g} s (comm.timeout_s): it stalled",
+                missing[0] if missing else -1,
+            )
+        time.sleep(pause)
+        pause = min(2 * pause, 0.05)
+
+
+def announce_stop(message: str) -> None:
+    """Tells every rank's ``checkin`` that this rank stops; ``message`` starts "agent <i>:"."""
+    if _store is not None:
         try:
-            work = _post(dist.irecv, torch.zeros(1, dtype=torch.int64), r, what)
-            _wait_p2p(work, r, max(deadline - time.monotonic(), 0.001), what)
-        except PeerTimeout:
-            missing.append(r)
-        except PeerLost:
-            lost.append(r)
-    answer = torch.zeros(world, dtype=torch.int64)
-    answer[missing] = 1
-    answer[lost] = 2
-    for r in range(1, world):
-        if r not in missing and r not in lost:
-            try:
-                _wait_p2p(_post(dist.isend, answer, r, what), r, timeout_s, what)
-            except PeerError:
-                lost.append(r)
-    if lost:
-        raise PeerLost(f"agent 0: agent {_names(lost)} left before {what}", lost[0])
-    if missing:
-        raise PeerTimeout(
-            f"agent 0: agent {_names(missing)} did not reach {what} within {timeout_s:g} s "
-            "(comm.timeout_s): it stalled",
-            missing[0],
-        )
+            _store.compare_set("stopped", "", message)  # the first agent to stop is the cause
+        except Exception:  # the store may be gone with the group: stopping anyway
+            pass
 
 
 def _names(ranks: list[int]) -> str:
     return ", ".join(map(str, ranks)) if len(ranks) == 1 else "s " + ", ".join(map(str, ranks))
-
-
-def _post(op, tensor: torch.Tensor, peer: int, what: str):
-    try:
-        return op(tensor, peer, tag=_CHECKIN_TAG)
-    except RuntimeError:
-        raise PeerLost(
-            f"agent {_rank()}: agent {peer} left at {what}: its connection closed", peer
-        ) from None
-
-
-def _wait_p2p(work, peer: int, timeout_s: float, what: str) -> None:
-    me = _rank()
-    try:
-        work.wait(timedelta(seconds=timeout_s))
-    except RuntimeError as e:
-        if "timed out" in str(e).lower():
-            raise PeerTimeout(
-                f"agent {me}: agent {peer} did not answer at {what} within {timeout_s:g} s "
-                "(comm.timeout_s)",
-                peer,
-            ) from None
-        raise PeerLost(
-            f"agent {me}: agent {peer} left at {what}: its connection closed", peer
-        ) from None
 
 
 def guarded(what: str, fn, *args):
