@@ -87,7 +87,6 @@ def run(name: str, overrides: list[str], run_dir: Path, fresh: bool = True) -> d
         "errors": errors,
         "resumed": re.findall(r"resuming from round (\d+)", text),
         "rejected": len(re.findall(r"rejected the message", text)),
-        "restarted": "exitcode" in proc.stderr and proc.returncode == 0,
         "results": json.loads(done.read_text()) if done.exists() else None,
         "dir": run_dir,
     }
