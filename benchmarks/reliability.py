@@ -68,23 +68,34 @@ WHAT = {
 
 
 def run(name: str, overrides: list[str], run_dir: Path, fresh: bool = True) -> dict:
+    """Runs one job and records its exit code, time and output beside its run folder."""
     if fresh:
         shutil.rmtree(run_dir, ignore_errors=True)
     cmd = [sys.executable, *TORCHRUN, *overrides, f"hydra.run.dir={run_dir}"]
     print("$", shlex.join(["python", *cmd[1:]]), flush=True)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
+    record = {"rc": proc.returncode, "wall_s": time.perf_counter() - t0}
+    record["output"] = proc.stdout + proc.stderr
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "job.log").write_text(proc.stdout + proc.stderr)
-    text = proc.stdout + proc.stderr
-    errors = list(dict.fromkeys(re.findall(r"ddnerf: error: (.*)", text)))
+    job_file(run_dir, name).write_text(json.dumps(record))
+    return read_job(name, run_dir)
+
+
+def job_file(run_dir: Path, name: str) -> Path:
+    return run_dir.parent / f"{run_dir.name}.{name.replace(' ', '').replace(',', '-')}.json"
+
+
+def read_job(name: str, run_dir: Path) -> dict:
+    """What a job did, from its record (``--report-only`` reads these again)."""
+    record = json.loads(job_file(run_dir, name).read_text())
+    text = record["output"]
     done = run_dir / "results.json"
     return {
         "name": name,
-        "rc": proc.returncode,
-        "wall_s": wall,
-        "errors": errors,
+        "rc": record["rc"],
+        "wall_s": record["wall_s"],
+        "errors": list(dict.fromkeys(re.findall(r"ddnerf: error: (.*)", text))),
         "resumed": re.findall(r"resuming from round (\d+)", text),
         "rejected": len(re.findall(r"rejected the message", text)),
         "results": json.loads(done.read_text()) if done.exists() else None,
@@ -109,14 +120,15 @@ def compare(job: dict, clean: dict) -> str:
     head = "identical (bit for bit)" if same else "differs"
     return (
         f"{head}: ΔPSNR per agent {', '.join(f'{d:+.3f}' for d in dpsnr)} dB; "
-        f"max |ΔΘ| {max(diffs):.2e}"
+        f"largest weight difference {max(diffs):.2e}"
     )
 
 
-def happened(job: dict) -> str:
+def happened(job: dict, data: Path) -> str:
     parts = []
-    if job["errors"]:
-        parts.append("; ".join(f"`{e[:160]}`" for e in job["errors"][:3]))
+    for line in job["errors"]:  # relative paths: the report names no machine's folders
+        line = line.replace(f"{REPO}/", "").replace(str(data), "PATH")
+        parts.append(f"`ddnerf: error: {line}`")
     if job["rejected"]:
         parts.append(f"{job['rejected']} message(s) rejected and logged")
     if job["resumed"]:
@@ -124,9 +136,9 @@ def happened(job: dict) -> str:
     res = job["results"]
     if res is not None:
         rej = [a["messages_rejected"] for a in res["per_agent"]]
-        parts.append(f"finished (rejected per agent: {rej}); exit {job['rc']}")
+        parts.append(f"finished; messages rejected per agent: {rej}; torchrun exit {job['rc']}")
     else:
-        parts.append(f"no results.json; exit {job['rc']}")
+        parts.append(f"no results.json; torchrun exit {job['rc']}")
     return "<br>".join(parts)
 
 
@@ -143,25 +155,32 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=default_data_root())
     ap.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "reliability.md")
+    ap.add_argument(
+        "--report-only", action="store_true", help="rewrite the report from the last runs"
+    )
     args = ap.parse_args()
     lego = args.data / "nerf_synthetic" / "lego"
     if not lego.is_dir():
         sys.exit(f"lego not found under {args.data}; pass --data PATH")
     runs = REPO / "benchmarks" / "runs" / "reliability"
     base = common(lego)
-    t0 = time.perf_counter()
-    jobs = {name: run(name, base + extra, runs / name) for name, extra in JOBS.items()}
-    (runs / "non-finite" / checkpoint.STOPPED).unlink(missing_ok=True)
-    jobs["non-finite, resumed"] = run("non-finite, resumed", base, runs / "non-finite", False)
-    bad = corrupt_copy(lego, runs / "lego-corrupt")
-    corrupt = common(bad)
-    jobs["corrupt"] = run("corrupt", corrupt, runs / "corrupt")
-    total = time.perf_counter() - t0
+    if args.report_only:
+        names = [*JOBS, "non-finite, resumed", "corrupt"]
+        folder = {"non-finite, resumed": "non-finite"}
+        jobs = {n: read_job(n, runs / folder.get(n, n)) for n in names}
+    else:
+        jobs = {name: run(name, base + extra, runs / name) for name, extra in JOBS.items()}
+        (runs / "non-finite" / checkpoint.STOPPED).unlink(missing_ok=True)
+        jobs["non-finite, resumed"] = run("non-finite, resumed", base, runs / "non-finite", False)
+        bad = corrupt_copy(lego, runs / "lego-corrupt")
+        jobs["corrupt"] = run("corrupt", common(bad), runs / "corrupt")
+    total = sum(job["wall_s"] for job in jobs.values())
     clean = jobs["clean"]
     lines = [
         "# Reliability: faults injected into a real run",
         "",
-        f"Produced by `python benchmarks/reliability.py --data PATH` in {total / 60:.0f} min.",
+        f"Produced by `python benchmarks/reliability.py --data PATH` ({total / 60:.0f} min of "
+        "jobs).",
         "",
         machine_block(machine()),
         "",
@@ -183,7 +202,7 @@ def main() -> None:
             "`dataset.root=<copy with train/r_1.png truncated>`" if name == "corrupt" else "—"
         )
         lines.append(
-            f"| {WHAT[name]} | {flags} | {happened(job)} | {compare(job, clean)} | "
+            f"| {WHAT[name]} | {flags} | {happened(job, args.data)} | {compare(job, clean)} | "
             f"{job['wall_s']:.0f} |"
         )
     lines += [
