@@ -333,3 +333,7 @@ def test_checkin_stops_at_once_when_an_agent_announced_its_stop(tmp_path):
         assert res[rank]["error"] == (
             f"agent {rank}: agent 1 stopped (non-finite loss in round 3) before round 3's metrics"
         )
+
+
+def test_missing_agents_are_named_in_one_phrase():
+    assert ddist._names([2]) == "agent 2" and ddist._names([1, 3]) == "agents 1, 3"

@@ -349,7 +349,7 @@ def checkin(timeout_s: float, what: str) -> None:
         if time.monotonic() > deadline:
             missing = [r for r, key in enumerate(keys) if not _store.check([key])]
             raise PeerTimeout(
-                f"agent {_rank()}: agent {_names(missing)} did not reach {what} within "
+                f"agent {_rank()}: {_names(missing)} did not reach {what} within "
                 f"{timeout_s:g} s (comm.timeout_s): it stalled",
                 missing[0] if missing else -1,
             )
@@ -367,7 +367,8 @@ def announce_stop(message: str) -> None:
 
 
 def _names(ranks: list[int]) -> str:
-    return ", ".join(map(str, ranks)) if len(ranks) == 1 else "s " + ", ".join(map(str, ranks))
+    """``agent 2`` or ``agents 1, 2``."""
+    return ("agent " if len(ranks) == 1 else "agents ") + ", ".join(map(str, ranks))
 
 
 def guarded(what: str, fn, *args):
