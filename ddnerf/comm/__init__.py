@@ -1,7 +1,16 @@
 """Process groups, communication graphs and the counted neighbour exchange."""
 
 from ddnerf.comm.dist import DistInfo, init_from_env, init_group
-from ddnerf.comm.exchange import ByteLedger, Exchange, GlooExchange, LoopbackHub
+from ddnerf.comm.exchange import (
+    HEADER_BYTES,
+    ByteLedger,
+    Exchange,
+    GlooExchange,
+    LoopbackHub,
+    PeerError,
+    PeerLost,
+    PeerTimeout,
+)
 from ddnerf.comm.topology import (
     MIXING_WEIGHTS,
     TOPOLOGIES,
@@ -15,6 +24,7 @@ from ddnerf.comm.topology import (
 )
 
 __all__ = [
+    "HEADER_BYTES",
     "MIXING_WEIGHTS",
     "TOPOLOGIES",
     "ByteLedger",
@@ -23,6 +33,9 @@ __all__ = [
     "GlooExchange",
     "Graph",
     "LoopbackHub",
+    "PeerError",
+    "PeerLost",
+    "PeerTimeout",
     "TopologyConfig",
     "TopologyError",
     "build_graph",
