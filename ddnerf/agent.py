@@ -156,6 +156,15 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     """
     t_start = time.perf_counter()
     dist.set_threads(cfg.train.threads or dist.cpu_share(info.local_world_size))
+    try:
+        return _run(cfg, info, run_dir, t_start)
+    except PeerError as e:  # a neighbour stalled or left, or the group broke
+        dist.announce_stop(str(e))
+        _error(f"{e}; stopping")
+        return 3
+
+
+def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int:
     setup = _agreed_setup(cfg, info, run_dir)
     if setup is None:
         return 2
@@ -175,17 +184,13 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
         )  # fmt: skip
     try:
         _train(run, start)
-    except PeerError as e:
-        dist.announce_stop(str(e))
-        _error(f"{e}; stopping")
-        return 3
     except NonFiniteLoss as e:
         _stop_non_finite(run, e)
         return 4
     _finish(run)
     # nobody leaves while rank 0 still writes: a peer closing its sockets early can abort
     # the others' gloo transport
-    dist.barrier()
+    dist.guarded("the end of the run", dist.barrier)
     return 0
 
 
@@ -197,10 +202,10 @@ def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | No
     if info.local_rank == 0:  # the procedural scene is generated once per machine (a copy
         # published at the same moment by another machine sharing the folder is accepted)
         _, error = _try(lambda: prepare_scene(cfg.dataset, data_dir))
-    dist.barrier()
+    dist.guarded("setup", dist.barrier)
     if error is None:
         setup, error = _try(lambda: _setup(cfg, info, data_dir))
-    errors = [e for e in dist.all_gather_objects(error) if e is not None]
+    errors = [e for e in dist.guarded("setup", dist.all_gather_objects, error) if e is not None]
     if errors:
         if info.is_main:
             _error(errors[0])
@@ -269,8 +274,10 @@ def _agreed_resume(run: Run) -> int | None:
     this agent's state restored from it. None (on every rank) when any rank cannot resume,
     after rank 0 printed why."""
     rank, run_dir = run.info.rank, run.run_dir
-    found = dist.all_gather_objects(
-        (checkpoint.rounds_of(run_dir, rank), checkpoint.read_stopped(run_dir))
+    found = dist.guarded(
+        "the search for checkpoints",
+        dist.all_gather_objects,
+        (checkpoint.rounds_of(run_dir, rank), checkpoint.read_stopped(run_dir)),
     )
     stopped = next((s for _, s in found if s is not None), None)
     if stopped is not None:
@@ -297,7 +304,8 @@ def _agreed_resume(run: Run) -> int | None:
                 changed = _changed_settings(state.get("config", {}), run.config)
         except (checkpoint.CheckpointError, KeyError, ValueError, RuntimeError) as e:
             error = str(e) if isinstance(e, checkpoint.CheckpointError) else f"{path}: {e}"
-    errors = [e for e in dist.all_gather_objects(error) if e is not None]
+    errors = dist.guarded("the resume", dist.all_gather_objects, error)
+    errors = [e for e in errors if e is not None]
     if errors:
         if run.info.is_main:
             _error(errors[0])
@@ -468,7 +476,7 @@ def _finish(run: Run) -> None:
         "rejections": [list(r) for r in algo.exchange.ledger.rejected],
         "per_view_psnr": res.per_view_psnr,
     }
-    per_agent = dist.gather_objects(mine)
+    per_agent = dist.guarded("the final evaluation", dist.gather_objects, mine)
     if not info.is_main:
         return
     save_images(renders / "gt", setup.test.names, setup.test.images)

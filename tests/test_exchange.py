@@ -337,3 +337,20 @@ def test_checkin_stops_at_once_when_an_agent_announced_its_stop(tmp_path):
 
 def test_missing_agents_are_named_in_one_phrase():
     assert ddist._names([2]) == "agent 2" and ddist._names([1, 3]) == "agents 1, 3"
+
+
+def _gather_after_a_peer_left(rank: int, world_size: int) -> dict:
+    ddist.barrier()
+    if rank == 1:
+        return {}  # leaves: its connections close
+    time.sleep(1.0)
+    try:
+        ddist.guarded("round 5's metrics", ddist.gather_objects, {"rank": rank})
+    except PeerLost as e:
+        return {"error": str(e)}
+    return {"error": None}
+
+
+def test_a_bookkeeping_collective_that_breaks_is_one_line(tmp_path):
+    err = run_group(_gather_after_a_peer_left, 2, tmp_path, timeout_s=90)[0]["error"]
+    assert err.startswith("agent 0: the group failed at round 5's metrics (") and "\n" not in err
