@@ -301,7 +301,7 @@ def _agreed_resume(run: Run) -> int | None:
             checkpoint.check_identity(path, state["identity"], run.identity)
             if k is not None:
                 run.restore(state)
-                changed = _changed_settings(state.get("config", {}), run.config)
+                changed = checkpoint.changed_settings(state.get("config", {}), run.config)
         except (checkpoint.CheckpointError, KeyError, ValueError, RuntimeError) as e:
             error = str(e) if isinstance(e, checkpoint.CheckpointError) else f"{path}: {e}"
     errors = dist.guarded("the resume", dist.all_gather_objects, error)
@@ -321,32 +321,8 @@ def _agreed_resume(run: Run) -> int | None:
     return k
 
 
-IGNORED_ON_RESUME = ("fault.", "train.progress", "train.timeout_s", "comm.timeout_s")
-
-
 def _config_dict(cfg: Config) -> dict[str, Any]:
     return OmegaConf.to_container(OmegaConf.structured(cfg))
-
-
-def _changed_settings(stored: dict[str, Any], now: dict[str, Any]) -> list[str]:
-    """``key: old -> new`` for each setting that differs (faults and waits aside)."""
-
-    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-        out = {}
-        for key, value in d.items():
-            if isinstance(value, dict):
-                out.update(flat(value, f"{prefix}{key}."))
-            else:
-                out[f"{prefix}{key}"] = value
-        return out
-
-    old, new = flat(stored), flat(now)
-    keys = sorted(set(old) | set(new))
-    return [
-        f"{key}: {old.get(key)} -> {new.get(key)}"
-        for key in keys
-        if old.get(key) != new.get(key) and not key.startswith(IGNORED_ON_RESUME)
-    ]
 
 
 def _save_checkpoint(run: Run, state: dict[str, Any]) -> None:
@@ -494,7 +470,7 @@ def _finish(run: Run) -> None:
 def _results(run: Run, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
     cfg, info, setup, algo = run.cfg, run.info, run.setup, run.algo
     return {
-        "config": OmegaConf.to_container(OmegaConf.structured(cfg)),
+        "config": run.config,
         "algorithm": cfg.algorithm.name,
         "agents": info.world_size,
         "topology": {

@@ -29,6 +29,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from ddnerf.eval.report import write_json_atomic
+
 FORMAT = 1
 """Version of the checkpoint layout; a file of another version is refused."""
 STOPPED = "stopped.json"
@@ -126,6 +128,31 @@ def check_identity(path: Path, stored: dict[str, Any], expected: dict[str, Any])
             )
 
 
+IGNORED_ON_RESUME = ("fault.", "train.progress", "train.timeout_s", "comm.timeout_s")
+"""Settings a resumed run may change without a word: faults, the progress bar, waits."""
+
+
+def changed_settings(stored: dict[str, Any], now: dict[str, Any]) -> list[str]:
+    """``key: old -> new`` for each setting of the nested configs that differs, in key order,
+    leaving out ``IGNORED_ON_RESUME``."""
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out = {}
+        for key, value in d.items():
+            if isinstance(value, dict):
+                out.update(flat(value, f"{prefix}{key}."))
+            else:
+                out[f"{prefix}{key}"] = value
+        return out
+
+    old, new = flat(stored), flat(now)
+    return [
+        f"{key}: {old.get(key)} -> {new.get(key)}"
+        for key in sorted(set(old) | set(new))
+        if old.get(key) != new.get(key) and not key.startswith(IGNORED_ON_RESUME)
+    ]
+
+
 def rounds_of(run_dir: Path, rank: int) -> list[int]:
     """The rounds for which agent ``rank`` has a checkpoint file, ascending."""
     root = Path(run_dir) / "checkpoints"
@@ -163,9 +190,7 @@ def prune(run_dir: Path, rank: int, keep_from: int) -> None:
 def write_stopped(run_dir: Path, record: dict[str, Any]) -> Path:
     """Marks the run as stopped by an agent (``stopped.json``): a restart must not resume it."""
     path = Path(run_dir) / STOPPED
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(record, indent=2) + "\n")
-    os.replace(tmp, path)
+    write_json_atomic(path, record)
     return path
 
 

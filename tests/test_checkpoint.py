@@ -199,3 +199,14 @@ def test_clone_state_into_an_earlier_copy_reuses_its_tensors_and_never_aliases()
     assert torch.equal(again["a"], torch.full((3,), 2.0))
     bigger = clone_state({"a": torch.ones(5)}, into=first)  # another shape: a new tensor
     assert bigger["a"].shape == (5,) and first["a"].shape == (3,)
+
+
+def test_changed_settings_lists_what_differs_but_faults_and_waits():
+    stored = {"seed": 0, "train": {"rounds": 12, "progress": True}, "fault": {"kill_round": 7}}
+    now = {"seed": 0, "train": {"rounds": 20, "progress": False}, "fault": {"kill_round": None}}
+    now["algorithm"] = {"lr": 0.01}
+    assert checkpoint.changed_settings(stored, now) == [
+        "algorithm.lr: None -> 0.01",
+        "train.rounds: 12 -> 20",
+    ]
+    assert checkpoint.changed_settings(stored, stored) == []

@@ -111,7 +111,7 @@ def test_garbage_from_a_neighbour_is_rejected_and_the_run_goes_on(tmp_path, clea
     assert [r["messages_rejected"] for r in metrics(tmp_path) if r["agent"] == 0] == [0, 1, 1, 1]
     for a, b in zip(res["per_agent"], results(clean)["per_agent"]):
         assert abs(a["psnr"] - b["psnr"]) < 1.0  # one lost message: close to the clean run
-        assert all(torch.isfinite(final_params(tmp_path, r)).all() for r in (0, 1))
+    assert all(torch.isfinite(final_params(tmp_path, r)).all() for r in (0, 1))
 
 
 def test_non_finite_loss_stops_with_the_last_good_state_and_no_resume(tmp_path):

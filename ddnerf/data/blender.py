@@ -246,13 +246,15 @@ def non_empty_string(frame: dict, key: str, path: Path, what: str) -> str:
     return value
 
 
-def _read_transforms(path: Path) -> tuple[float, list[dict]]:
-    """Parse and check ``transforms_{split}.json``; returns (camera_angle_x, frames)."""
-    meta = read_json(path, "transforms")
-    for key in ("camera_angle_x", "frames"):
-        if key not in meta:
-            raise DatasetError(f"{path}: missing key '{key}'")
-    angle = read_number(meta["camera_angle_x"], f"{path}: 'camera_angle_x'")
+def check_frames(meta: dict, path: Path) -> list[dict]:
+    """``meta["frames"]``, checked: a non-empty list of objects, each with a non-empty
+    ``file_path`` (and ``depth_file_path`` if present) and a finite 4x4 ``transform_matrix``.
+
+    Raises:
+        DatasetError: naming ``path`` and the frame.
+    """
+    if "frames" not in meta:
+        raise DatasetError(f"{path}: missing key 'frames'")
     frames = meta["frames"]
     if not isinstance(frames, list) or not frames:
         raise DatasetError(f"{path}: 'frames' must be a non-empty list")
@@ -266,6 +268,17 @@ def _read_transforms(path: Path) -> tuple[float, list[dict]]:
             if key in frame:
                 non_empty_string(frame, key, path, f"frame {i}")
         as_matrix(frame["transform_matrix"], (4, 4), path, f"frame {i} 'transform_matrix'")
+    return frames
+
+
+def _read_transforms(path: Path) -> tuple[float, list[dict]]:
+    """Parse and check ``transforms_{split}.json``; returns (camera_angle_x, frames)."""
+    meta = read_json(path, "transforms")
+    for key in ("camera_angle_x", "frames"):
+        if key not in meta:
+            raise DatasetError(f"{path}: missing key '{key}'")
+    angle = read_number(meta["camera_angle_x"], f"{path}: 'camera_angle_x'")
+    frames = check_frames(meta, path)
     with_depth = ["depth_file_path" in f for f in frames]
     if any(with_depth) and not all(with_depth):
         i = with_depth.index(False)

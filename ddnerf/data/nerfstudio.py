@@ -49,9 +49,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ddnerf.data.blender import (
-    as_matrix,
+    check_frames,
     focal_from_angle,
-    non_empty_string,
     read_json,
     read_number,
     read_rgba,
@@ -75,21 +74,9 @@ LENS_KEYS = {"opencv": ("k1", "k2", "p1", "p2", "k3"), "fisheye": ("k1", "k2", "
 
 
 def read_transforms(path: Path) -> dict:
-    """Parse ``transforms.json`` and check its frames' ``file_path`` and ``transform_matrix``."""
+    """Parse ``transforms.json`` and check its frames (``blender.check_frames``)."""
     meta = read_json(path, "transforms")
-    if "frames" not in meta:
-        raise DatasetError(f"{path}: missing key 'frames'")
-    frames = meta["frames"]
-    if not isinstance(frames, list) or not frames:
-        raise DatasetError(f"{path}: 'frames' must be a non-empty list")
-    for i, frame in enumerate(frames):
-        if not isinstance(frame, dict):
-            raise DatasetError(f"{path}: frame {i} is not a JSON object")
-        for key in ("file_path", "transform_matrix"):
-            if key not in frame:
-                raise DatasetError(f"{path}: frame {i} is missing key '{key}'")
-        non_empty_string(frame, "file_path", path, f"frame {i}")
-        as_matrix(frame["transform_matrix"], (4, 4), path, f"frame {i} 'transform_matrix'")
+    check_frames(meta, path)
     return meta
 
 

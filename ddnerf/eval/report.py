@@ -11,11 +11,16 @@ from typing import Any
 import numpy as np
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """Writes JSON to a temporary file, then renames it: a crash never leaves half a file."""
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes a temporary file, then renames it: a crash never leaves half a file."""
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2, default=_jsonable) + "\n")
+    tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """``obj`` as indented JSON, written atomically (``write_text_atomic``)."""
+    write_text_atomic(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
 
 
 def _jsonable(x: Any) -> Any:
@@ -39,9 +44,7 @@ class MetricsLog:
         self.path = path
         if keep_through is not None and path.exists():
             kept = [r for r in _readable_rows(path) if r.get("round", 0) <= keep_through]
-            tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-            tmp.write_text("".join(json.dumps(r) + "\n" for r in kept))
-            os.replace(tmp, path)
+            write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
             self._file = path.open("a", buffering=1)
         else:
             self._file = path.open("w", buffering=1)
