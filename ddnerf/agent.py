@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -26,7 +27,7 @@ from tqdm import tqdm
 
 from ddnerf import checkpoint
 from ddnerf.algorithms import ALGORITHMS, Algorithm
-from ddnerf.algorithms.base import NonFiniteLoss
+from ddnerf.algorithms.base import NonFiniteLoss, clone_state
 from ddnerf.comm import dist
 from ddnerf.comm.exchange import GlooExchange, PeerError
 from ddnerf.comm.schedule import CommSchedule, build_schedule
@@ -46,7 +47,7 @@ from ddnerf.eval.report import (
 )
 from ddnerf.eval.traffic import communication_summary, format_traffic, raw_data_cost
 from ddnerf.faults import Faults
-from ddnerf.models import build_model, density_layers
+from ddnerf.models import NeRF, build_model, density_layers
 from ddnerf.rendering import render_rays
 
 log = logging.getLogger("ddnerf")
@@ -72,19 +73,26 @@ class Progress:
     """What the round loop carries from round to round besides the algorithm's state.
 
     Attributes:
-        window: compute and communication seconds and bytes since the last logged round.
+        window: compute, communication and waiting seconds and bytes since the last logged
+            round.
+        totals: compute, communication and waiting seconds of the whole run.
         consensus: the consensus distance at the last logged round.
         train_s: seconds of training in earlier attempts of this run (before a resume).
+        eval_s: seconds of those spent on test-view evaluations during training
+            (``train.eval_every``), which metrics.jsonl's ``train_s`` leaves out.
         resumed_from: the rounds this run resumed from, in order.
     """
 
     window: dict[str, float] = field(default_factory=lambda: dict.fromkeys(WINDOW, 0))
+    totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TIMES, 0.0))
     consensus: float = float("nan")
     train_s: float = 0.0
+    eval_s: float = 0.0
     resumed_from: list[int] = field(default_factory=list)
 
 
-WINDOW = ("compute_s", "comm_s", "bytes_sent", "bytes_received")
+TIMES = ("compute_s", "comm_s", "wait_s")
+WINDOW = (*TIMES, "bytes_sent", "bytes_received")
 
 
 @dataclass
@@ -116,6 +124,7 @@ class Run:
             "algorithm": self.cfg.algorithm.name,
             "parameters": self.algo.flat.numel,
             "model": self.config["model"],
+            "compress": self.cfg.comm.compress,
         }
 
     def elapsed(self) -> float:
@@ -132,17 +141,23 @@ class Run:
             # the tensors of the previous round's snapshot are reused: it is saved or dropped
             # before the next one is taken
             "algorithm": self.algo.state_dict(into=(self.last_good or {}).get("algorithm")),
+            "buffers": clone_state(  # e.g. the occupancy grid
+                dict(self.algo.model.named_buffers()), (self.last_good or {}).get("buffers")
+            ),
             "rng": {"batches": self.gen.get_state(), "torch": torch.get_rng_state()},
             "ledger": self.algo.exchange.ledger.state_dict(),
+            "codecs": self.algo.exchange.codec_state(),
             "progress": {**asdict(self.progress), "train_s": self.elapsed()},
         }
 
     def restore(self, state: dict[str, Any]) -> None:
         """Continues from a ``snapshot``."""
         self.algo.load_state_dict(state["algorithm"])
+        checkpoint.load_buffers(self.algo.model, state.get("buffers", {}))
         self.gen.set_state(state["rng"]["batches"])
         torch.set_rng_state(state["rng"]["torch"])
         self.algo.exchange.ledger.load_state_dict(state["ledger"])
+        self.algo.exchange.load_codec_state(state.get("codecs", {}))
         self.progress = Progress(**state["progress"])
         self.progress.resumed_from.append(int(state["round"]))
         self.t_start = time.perf_counter()
@@ -243,14 +258,19 @@ def _topology_name(cfg: Config, algo: Algorithm) -> str:
     return cfg.topology.name if algo.communicates else "none"
 
 
-def _build(cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model, t_start) -> Run:
-    gen = torch.Generator().manual_seed(cfg.seed * 7919 + info.rank + 1)
-    batcher = RayBatcher(setup.train, cfg.train.batch_rays, gen)
-    near, far, white = setup.train.near, setup.train.far, cfg.dataset.white_background
-    faults = Faults(cfg.fault, info.rank)
+def make_loss_fn(
+    cfg: Config, model: NeRF, views: Views, gen: torch.Generator, faults: Faults | None = None
+) -> Callable[[], torch.Tensor]:
+    """The data loss L_i of an agent holding ``views``: each call draws a fresh batch of
+    ``cfg.train.batch_rays`` rays (from ``gen``) and returns its mean squared colour error
+    (coarse + fine pass). Fields with a ``before_step`` hook (the occupancy grid) get it first."""
+    batcher = RayBatcher(views, cfg.train.batch_rays, gen)
+    near, far, white = views.near, views.far, cfg.dataset.white_background
+    hooks = [f.before_step for f in (model.coarse, model.fine) if hasattr(f, "before_step")]
 
     def loss_fn() -> torch.Tensor:
-        """L_i: mean squared colour error of a fresh batch (coarse + fine pass)."""
+        for hook in hooks:
+            hook()
         batch = batcher.next()
         out = render_rays(
             batch.origins, batch.dirs, model, cfg.model, near, far, white, True, gen,
@@ -259,9 +279,17 @@ def _build(cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model,
         loss = (out["rgb"] - batch.rgb).square().mean()
         if "rgb_coarse" in out:
             loss = loss + (out["rgb_coarse"] - batch.rgb).square().mean()
-        return faults.loss(loss)
+        return loss if faults is None else faults.loss(loss)
 
+    return loss_fn
+
+
+def _build(cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model, t_start) -> Run:
+    gen = torch.Generator().manual_seed(cfg.seed * 7919 + info.rank + 1)
+    faults = Faults(cfg.fault, info.rank)
+    loss_fn = make_loss_fn(cfg, model, setup.train, gen, faults)
     exchange = GlooExchange(setup.schedule.potential, info.rank, timeout_s=cfg.comm.timeout_s)
+    exchange.configure(cfg.comm)
     exchange.outgoing = faults.outgoing
     cls = ALGORITHMS[cfg.algorithm.name]
     algo = cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
@@ -372,6 +400,8 @@ def _train(run: Run, start: int) -> None:
         stats = algo.round(k, grad_norms=logged)
         for key in window:
             window[key] += getattr(stats, key)
+        for key in TIMES:
+            run.progress.totals[key] += getattr(stats, key)
         bar.update(1)
         if not logged:
             continue
@@ -383,19 +413,25 @@ def _train(run: Run, start: int) -> None:
         row.update(window, bytes_sent_total=algo.exchange.ledger.sent)
         row["bytes_received_total"] = algo.exchange.ledger.received
         row["messages_rejected"] = len(algo.exchange.ledger.rejected)
+        if hasattr(algo.model.coarse, "occupancy"):
+            row["occupied"] = algo.model.coarse.occupancy.fraction()
         row["edges_up"] = len(setup.schedule.graph(k).edges)
         row["connected"] = len(setup.schedule.components(k)) == 1
         if stats.grad_norms is not None:  # per density layer, mean over the round's steps
             row["grad_data"] = stats.grad_norms["data"]
             row["grad_objective"] = stats.grad_norms["objective"]
         if cfg.train.eval_every and ((k + 1) % cfg.train.eval_every == 0 or last):
+            t_eval = time.perf_counter()
             row["psnr"] = _quick_psnr(cfg, algo, setup)
+            run.progress.eval_s += time.perf_counter() - t_eval
+        row["train_s"] = run.elapsed() - run.progress.eval_s
         window.update(dict.fromkeys(window, 0))
         rows = dist.guarded(f"round {k + 1}'s metrics", dist.gather_objects, row)
         if metrics is not None:
             metrics.write(rows)
             bar.set_postfix_str(" ".join(f"{r['loss']:.4f}" for r in rows), refresh=False)
     bar.close()
+    algo.finish_pending()  # the last round's messages under comm.overlap: nobody uses them
     if metrics is not None:
         metrics.close()
     if start < rounds:  # the trained model, as a checkpoint of the end of the run
@@ -450,6 +486,7 @@ def _finish(run: Run) -> None:
         "bytes_received": algo.exchange.ledger.received,
         "messages_rejected": len(algo.exchange.ledger.rejected),
         "rejections": [list(r) for r in algo.exchange.ledger.rejected],
+        **run.progress.totals,  # compute / communication / waiting seconds of training
         "per_view_psnr": res.per_view_psnr,
     }
     per_agent = dist.guarded("the final evaluation", dist.gather_objects, mine)

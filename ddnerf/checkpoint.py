@@ -112,10 +112,11 @@ def check_identity(path: Path, stored: dict[str, Any], expected: dict[str, Any])
         "algorithm": "algorithm.name",
         "model": "model config",
         "parameters": "model parameters",
+        "compress": "comm.compress",
     }
     for key, label in labels.items():
-        if stored.get(key) != expected[key]:
-            have, want = stored.get(key), expected[key]
+        if stored.get(key) != expected.get(key):
+            have, want = stored.get(key), expected.get(key)
             if key == "model":
                 diff = sorted(
                     k for k in set(have or {}) | set(want) if (have or {}).get(k) != want.get(k)
@@ -226,4 +227,14 @@ def load_model(path: Path) -> nn.Module:
         )
     with torch.no_grad():
         flat.data.copy_(params)
+    load_buffers(model, state.get("buffers", {}))
     return model
+
+
+def load_buffers(model: nn.Module, buffers: dict[str, torch.Tensor]) -> None:
+    """Copies a checkpoint's buffers (e.g. an occupancy grid) into ``model``'s, by name."""
+    own = dict(model.named_buffers())
+    for name, value in buffers.items():
+        if name not in own or own[name].shape != value.shape:
+            raise CheckpointError(f"the checkpoint's buffer {name} does not fit this model")
+        own[name].copy_(value)

@@ -95,6 +95,11 @@ class Config:
                 f"fault.rank={self.fault.rank} is not an agent of this run "
                 f"(agents 0..{self.num_agents - 1})"
             )
+        if self.comm.overlap and self.algorithm.name == "dsgt":
+            raise ValueError(
+                "comm.overlap=true needs an algorithm that can use one-round-old weights "
+                "(cadmm or dsgd); DSGT's gradient tracking needs this round's values"
+            )
         views = self.dataset.num_views
         if views is not None and views < self.num_agents:
             raise ValueError(

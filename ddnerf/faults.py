@@ -72,9 +72,10 @@ def first_attempt(resumed: bool) -> bool:
 
 
 def corrupt(buf: torch.Tensor, garbage: str) -> torch.Tensor:
-    """``buf`` turned into the chosen kind of garbage (a new tensor)."""
+    """``buf`` turned into the chosen kind of garbage (a new tensor). ``nan`` on a compressed
+    (byte) buffer sets every byte to 0xFF: NaN scales and values, indices out of range."""
     if garbage == "nan":
-        return torch.full_like(buf, float("nan"))
+        return torch.full_like(buf, float("nan") if buf.is_floating_point() else 255)
     if garbage == "size":
         return torch.cat([buf, buf[:2]])
     return buf.to(torch.float64 if buf.dtype != torch.float64 else torch.float32)

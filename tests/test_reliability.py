@@ -55,7 +55,7 @@ def assert_same_run(run_dir: Path, clean: Path) -> None:
     assert got["consensus_distance"] == want["consensus_distance"]
     for rank in (0, 1):
         assert torch.equal(final_params(run_dir, rank), final_params(clean, rank))
-    drop = {"compute_s", "comm_s"}
+    drop = {"compute_s", "comm_s", "wait_s", "train_s"}  # clocks
     strip = [{k: v for k, v in r.items() if k not in drop} for r in metrics(run_dir)]
     assert strip == [{k: v for k, v in r.items() if k not in drop} for r in metrics(clean)]
 

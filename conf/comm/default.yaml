@@ -6,3 +6,13 @@ drop_prob: 0.0
 # Seconds to wait for a neighbour's message (or the others at a round's bookkeeping) before
 # stopping with a message naming the agent that stalled.
 timeout_s: 120.0
+# Codec of every message: none | fp16 | bf16 | int8 | topk (topk sends topk_fraction of the
+# values each round; int8 one float32 scale per int8_chunk values).
+compress: none
+topk_fraction: 0.1
+int8_chunk: 1024
+# Emulate a slow link (0: off): each message takes 8 bytes / bandwidth + latency.
+bandwidth_mbps: 0.0
+latency_ms: 0.0
+# Send while computing and use the neighbours' weights of the round before (cadmm, dsgd).
+overlap: false

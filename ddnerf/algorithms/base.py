@@ -25,7 +25,8 @@ from torch import nn
 
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.algorithms.flat import FlatParameters
-from ddnerf.comm.exchange import HEADER_BYTES, Exchange
+from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.exchange import HEADER_BYTES, Exchange, Pending, Received
 from ddnerf.comm.schedule import CommSchedule
 
 
@@ -83,16 +84,19 @@ class RoundStats:
 
     ``loss`` is the data loss averaged over the round's B steps; ``objective`` adds the
     algorithm's own terms (C-ADMM's Θᵀp + ρ Σ_j ||Θ − m_j||²) evaluated after the last step.
-    ``grad_norms``, when asked for, holds per watched layer the L2 norm of the data gradient
-    (``"data"``) and of the direction the optimiser is given (``"objective"``: the gradient of
-    the whole local objective for C-ADMM, ∇L_i for DSGD, the tracker for DSGT), each averaged
-    over the round's steps.
+    ``compute_s`` is the primal steps' time, ``wait_s`` the time blocked until a neighbour's
+    message arrived, ``comm_s`` the rest of ``communicate`` (posting, encoding, decoding, the
+    emulated link, the algorithm's own update). ``grad_norms``, when asked for, holds per
+    watched layer the L2 norm of the data gradient (``"data"``) and of the direction the
+    optimiser is given (``"objective"``: the gradient of the whole local objective for C-ADMM,
+    ∇L_i for DSGD, the tracker for DSGT), each averaged over the round's steps.
     """
 
     loss: float
     objective: float
     compute_s: float
     comm_s: float
+    wait_s: float
     bytes_sent: int
     bytes_received: int
     grad_norms: dict[str, dict[str, float]] | None = None
@@ -146,6 +150,7 @@ class Algorithm:
         self.total_steps = total_rounds * cfg.primal_steps
         self.step_count = 0
         self.optimizer = self._new_optimizer()
+        self._pending: Pending | None = None  # messages travelling under comm.overlap
         self._watched: dict[str, list[tuple[int, int]]] = {}
         self._norm_sums: dict[str, dict[str, float]] | None = None
 
@@ -154,9 +159,22 @@ class Algorithm:
         self._watched = {name: [self.flat.span(p) for p in ps] for name, ps in layers.items()}
 
     @property
+    def message_numel(self) -> int:
+        """Values of one message to one neighbour: the flat parameters."""
+        return self.flat.numel
+
+    @property
     def message_bytes(self) -> int:
-        """Bytes of one message to one neighbour: the flat parameters and the header."""
-        return self.flat.nbytes + HEADER_BYTES if self.communicates else 0
+        """Bytes of one message to one neighbour as sent (``comm.compress``), header included."""
+        if not self.communicates:
+            return 0
+        comm = self.exchange.comm
+        if comm.compress == "none":
+            payload = self.message_numel * self.flat.data.element_size()
+        else:
+            options = {"fraction": comm.topk_fraction, "chunk": comm.int8_chunk}
+            payload = wire_bytes(comm.compress, self.message_numel, **options)
+        return payload + HEADER_BYTES
 
     def state_dict(self, into: dict[str, Any] | None = None) -> dict[str, Any]:
         """Everything needed to continue exactly from here: Θ, the step count, the optimiser's
@@ -190,15 +208,29 @@ class Algorithm:
         lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
         return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=lr)
 
-    def heard(self, k: int, buf: torch.Tensor) -> dict[int, torch.Tensor] | None:
+    def heard(self, k: int, buf: torch.Tensor) -> Received | None:
         """Sends ``buf`` [P] to the peers whose links are up in round k; returns what they sent.
 
         Returns ``{rank: tensor}`` (empty when every link is down), valid until the next call,
-        or None when round k does not communicate (``comm.every``): nothing new is heard.
+        with ``.own`` (``buf`` as each peer decodes it) and ``.round``; or None when nothing new
+        is heard: round k does not communicate (``comm.every``). Under ``comm.overlap`` the
+        call returns what the peers sent in the round before (None in round 0) and leaves this
+        round's messages travelling while the primal steps run.
         """
-        if not self.schedule.communicates(k):
-            return None
-        return self.exchange.exchange(buf, k, self.schedule.peers(k, self.exchange.rank))
+        rank, schedule = self.exchange.rank, self.schedule
+        if not schedule.comm.overlap:
+            if not schedule.communicates(k):
+                return None
+            return self.exchange.exchange(buf, k, schedule.peers(k, rank))
+        got = self.finish_pending()
+        if schedule.communicates(k):  # buf must not change while it travels
+            self._pending = self.exchange.start(buf.detach().clone(), k, schedule.peers(k, rank))
+        return got
+
+    def finish_pending(self) -> Received | None:
+        """Waits for the messages still travelling (``comm.overlap``) and returns them."""
+        pending, self._pending = self._pending, None
+        return None if pending is None else self.exchange.finish(pending)
 
     def communicate(self, k: int) -> None:
         """Exchange with neighbours and update algorithm state for round k (default: nothing)."""
@@ -215,7 +247,8 @@ class Algorithm:
 
     def round(self, k: int, grad_norms: bool = False) -> RoundStats:
         """Runs round k; with ``grad_norms``, also measures the watched layers' gradients."""
-        sent0, recv0 = self.exchange.ledger.sent, self.exchange.ledger.received
+        ledger = self.exchange.ledger
+        sent0, recv0, wait0 = ledger.sent, ledger.received, ledger.wait_s
         self._norm_sums = {"data": {}, "objective": {}} if grad_norms and self._watched else None
         t0 = time.perf_counter()
         self.communicate(k)
@@ -238,9 +271,10 @@ class Algorithm:
             loss=total / self.cfg.primal_steps,
             objective=objective,
             compute_s=t2 - t1,
-            comm_s=t1 - t0,
-            bytes_sent=self.exchange.ledger.sent - sent0,
-            bytes_received=self.exchange.ledger.received - recv0,
+            comm_s=t1 - t0 - (ledger.wait_s - wait0),
+            wait_s=ledger.wait_s - wait0,
+            bytes_sent=ledger.sent - sent0,
+            bytes_received=ledger.received - recv0,
             grad_norms=norms,
         )
 
@@ -253,7 +287,8 @@ class Algorithm:
         value = float(loss.detach())
         if not math.isfinite(value):
             raise NonFiniteLoss("loss", value, self.step_count)
-        loss.backward()
+        if loss.requires_grad:  # a batch can miss every occupied cell: then only penalties act
+            loss.backward()
         if not bool(torch.isfinite(self.flat.grad).all()):
             bad = int((~torch.isfinite(self.flat.grad)).sum())
             raise NonFiniteLoss("gradient", float(bad), self.step_count)

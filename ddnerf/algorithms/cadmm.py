@@ -57,7 +57,8 @@ class CADMM(Algorithm):
     under drop_prob 0.5, and one node dual with the proximal term over the links that are up
     diverges once robots stay out of range for a few rounds (Θᵀp_i with nothing holding Θ). Between
     communication rounds (``comm.every``) nothing new is heard: the primal steps go on with the
-    same subproblem.
+    same subproblem. With ``comm.compress``, Θ_i^k and Θ_j^k of a link are the values as
+    decoded at the other end; with ``comm.overlap``, they are those of round k − 1.
     """
 
     state_fields = (
@@ -75,14 +76,16 @@ class CADMM(Algorithm):
         self.anchor_sq = 0.0
 
     def communicate(self, k: int) -> None:
-        theta_k = self.flat.data.detach().clone()
-        received = self.heard(k, theta_k)
+        received = self.heard(k, self.flat.data.detach().clone())
         if received is None:
             return
         for j, theta_j in received.items():
-            p_ij = self.link_duals.get(j, torch.zeros_like(theta_k))
-            self.link_duals[j] = dual_update(p_ij, theta_k, theta_j, 1, self.rho)
-            self.link_anchors[j] = 0.5 * (theta_k + theta_j)
+            # Θ_i as j decoded it: both ends build the link's dual from the same pair, so
+            # p_ij = −p_ji holds under a lossy codec and one-round-old weights too
+            theta_i = received.own[j]
+            p_ij = self.link_duals.get(j, torch.zeros_like(theta_i))
+            self.link_duals[j] = dual_update(p_ij, theta_i, theta_j, 1, self.rho)
+            self.link_anchors[j] = 0.5 * (theta_i + theta_j)
         self.degree = len(self.link_duals)
         if self.degree:
             self.dual = torch.stack(list(self.link_duals.values())).sum(0)

@@ -48,4 +48,5 @@ class DSGD(Algorithm):
         theta = self.flat.data
         heard = self.heard(k, theta.detach())
         if heard:
-            theta.copy_(mix(theta.detach(), heard, self.mixing_row(k, heard), self.exchange.rank))
+            row = self.mixing_row(heard.round, heard)  # the round they were sent in (comm.overlap)
+            theta.copy_(mix(theta.detach(), heard, row, self.exchange.rank))

@@ -18,7 +18,6 @@ from __future__ import annotations
 import torch
 
 from ddnerf.algorithms.dsgd import DSGD, mix
-from ddnerf.comm.exchange import HEADER_BYTES
 
 
 class DSGT(DSGD):
@@ -36,15 +35,15 @@ class DSGT(DSGD):
         self.last_grad = torch.zeros_like(self.flat.data)
 
     @property
-    def message_bytes(self) -> int:
-        return 2 * self.flat.nbytes + HEADER_BYTES  # x − α y and y, one message
+    def message_numel(self) -> int:
+        return 2 * self.flat.numel  # x − α y and y, one message
 
     def communicate(self, k: int) -> None:
         p = self.flat.numel
         heard = self.heard(k, torch.cat([self.flat.data.detach(), self.tracker]))
         if not heard:
             return
-        row, rank = self.mixing_row(k, heard), self.exchange.rank
+        row, rank = self.mixing_row(heard.round, heard), self.exchange.rank
         self.flat.data.copy_(
             mix(self.flat.data.detach(), {j: b[:p] for j, b in heard.items()}, row, rank)
         )

@@ -3,15 +3,20 @@
 An algorithm flattens what it sends into one contiguous 1-D buffer and calls
 ``exchange(buf, round, peers)``; it gets back each peer's buffer of the same round (a synchronous
 snapshot). ``peers`` are the links up in that round (``comm.schedule``), a subset of the graph's
-neighbours that both ends of every link agree on. Two implementations share these semantics:
+neighbours that both ends of every link agree on. ``start`` and ``finish`` split the call in two,
+so that an agent can compute while its messages travel (``comm.overlap``). Two implementations
+share these semantics:
 
 - :class:`GlooExchange`: real processes, torch.distributed point-to-point messages.
 - :class:`LoopbackHub`: K agents as threads of one process, for tests and simulation.
 
-A message is a 32-byte header (format, round, element count, dtype) and the payload. A neighbour
-is not trusted: a payload of the wrong round, size or dtype, or with a non-finite value, is
-rejected (never returned to the algorithm), logged and counted in the ledger, and the round goes
-on as if that link were down. A neighbour that sends nothing for ``timeout_s`` raises
+On the way out, each message can be compressed (``comm.compress``, ``ddnerf.comm.codecs``: one
+codec per link and direction, so the stateful ones keep both ends in lock step), and delayed as if
+it crossed a slow link (``comm.bandwidth_mbps``, ``comm.latency_ms``). A message is a 32-byte
+header (format, round, element count, dtype) and the payload. A neighbour is not trusted: a
+payload of the wrong round, size or dtype, with a non-finite value, or that its codec cannot
+decode, is rejected (never returned to the algorithm), logged and counted in the ledger, and the
+round goes on as if that link were down. A neighbour that sends nothing for ``timeout_s`` raises
 :class:`PeerTimeout`, one whose connection closes raises :class:`PeerLost`; both name it.
 """
 
@@ -24,13 +29,16 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
 import torch
 import torch.distributed as dist
 
+from ddnerf.comm.codecs import Codec, CodecError, build_codec
+from ddnerf.comm.ledger import ByteLedger
+from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import Graph
 
 log = logging.getLogger("ddnerf")
@@ -45,7 +53,7 @@ DTYPES: tuple[torch.dtype, ...] = (
 """Payload dtypes a header can name, by code (the index)."""
 
 Outgoing = Callable[[int, int, torch.Tensor], torch.Tensor]
-"""``(round, peer, buf) -> what is actually sent to peer``; for fault injection (ddnerf.faults)."""
+"""``(round, peer, wire) -> what is actually sent to peer``; for fault injection (ddnerf.faults)."""
 
 
 class PeerError(RuntimeError):
@@ -87,55 +95,41 @@ def message_problem(
     return None
 
 
-@dataclass
-class ByteLedger:
-    """Bytes this agent sent to and received from its neighbours, headers included.
+def link_delay(nbytes: int, bandwidth_mbps: float, latency_ms: float) -> float:
+    """Seconds a message of ``nbytes`` takes over the emulated link:
+    ``8 nbytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` (no bandwidth term when 0)."""
+    transfer = 8.0 * nbytes / (bandwidth_mbps * 1e6) if bandwidth_mbps > 0 else 0.0
+    return transfer + latency_ms / 1e3
+
+
+class Received(dict):
+    """``{peer: value}`` of the accepted messages of one round, with what this agent sent.
 
     Attributes:
-        sent: Total bytes sent, summed over neighbours and calls.
-        received: Total bytes received (rejected messages too: they did arrive).
-        seconds: Total wall-clock seconds spent inside ``exchange``.
-        per_round: One ``(round, sent, received)`` entry per exchange call, in call order.
-        rejected: One ``(round, peer, reason)`` entry per rejected message.
+        round: The round the messages were sent in (one before the current round under
+            ``comm.overlap``).
+        own: ``{peer: value}``: this agent's buffer as that peer decodes it (``buf`` itself
+            without compression). C-ADMM builds each link's dual from the pair, so that the two
+            ends of a link agree on it even when a codec is lossy.
     """
 
-    sent: int = 0
-    received: int = 0
-    seconds: float = 0.0
-    per_round: list[tuple[int, int, int]] = field(default_factory=list)
-    rejected: list[tuple[int, int, str]] = field(default_factory=list)
+    def __init__(self, round: int, values: dict[int, torch.Tensor], own: dict[int, torch.Tensor]):
+        super().__init__(values)
+        self.round = round
+        self.own = own
 
-    def record(self, round: int, sent: int, received: int, seconds: float = 0.0) -> None:
-        """Adds one exchange call to the totals and to ``per_round``."""
-        self.sent += sent
-        self.received += received
-        self.seconds += seconds
-        self.per_round.append((round, sent, received))
 
-    def by_round(self) -> dict[int, tuple[int, int]]:
-        """``{round: (sent, received)}``, summing calls that share a round (e.g. DSGT's x and y)."""
-        out: dict[int, tuple[int, int]] = {}
-        for r, s, v in self.per_round:
-            s0, v0 = out.get(r, (0, 0))
-            out[r] = (s0 + s, v0 + v)
-        return out
+@dataclass
+class Pending:
+    """An exchange that was started and not finished yet (``Exchange.start``)."""
 
-    def state_dict(self) -> dict[str, Any]:
-        """Plain lists and numbers, for a checkpoint."""
-        return {
-            "sent": self.sent,
-            "received": self.received,
-            "seconds": self.seconds,
-            "per_round": [list(e) for e in self.per_round],
-            "rejected": [list(e) for e in self.rejected],
-        }
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restores what ``state_dict`` returned."""
-        self.sent, self.received = int(state["sent"]), int(state["received"])
-        self.seconds = float(state["seconds"])
-        self.per_round = [tuple(e) for e in state["per_round"]]
-        self.rejected = [tuple(e) for e in state["rejected"]]
+    round: int
+    wire: dict[int, torch.Tensor]  # what is sent to each peer
+    own: dict[int, torch.Tensor]  # this agent's buffer as each peer will decode it
+    numel: int
+    posted_at: float
+    seconds: float  # spent in ``start``
+    handle: Any  # the implementation's messages in flight
 
 
 def _check_buffer(buf: torch.Tensor, what: str = "exchange buffer") -> None:
@@ -160,8 +154,9 @@ class Exchange(ABC):
         rank: This agent's node in ``graph``.
         neighbors: Sorted neighbour ranks.
         ledger: Bytes sent and received so far, and the messages rejected.
-        outgoing: Optional ``(round, peer, buf) -> tensor`` applied to what is sent (fault
-            injection); None sends ``buf`` itself.
+        comm: The codec and the emulated link (``configure``); default: no compression, no delay.
+        outgoing: Optional ``(round, peer, wire) -> tensor`` applied to what is sent, after the
+            codec (fault injection); None sends the wire buffer itself.
     """
 
     def __init__(self, graph: Graph, rank: int) -> None:
@@ -171,18 +166,34 @@ class Exchange(ABC):
         self.rank = rank
         self.neighbors = graph.neighbors(rank)
         self.ledger = ByteLedger()
+        self.comm = CommConfig()
         self.outgoing: Outgoing | None = None
+        self._encoders: dict[int, Codec] = {}
+        self._decoders: dict[int, Codec] = {}
 
-    def exchange(
-        self, buf: torch.Tensor, round: int, peers: list[int] | None = None
-    ) -> dict[int, torch.Tensor]:
+    def configure(self, comm: CommConfig) -> None:
+        """Uses ``comm.compress`` (with ``topk_fraction``, ``int8_chunk``) on every link and
+        emulates ``comm.bandwidth_mbps`` and ``comm.latency_ms``. Call before the first exchange.
+
+        A stateful codec starts each link, at both ends, from the first buffer this agent
+        exchanges: every agent starts from the same weights (the same seed), so its first
+        message is every neighbour's first message too.
+        """
+        self.comm = comm
+
+    @property
+    def compressed(self) -> bool:
+        return self.comm.compress != "none"
+
+    def exchange(self, buf: torch.Tensor, round: int, peers: list[int] | None = None) -> Received:
         """Sends ``buf`` (P,) to every peer and returns each peer's (P,) buffer.
 
         Synchronous snapshot: every agent sends its round-``round`` value and receives the
-        peers' round-``round`` values. A peer's payload of another round, size or dtype, or with
-        a non-finite value, is left out of the result (as if the link were down), logged, and
-        recorded in ``ledger.rejected``. Counts ``HEADER_BYTES`` plus the payload bytes per
-        message, sent and received. An agent without peers returns ``{}`` and records zeros.
+        peers' round-``round`` values. A peer's payload of another round, size or dtype, with
+        a non-finite value or that its codec cannot decode, is left out of the result (as if the
+        link were down), logged, and recorded in ``ledger.rejected``. Counts ``HEADER_BYTES``
+        plus the payload bytes per message as sent (compressed), sent and received. An agent
+        without peers returns ``{}`` and records zeros.
 
         Args:
             buf: Flat contiguous 1-D buffer; it is not modified.
@@ -191,8 +202,9 @@ class Exchange(ABC):
                 link must name the other, or both wait until the timeout.
 
         Returns:
-            ``{peer rank: tensor}`` for the accepted messages, tensors on ``buf``'s device. See
-            the implementation for how long they stay valid.
+            ``{peer rank: tensor}`` for the accepted messages, tensors on ``buf``'s device (see
+            the implementation for how long they stay valid), with ``own``, this agent's buffer
+            as each peer decodes it.
 
         Raises:
             ValueError: a peer that is not a neighbour in the graph.
@@ -202,6 +214,15 @@ class Exchange(ABC):
         Note:
             Blocks until every peer has made the matching call (or the timeout).
         """
+        return self.finish(self.start(buf, round, peers))
+
+    def start(self, buf: torch.Tensor, round: int, peers: list[int] | None = None) -> Pending:
+        """Encodes ``buf`` for each peer and posts the messages; returns at once.
+
+        Every ``start`` must be followed by its ``finish`` before the next ``start``. ``buf``
+        (and, without compression, the tensor sent) must not change until then.
+        """
+        t0 = time.perf_counter()
         _check_buffer(buf)
         peers = self.neighbors if peers is None else sorted(peers)
         strangers = set(peers) - set(self.neighbors)
@@ -210,27 +231,101 @@ class Exchange(ABC):
                 f"agent {self.rank} was asked to exchange with {sorted(strangers)}, which are "
                 f"not its neighbours {self.neighbors}"
             )
-        out = {j: self._outgoing(round, j, buf) for j in peers}
-        start = time.perf_counter()
-        arrived = self._exchange(out, round)
+        wire, own = {}, {}
+        for j in peers:
+            wire[j], own[j] = self._encode(j, buf)
+            wire[j] = self._outgoing(round, j, wire[j])
+        handle = self._start(wire, round)
+        # the emulated link's clock starts with the call: encoding is part of the transfer
+        return Pending(round, wire, own, buf.numel(), t0, time.perf_counter() - t0, handle)
+
+    def finish(self, pending: Pending) -> Received:
+        """Waits for the peers' messages of ``pending``'s round and checks and decodes them."""
+        t0 = time.perf_counter()
+        round = pending.round
+        arrived, wait_s = self._finish(pending.handle)
+        incoming = [HEADER_BYTES + _nbytes(t) for _, t in arrived.values()]
         accepted = {}
         for j, (got_round, got) in arrived.items():
-            problem = message_problem(got, got_round, buf.numel(), buf.dtype, round)
+            value, problem = self._accept(j, got, got_round, pending)
             if problem is None:
-                accepted[j] = got
+                accepted[j] = value
                 continue
             self.ledger.rejected.append((round, j, problem))
             log.warning(
                 "agent %d: round %d: rejected the message from neighbour %d (%s); the link "
                 "counts as down this round", self.rank, round, j, problem,
             )  # fmt: skip
+        delay = link_delay(max(incoming, default=0), self.comm.bandwidth_mbps, self.comm.latency_ms)
+        if arrived and delay > 0:  # the messages travel in parallel, one link per neighbour
+            time.sleep(max(pending.posted_at + delay - time.perf_counter(), 0.0))
         self.ledger.record(
             round,
-            sent=sum(HEADER_BYTES + _nbytes(t) for t in out.values()),
-            received=sum(HEADER_BYTES + _nbytes(t) for _, t in arrived.values()),
-            seconds=time.perf_counter() - start,
+            sent=sum(HEADER_BYTES + _nbytes(t) for t in pending.wire.values()),
+            received=sum(incoming),
+            seconds=pending.seconds + time.perf_counter() - t0,
+            wait_s=wait_s,
         )
-        return accepted
+        own = {j: pending.own[j] for j in accepted}
+        return Received(round, accepted, own)
+
+    def _encode(self, peer: int, buf: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(wire, buf as the peer decodes it)``."""
+        if not self.compressed:
+            return buf, buf
+        if not buf.is_floating_point():
+            raise ValueError(f"comm.compress={self.comm.compress} needs a floating-point buffer")
+        if not self._encoders:
+            self._start_codecs(buf)
+        return self._encoders[peer].encode(buf)
+
+    def _start_codecs(self, first: torch.Tensor) -> None:
+        """One encoder and one decoder per neighbour, all starting from ``first``."""
+        c = self.comm
+        options = {"fraction": c.topk_fraction, "chunk": c.int8_chunk}
+        for table in (self._encoders, self._decoders):
+            for j in self.neighbors:
+                table[j] = build_codec(c.compress, first.numel(), first.detach(), **options)
+
+    def _accept(
+        self, peer: int, got: torch.Tensor, got_round: int, pending: Pending
+    ) -> tuple[torch.Tensor | None, str | None]:
+        """The decoded value of a peer's message, or why it is rejected."""
+        codec = self._decoders.get(peer) if self.compressed else None
+        if self.compressed and codec is None:
+            return None, "it arrived before this agent's first message set up the codec"
+        want_numel = pending.numel if codec is None else codec.wire_numel
+        own = next(iter(pending.own.values()))
+        want_dtype = own.dtype if codec is None else codec.wire_dtype
+        problem = message_problem(got, got_round, want_numel, want_dtype, pending.round)
+        if problem is not None or codec is None:
+            return got, problem
+        try:
+            return codec.decode(got), None
+        except CodecError as e:
+            return None, f"it cannot be decoded: {e}"
+
+    def codec_state(self) -> dict[str, Any]:
+        """The codecs' state per link and direction, for a checkpoint ({} before the first
+        exchange or without compression)."""
+        if not self._encoders:
+            return {}
+        return {
+            "numel": next(iter(self._encoders.values())).numel,
+            "send": {j: c.state_dict() for j, c in self._encoders.items()},
+            "recv": {j: c.state_dict() for j, c in self._decoders.items()},
+        }
+
+    def load_codec_state(self, state: dict[str, Any]) -> None:
+        """Restores what ``codec_state`` returned."""
+        if not self.compressed or not state:
+            return
+        c = self.comm
+        options = {"fraction": c.topk_fraction, "chunk": c.int8_chunk}
+        for key, table in (("send", self._encoders), ("recv", self._decoders)):
+            for j, codec_state in state[key].items():
+                table[int(j)] = build_codec(c.compress, int(state["numel"]), **options)
+                table[int(j)].load_state_dict(codec_state)
 
     def _outgoing(self, round: int, peer: int, buf: torch.Tensor) -> torch.Tensor:
         if self.outgoing is None:
@@ -240,11 +335,13 @@ class Exchange(ABC):
         return sent
 
     @abstractmethod
-    def _exchange(
-        self, out: dict[int, torch.Tensor], round: int
-    ) -> dict[int, tuple[int, torch.Tensor]]:
-        """Sends ``out[j]`` to each peer j (possibly none); returns ``{j: (round, payload)}``
-        as each peer's header announced them."""
+    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
+        """Posts ``out[j]`` to each peer j (possibly none); returns what ``_finish`` needs."""
+
+    @abstractmethod
+    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
+        """``({j: (round, payload)} as each peer's header announced them, seconds blocked
+        waiting for them)``."""
 
 
 class GlooExchange(Exchange):
@@ -300,12 +397,7 @@ class GlooExchange(Exchange):
         self._turn[key] ^= 1
         return self._buffers[key][self._turn[key]]
 
-    def _exchange(
-        self, out: dict[int, torch.Tensor], round: int
-    ) -> dict[int, tuple[int, torch.Tensor]]:
-        if not out:
-            return {}
-        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
+    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
         send = {j: t.detach().cpu() for j, t in out.items()}
         heads = {j: torch.empty(4, dtype=torch.int64) for j in send}
         send_works = []
@@ -314,8 +406,16 @@ class GlooExchange(Exchange):
             send_works.append((j, self._post(dist.isend, head, j, self.HEADER_TAG, round)))
             send_works.append((j, self._post(dist.isend, t, j, self.PAYLOAD_TAG, round)))
         works = {j: self._post(dist.irecv, heads[j], j, self.HEADER_TAG, round) for j in send}
+        return round, out, heads, works, send_works
+
+    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
+        round, out, heads, works, send_works = handle
+        if not out:
+            return {}, 0.0
+        deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
+        waited = 0.0
         for j, work in works.items():
-            self._wait(work, j, round, deadline)
+            waited += self._wait(work, j, round, deadline)
         # the expected shape is what this agent sends itself (the same for every peer unless
         # a fault injection tampers with it)
         own = next(iter(out.values()))
@@ -327,10 +427,10 @@ class GlooExchange(Exchange):
             payloads[j] = expected[j] if fits else torch.empty(numel, dtype=dtype)
             works[j] = self._post(dist.irecv, payloads[j], j, self.PAYLOAD_TAG, round)
         for j, work in works.items():
-            self._wait(work, j, round, deadline)
+            waited += self._wait(work, j, round, deadline)
         for j, work in send_works:
             self._wait(work, j, round, deadline)
-        return {j: (int(heads[j][1]), payloads[j].to(own.device)) for j in payloads}
+        return {j: (int(heads[j][1]), payloads[j].to(own.device)) for j in payloads}, waited
 
     def _read_header(
         self, head: torch.Tensor, peer: int, round: int, expected_bytes: int
@@ -365,13 +465,16 @@ class GlooExchange(Exchange):
             peer,
         )
 
-    def _wait(self, work, peer: int, round: int, deadline: float | None) -> None:
-        """Waits for one send or receive; a timeout or a closed connection names the peer."""
+    def _wait(self, work, peer: int, round: int, deadline: float | None) -> float:
+        """Waits for one send or receive; returns the seconds it blocked. A timeout or a closed
+        connection names the peer."""
+        t0 = time.perf_counter()
         try:
             if deadline is None:
                 work.wait()
             else:
                 work.wait(timedelta(seconds=max(deadline - time.monotonic(), 0.001)))
+            return time.perf_counter() - t0
         except RuntimeError as e:
             if "timed out" in str(e).lower():
                 raise PeerTimeout(
@@ -389,19 +492,24 @@ class LoopbackExchange(Exchange):
         super().__init__(hub.graph, rank)
         self._hub = hub
 
-    def _exchange(
-        self, out: dict[int, torch.Tensor], round: int
-    ) -> dict[int, tuple[int, torch.Tensor]]:
-        return self._hub._swap(self.rank, out, round)
+    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
+        self._hub._post(self.rank, out, round)
+        return out
+
+    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
+        t0 = time.perf_counter()
+        got = self._hub._collect(self.rank, handle)
+        return got, time.perf_counter() - t0
 
 
 class LoopbackHub:
     """In-process exchange among ``graph.n`` agents that run as threads.
 
     Same semantics as :class:`GlooExchange`: each agent posts a clone of what it sends to each
-    peer, all wait at a barrier, each reads (clones) its peers' posts, and all wait at a second
-    barrier so that no post is replaced before everyone has read it. Every agent of the graph
-    must call ``exchange`` the same number of times, with or without peers that round.
+    peer (``start``), all wait at a barrier (``finish``), each reads (clones) its peers' posts,
+    and all wait at a second barrier so that no post is replaced before everyone has read it.
+    Every agent of the graph must call ``exchange`` the same number of times, with or without
+    peers that round.
     A failing agent breaks the barriers, so the others raise instead of waiting forever.
 
     Args:
@@ -418,12 +526,18 @@ class LoopbackHub:
         """The exchange of agent ``rank``; create one per agent and use it from one thread."""
         return LoopbackExchange(self, rank)
 
-    def _swap(
-        self, rank: int, out: dict[int, torch.Tensor], round: int
-    ) -> dict[int, tuple[int, torch.Tensor]]:
+    def _post(self, rank: int, out: dict[int, torch.Tensor], round: int) -> None:
         try:
             for j, t in out.items():
                 self._posts[(rank, j)] = (round, t.detach().clone())
+        except BaseException:
+            self._barrier.abort()
+            raise
+
+    def _collect(
+        self, rank: int, out: dict[int, torch.Tensor]
+    ) -> dict[int, tuple[int, torch.Tensor]]:
+        try:
             self._barrier.wait()
             got = {}
             for j, t in out.items():

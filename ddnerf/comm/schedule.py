@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ddnerf.comm.codecs import CODECS
 from ddnerf.comm.topology import (
     Graph,
     TopologyConfig,
@@ -42,11 +43,32 @@ class CommConfig:
         timeout_s: how long an agent waits for a neighbour's message, or for the other agents
             at a round's bookkeeping, before it stops with a message naming the agent that
             stalled (seconds).
+        compress: the codec of every message (``ddnerf.comm.codecs``): ``none`` (float32 as
+            is), ``fp16``/``bf16`` (half the bytes), ``int8`` (the change since the last value
+            sent, a float32 scale per ``int8_chunk`` values: about 4x fewer bytes), ``topk``
+            (the ``topk_fraction`` largest changes since the last value sent, as int32 index
+            and float32 value: 5x fewer bytes at 0.1). int8 and topk carry what they leave out
+            into later rounds (error feedback), so nothing is lost over time.
+        topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
+        int8_chunk: values per float32 scale of ``int8``.
+        bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
+            ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
+            (0: no emulation). For showing the effect of a robot's radio on one machine.
+        latency_ms: the emulated link's latency per message (ms; 0: none).
+        overlap: send this round's weights while the primal steps run, and use the neighbours'
+            weights of the round before (one round old). Hides the link behind the compute;
+            for cadmm and dsgd (DSGT's tracking needs this round's values).
     """
 
     every: int = 1
     drop_prob: float = 0.0
     timeout_s: float = 120.0
+    compress: str = "none"
+    topk_fraction: float = 0.1
+    int8_chunk: int = 1024
+    bandwidth_mbps: float = 0.0
+    latency_ms: float = 0.0
+    overlap: bool = False
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -55,6 +77,16 @@ class CommConfig:
             raise ValueError(f"comm.drop_prob={self.drop_prob} must be in [0, 1)")
         if not 0 < self.timeout_s < 1e9:
             raise ValueError(f"comm.timeout_s={self.timeout_s} must be a finite number > 0")
+        if self.compress not in CODECS:
+            raise ValueError(f"comm.compress={self.compress!r} is not one of {', '.join(CODECS)}")
+        if not 0.0 < self.topk_fraction <= 1.0:
+            raise ValueError(f"comm.topk_fraction={self.topk_fraction} must be in (0, 1]")
+        if self.int8_chunk < 1:
+            raise ValueError(f"comm.int8_chunk={self.int8_chunk} must be >= 1")
+        for name in ("bandwidth_mbps", "latency_ms"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1e12:
+                raise ValueError(f"comm.{name}={value} must be a finite number >= 0")
 
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:

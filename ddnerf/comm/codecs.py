@@ -1,0 +1,409 @@
+"""Wire codecs: what one agent actually sends one neighbour each round (``comm.compress``).
+
+Per link and direction the exchange holds two codec objects built from the same ``initial``
+buffer: the sender's (only ``encode``) and the receiver's (only ``decode``). Stateful codecs
+(``int8``, ``topk``) send the change since the last value sent, relative to a reference ``r``
+that both ends update with the very same float operations, so the two ends stay bit-identical
+after every encode/decode pair. What a round leaves unsent stays in ``x − r`` and goes out in
+later rounds (error feedback).
+
+- ``none``: the values themselves, lossless.
+- ``fp16`` / ``bf16``: the values cast to float16 / bfloat16; stateless.
+- ``int8``: ``d = x − r``; per chunk ``s = max|d| / 127``, ``q = round(d / s)``, ``r ← r + q s``.
+- ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
+  ``r[idx] ← r[idx] + d[idx]``.
+"""
+
+# Shapes: P flat buffer elements, C = ⌈P / chunk⌉ int8 chunks, k top-k entries sent
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import torch
+
+FLOAT_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
+
+
+class CodecError(ValueError):
+    """A wire buffer that cannot be decoded; the message is one line saying why."""
+
+
+def check_options(numel: int, fraction: float, chunk: int) -> None:
+    """Raises ValueError naming the config key when an option is out of range."""
+    if isinstance(numel, bool) or not isinstance(numel, int) or numel < 1:
+        raise ValueError(f"codec buffer length must be an integer >= 1, got {numel!r}")
+    if not 0.0 < fraction <= 1.0:
+        raise ValueError(f"comm.topk_fraction={fraction!r} must be in (0, 1]")
+    if isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1:
+        raise ValueError(f"comm.int8_chunk={chunk!r} must be an integer >= 1")
+
+
+def topk_count(numel: int, fraction: float) -> int:
+    """Entries a top-k message carries: ``k = ⌈f P⌉``, clipped to ``[1, P]``.
+
+    The product is rounded to 9 decimals first, so that e.g. ``0.7 · 10`` (7.000000000000001 in
+    binary floating point) gives 7, not 8.
+    """
+    return min(numel, max(1, math.ceil(round(fraction * numel, 9))))
+
+
+def reference_dtype(dtype: torch.dtype) -> torch.dtype:
+    """Dtype of a stateful codec's reference: float64 for float64 values, else float32."""
+    return torch.float64 if dtype == torch.float64 else torch.float32
+
+
+def as_bytes(*parts: torch.Tensor) -> torch.Tensor:
+    """Concatenates the raw bytes of contiguous 1-D tensors into one uint8 tensor."""
+    return torch.cat([p.contiguous().view(torch.uint8) for p in parts])
+
+
+def from_bytes(wire: torch.Tensor, start: int, count: int, dtype: torch.dtype) -> torch.Tensor:
+    """``count`` values of ``dtype`` read from ``wire[start:]`` bytes, as a new tensor.
+
+    The clone makes the slice contiguous and aligned, which ``Tensor.view(dtype)`` needs.
+    """
+    size = torch.empty((), dtype=dtype).element_size()
+    return wire[start : start + count * size].clone().view(dtype)
+
+
+def chunk_scales(d: torch.Tensor, chunk: int) -> torch.Tensor:
+    """Per-chunk int8 scales ``s_c = max_{i in c} |d_i| / 127`` as float32, shape [C]."""
+    pad = (-d.numel()) % chunk
+    amax = torch.nn.functional.pad(d.abs(), (0, pad)).view(-1, chunk).amax(dim=1)
+    return (amax / 127).to(torch.float32)
+
+
+def per_value(scales: torch.Tensor, numel: int, chunk: int, dtype: torch.dtype) -> torch.Tensor:
+    """Each value's chunk scale, ``s_{⌊i / chunk⌋}``, shape [P], in ``dtype``."""
+    return scales.to(dtype).repeat_interleave(chunk)[:numel]
+
+
+def quantise(d: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
+    """``q_i = clamp(round(d_i / s_i), −127, 127)`` as int8, and 0 where ``s_i = 0``."""
+    safe = torch.where(s > 0, s, torch.ones_like(s))
+    q = torch.round(d / safe).clamp(-127, 127)
+    return torch.where(s > 0, q, torch.zeros_like(q)).to(torch.int8)
+
+
+class Codec:
+    """Base class: one end of one direction of one link.
+
+    Args:
+        numel: P, the length of every buffer on this link.
+        initial: [P] floating-point buffer both ends start from (None: float32 zeros). Decoded
+            values have its dtype.
+        fraction: ``comm.topk_fraction``, share of entries a ``topk`` message carries.
+        chunk: ``comm.int8_chunk``, values sharing one ``int8`` scale.
+
+    Attributes:
+        numel: P.
+        dtype: Dtype of decoded values.
+        wire_dtype: Dtype of every wire tensor.
+        wire_numel: Element count of every wire tensor.
+    """
+
+    name: ClassVar[str]
+    lossless: ClassVar[bool]
+
+    def __init__(
+        self,
+        numel: int,
+        initial: torch.Tensor | None = None,
+        *,
+        fraction: float = 0.1,
+        chunk: int = 1024,
+    ) -> None:
+        check_options(numel, fraction, chunk)
+        if initial is None:
+            initial = torch.zeros(numel, dtype=torch.float32)
+        if initial.shape != (numel,) or initial.dtype not in FLOAT_DTYPES:
+            raise ValueError(
+                f"{self.name} codec: initial must be a [{numel}] float tensor, "
+                f"got {list(initial.shape)} of {initial.dtype}"
+            )
+        self.numel = numel
+        self.fraction = fraction
+        self.chunk = chunk
+        self.dtype = initial.dtype
+        self.wire_dtype, self.wire_numel = self.wire_spec(
+            numel, self.dtype, fraction=fraction, chunk=chunk
+        )
+
+    @classmethod
+    def wire_spec(
+        cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
+    ) -> tuple[torch.dtype, int]:
+        """``(wire dtype, wire element count)`` for buffers of ``numel`` values of ``dtype``."""
+        raise NotImplementedError
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Encodes one message; updates the sender's state.
+
+        Args:
+            x: [P] floating-point values to send.
+
+        Returns:
+            ``(wire, decoded)``: the 1-D contiguous wire tensor, and the [P] values the receiver
+            will decode from it.
+        """
+        raise NotImplementedError
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        """Decodes one message into a new [P] tensor; updates the receiver's state.
+
+        Raises:
+            CodecError: The wire is malformed; the state is then unchanged.
+        """
+        raise NotImplementedError
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Copies of the codec's state tensors; ``{}`` for stateless codecs."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restores what :meth:`state_dict` returned."""
+        if state:
+            raise ValueError(f"{self.name} codec is stateless, got keys {sorted(state)}")
+
+    def _check_input(self, x: torch.Tensor) -> None:
+        if x.shape != (self.numel,) or not x.is_floating_point():
+            raise ValueError(
+                f"{self.name} codec: expected a [{self.numel}] float tensor to encode, "
+                f"got {list(x.shape)} of {x.dtype}"
+            )
+
+    def _check_wire(self, wire: torch.Tensor) -> None:
+        if wire.dim() != 1 or wire.numel() != self.wire_numel or wire.dtype != self.wire_dtype:
+            raise CodecError(
+                f"{self.name} wire: expected {self.wire_numel} values of {self.wire_dtype}, "
+                f"got shape {list(wire.shape)} of {wire.dtype}"
+            )
+
+
+class NoneCodec(Codec):
+    """Sends the values themselves."""
+
+    name = "none"
+    lossless = True
+
+    @classmethod
+    def wire_spec(
+        cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
+    ) -> tuple[torch.dtype, int]:
+        return dtype, numel
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check_input(x)
+        wire = x.to(self.dtype).contiguous()
+        return wire, wire
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        self._check_wire(wire)
+        return wire.clone()
+
+
+class _CastCodec(Codec):
+    """Sends the values cast to ``wire_type``; stateless."""
+
+    lossless = False
+    wire_type: ClassVar[torch.dtype]
+
+    @classmethod
+    def wire_spec(
+        cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
+    ) -> tuple[torch.dtype, int]:
+        return cls.wire_type, numel
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check_input(x)
+        wire = x.to(self.wire_type).contiguous()
+        return wire, wire.to(self.dtype, copy=True)
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        self._check_wire(wire)
+        return wire.to(self.dtype, copy=True)
+
+
+class Fp16Codec(_CastCodec):
+    """float16 values: relative error <= 2^-11 in range, inf beyond ±65504."""
+
+    name = "fp16"
+    wire_type = torch.float16
+
+
+class Bf16Codec(_CastCodec):
+    """bfloat16 values: relative error <= 2^-8, float32's range."""
+
+    name = "bf16"
+    wire_type = torch.bfloat16
+
+
+class _DeltaCodec(Codec):
+    """A codec that sends changes against a reference ``r`` kept identically at both ends."""
+
+    lossless = False
+
+    def __init__(self, numel: int, initial: torch.Tensor | None = None, **options) -> None:
+        super().__init__(numel, initial, **options)
+        start = torch.zeros(numel) if initial is None else initial.detach()
+        self._ref = start.to(reference_dtype(self.dtype), copy=True).contiguous()
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {"reference": self._ref.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        ref = state.get("reference")
+        if set(state) != {"reference"} or ref.shape != self._ref.shape:
+            raise ValueError(f"{self.name} codec: expected a [{self.numel}] 'reference' state")
+        self._ref = ref.to(self._ref.dtype, copy=True).contiguous()
+
+    def _start(self, x: torch.Tensor) -> torch.Tensor:
+        """Checks ``x`` and returns ``d = x − r`` in the reference dtype."""
+        self._check_input(x)
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(f"{self.name} codec: values to encode are not all finite")
+        return x.to(self._ref.dtype) - self._ref
+
+    def _commit(self, new_ref: torch.Tensor, exc: type[ValueError]) -> torch.Tensor:
+        """Adopts ``new_ref`` as ``r`` if it is finite; returns a decoded copy."""
+        if not bool(torch.isfinite(new_ref).all()):
+            raise exc(f"{self.name}: the updated reference would not be finite")
+        self._ref = new_ref
+        return new_ref.to(self.dtype, copy=True)
+
+
+class Int8Codec(_DeltaCodec):
+    """Per-chunk int8 quantisation of ``d = x − r`` with error feedback.
+
+    Wire: C float32 scales then P int8 values, as bytes. ``|x − decoded| <= s/2`` per chunk.
+    """
+
+    name = "int8"
+
+    @classmethod
+    def wire_spec(
+        cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
+    ) -> tuple[torch.dtype, int]:
+        return torch.uint8, 4 * math.ceil(numel / chunk) + numel
+
+    def _apply(self, q: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
+        """``r + q s``: the one update both ends compute."""
+        return self._ref + q.to(self._ref.dtype) * per_value(
+            scales, self.numel, self.chunk, self._ref.dtype
+        )
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d = self._start(x)
+        scales = chunk_scales(d, self.chunk)
+        if not bool(torch.isfinite(scales).all()):
+            raise ValueError(f"{self.name} codec: the change since the last message overflows")
+        q = quantise(d, per_value(scales, self.numel, self.chunk, d.dtype))
+        decoded = self._commit(self._apply(q, scales), ValueError)
+        return as_bytes(scales, q), decoded
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        self._check_wire(wire)
+        n_scales = math.ceil(self.numel / self.chunk)
+        scales = from_bytes(wire, 0, n_scales, torch.float32)
+        q = from_bytes(wire, 4 * n_scales, self.numel, torch.int8)
+        if not bool((torch.isfinite(scales) & (scales >= 0)).all()):
+            raise CodecError(f"{self.name} wire: a scale is negative or not finite")
+        if bool((q == -128).any()):
+            raise CodecError(f"{self.name} wire: a quantised value is -128, outside [-127, 127]")
+        return self._commit(self._apply(q, scales), CodecError)
+
+
+class TopkCodec(_DeltaCodec):
+    """The k largest entries of ``d = x − r`` with error feedback.
+
+    Wire: k int32 indices (ascending) then k float32 values, as bytes (8k bytes).
+    """
+
+    name = "topk"
+
+    def __init__(
+        self, numel: int, initial: torch.Tensor | None = None, *, fraction: float = 0.1, **options
+    ) -> None:
+        if isinstance(numel, int) and numel >= 2**31:
+            raise ValueError(f"topk codec: buffer length {numel} does not fit int32 indices")
+        super().__init__(numel, initial, fraction=fraction, **options)
+        self.k = topk_count(numel, fraction)
+
+    @classmethod
+    def wire_spec(
+        cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
+    ) -> tuple[torch.dtype, int]:
+        return torch.uint8, 8 * topk_count(numel, fraction)
+
+    def _apply(self, idx: torch.Tensor, vals: torch.Tensor) -> torch.Tensor:
+        """``r`` with ``r[idx] += vals``, as a new tensor: the one update both ends compute."""
+        new = self._ref.clone()
+        new[idx] += vals.to(new.dtype)
+        return new
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        d = self._start(x)
+        idx = torch.topk(d.abs(), self.k, sorted=False).indices.sort().values
+        vals = d[idx].to(torch.float32)
+        if not bool(torch.isfinite(vals).all()):
+            raise ValueError(f"{self.name} codec: the change since the last message overflows")
+        idx = idx.to(torch.int32)
+        decoded = self._commit(self._apply(idx.long(), vals), ValueError)
+        return as_bytes(idx, vals), decoded
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        self._check_wire(wire)
+        idx = from_bytes(wire, 0, self.k, torch.int32).long()
+        vals = from_bytes(wire, 4 * self.k, self.k, torch.float32)
+        if bool(((idx < 0) | (idx >= self.numel)).any()):
+            raise CodecError(f"{self.name} wire: an index is outside [0, {self.numel})")
+        if torch.unique(idx).numel() != self.k:
+            raise CodecError(f"{self.name} wire: an index is repeated")
+        if not bool(torch.isfinite(vals).all()):
+            raise CodecError(f"{self.name} wire: a value is not finite")
+        return self._commit(self._apply(idx, vals), CodecError)
+
+
+CODECS: dict[str, type[Codec]] = {
+    "none": NoneCodec,
+    "fp16": Fp16Codec,
+    "bf16": Bf16Codec,
+    "int8": Int8Codec,
+    "topk": TopkCodec,
+}
+"""Codecs by their ``comm.compress`` name."""
+
+
+def _lookup(name: str) -> type[Codec]:
+    if name not in CODECS:
+        raise ValueError(f"comm.compress={name!r} is not one of {', '.join(CODECS)}")
+    return CODECS[name]
+
+
+def build_codec(
+    name: str,
+    numel: int,
+    initial: torch.Tensor | None = None,
+    *,
+    fraction: float = 0.1,
+    chunk: int = 1024,
+) -> Codec:
+    """One end of one link direction, for ``comm.compress=name``; see :class:`Codec`.
+
+    Raises:
+        ValueError: Unknown name (the message lists the valid ones) or an option out of range.
+    """
+    return _lookup(name)(numel, initial, fraction=fraction, chunk=chunk)
+
+
+def wire_bytes(name: str, numel: int, *, fraction: float = 0.1, chunk: int = 1024) -> int:
+    """Payload bytes of one message of ``numel`` float32 values, without the header.
+
+    ``none``: 4P; ``fp16``/``bf16``: 2P; ``int8``: 4⌈P / chunk⌉ + P; ``topk``: 8⌈f P⌉.
+    """
+    cls = _lookup(name)
+    check_options(numel, fraction, chunk)
+    dtype, count = cls.wire_spec(numel, torch.float32, fraction=fraction, chunk=chunk)
+    return count * torch.empty((), dtype=dtype).element_size()

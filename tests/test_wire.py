@@ -1,0 +1,230 @@
+"""What travels on the wire: compressed messages, the emulated slow link, overlapped rounds."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+import quadratic
+import torch
+from gloo import run_group
+
+from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub, link_delay
+from ddnerf.comm.schedule import CommConfig, CommSchedule
+from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
+
+LINE = build_graph(TopologyConfig(name="line"), 2)
+LOSSY = ["fp16", "bf16", "int8", "topk"]
+P, ROUNDS = 1000, 4
+
+
+def message(rank: int, rnd: int, numel: int = P) -> torch.Tensor:
+    """Agent ``rank``'s buffer in round ``rnd``: random walk from a common start (seed 0)."""
+    start = torch.randn(numel, generator=torch.Generator().manual_seed(0))
+    step = torch.randn(numel, generator=torch.Generator().manual_seed(100 * rank + rnd + 1))
+    return start + 0.1 * rnd * step
+
+
+def compressed_agent(ex, compress: str) -> dict:
+    """ROUNDS exchanges under ``compress``: what arrived, how this agent was seen, the ledger."""
+    ex.configure(CommConfig(compress=compress, topk_fraction=0.1))
+    got, seen = [], []
+    for rnd in range(ROUNDS):
+        out = ex.exchange(message(ex.rank, rnd), rnd)
+        got.append({j: t.clone() for j, t in out.items()})
+        seen.append({j: t.clone() for j, t in out.own.items()})
+    return {"got": got, "seen": seen, "sent": ex.ledger.sent, "received": ex.ledger.received}
+
+
+def _gloo_compressed(rank: int, world_size: int, compress: str) -> dict:
+    return compressed_agent(GlooExchange(LINE, rank, timeout_s=30), compress)
+
+
+@pytest.mark.parametrize("compress", LOSSY)
+def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, tmp_path):
+    loop = LoopbackHub(LINE).run(compressed_agent, compress)
+    real = run_group(_gloo_compressed, 2, tmp_path, compress, timeout_s=90)
+    per_message = HEADER_BYTES + wire_bytes(compress, P, fraction=0.1)
+    assert per_message < 4 * P  # fewer bytes than float32, header included
+    for res in (loop, real):
+        for me, other in ((0, 1), (1, 0)):
+            for rnd in range(ROUNDS):
+                # what `other` decoded of `me` is what `me` was told it would decode
+                assert torch.equal(res[other]["got"][rnd][me], res[me]["seen"][rnd][other])
+                err = (res[other]["got"][rnd][me] - message(me, rnd)).abs().max()
+                moved = (message(me, rnd) - message(me, 0)).abs().max()  # topk's worst lag
+                bound = 2 * moved if compress == "topk" else 0.01 * message(me, rnd).abs().max()
+                assert err <= bound  # lossy, but close
+            assert res[me]["sent"] == res[me]["received"] == ROUNDS * per_message
+    for a, b in zip(loop, real):  # the same bits over threads and over gloo
+        assert all(
+            torch.equal(a["got"][r][j], b["got"][r][j]) for r in range(ROUNDS) for j in a["got"][r]
+        )
+
+
+def test_without_compression_the_buffer_itself_is_sent():
+    res = LoopbackHub(LINE).run(compressed_agent, "none")
+    assert torch.equal(res[0]["got"][2][1], message(1, 2))
+    assert res[0]["sent"] == ROUNDS * (HEADER_BYTES + 4 * P)
+
+
+def _undecodable(ex) -> list:
+    ex.configure(CommConfig(compress="topk"))
+    if ex.rank == 1:  # every byte 0xFF: index −1 and NaN values
+        ex.outgoing = lambda rnd, peer, wire: torch.full_like(wire, 255) if rnd == 1 else wire
+    for rnd in range(3):
+        ex.exchange(message(ex.rank, rnd), rnd)
+    return [list(r) for r in ex.ledger.rejected]
+
+
+def test_a_message_the_codec_cannot_decode_is_rejected():
+    rejected0, rejected1 = LoopbackHub(LINE).run(_undecodable)
+    assert rejected1 == [] and len(rejected0) == 1
+    rnd, peer, reason = rejected0[0]
+    assert (rnd, peer) == (1, 1) and reason.startswith("it cannot be decoded")
+
+
+def test_link_delay_formula():
+    # 1 MB over 8 Mbit/s: 1 s, plus 20 ms
+    assert link_delay(1_000_000, 8.0, 20.0) == pytest.approx(1.02)
+    assert link_delay(1_000_000, 0.0, 5.0) == pytest.approx(0.005)  # no bandwidth limit
+
+
+def _timed(ex, comm: CommConfig, numel: int) -> list[float]:
+    ex.configure(comm)
+    times = []
+    for rnd in range(3):
+        buf = message(ex.rank, rnd, numel)
+        t0 = time.perf_counter()
+        ex.exchange(buf, rnd)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+@pytest.mark.parametrize("compress", ["none", "topk"])
+def test_emulated_delay_is_size_over_bandwidth_plus_latency(compress):
+    numel = 125_000  # 500 kB of float32: 0.4 s at 10 Mbit/s
+    comm = CommConfig(compress=compress, bandwidth_mbps=10.0, latency_ms=20.0)
+    expected = link_delay(HEADER_BYTES + wire_bytes(compress, numel), 10.0, 20.0)
+    for times in LoopbackHub(LINE).run(_timed, comm, numel):
+        for t in times:
+            assert expected <= t <= 1.1 * expected, (t, expected)
+
+
+def _timed_gloo(rank: int, world_size: int) -> list[float]:
+    comm = CommConfig(bandwidth_mbps=10.0, latency_ms=20.0)
+    return _timed(GlooExchange(LINE, rank, timeout_s=30), comm, 125_000)
+
+
+def test_emulated_delay_over_gloo(tmp_path):
+    expected = link_delay(HEADER_BYTES + 500_000, 10.0, 20.0)
+    for times in run_group(_timed_gloo, 2, tmp_path, timeout_s=90):
+        assert all(expected <= t <= 1.1 * expected for t in times[1:]), (times, expected)
+
+
+def _overlapped(ex, compute_s: float) -> list:
+    """Start round k, compute, finish it at round k + 1: the link hides behind the compute."""
+    ex.configure(CommConfig(bandwidth_mbps=10.0, latency_ms=20.0))
+    pending, log = None, []
+    for rnd in range(3):
+        got = ex.finish(pending) if pending is not None else None
+        pending = ex.start(message(ex.rank, rnd, 125_000), rnd)
+        if got is not None:
+            log.append((got.round, float(got[1 - ex.rank][0])))
+        time.sleep(compute_s)  # the primal steps
+    t0 = time.perf_counter()
+    ex.finish(pending)
+    return [log, time.perf_counter() - t0]
+
+
+def test_overlap_hides_the_link_and_delivers_the_previous_round():
+    delay = link_delay(HEADER_BYTES + 500_000, 10.0, 20.0)
+    for rank, (log, last_finish) in enumerate(LoopbackHub(LINE).run(_overlapped, 0.6)):
+        other = 1 - rank
+        assert [r for r, _ in log] == [0, 1]  # round k uses what was sent in round k − 1
+        assert [v for _, v in log] == [float(message(other, r, 125_000)[0]) for r in (0, 1)]
+        assert last_finish < 0.5 * delay  # already there: the 0.6 s compute covered 0.42 s
+
+
+ALGO = AlgorithmConfig(
+    name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
+)
+
+
+def _cadmm(ex, comm: CommConfig, rounds: int) -> np.ndarray:
+    ex.configure(comm)
+    schedule = CommSchedule(ex.graph, comm)
+    algo = quadratic.make_agent(ex.rank, ex.graph.n, ex, ALGO, rounds, schedule)
+    out = quadratic.trajectory(algo, rounds)
+    algo.finish_pending()
+    return out
+
+
+@pytest.mark.parametrize(
+    "comm",
+    [
+        CommConfig(compress="topk", topk_fraction=0.25),
+        CommConfig(compress="int8"),
+        CommConfig(compress="fp16"),
+        CommConfig(overlap=True),
+        CommConfig(overlap=True, compress="fp16"),
+    ],
+    ids=["topk", "int8", "fp16", "overlap", "overlap-fp16"],
+)
+def test_cadmm_still_reaches_the_consensus_optimum(comm):
+    n, rounds = 3, 600
+    _, _, optimum = quadratic.problem(n)
+    ring = build_graph(TopologyConfig(name="ring"), n)
+    runs = LoopbackHub(ring).run(_cadmm, comm, rounds)
+    for traj in runs:
+        assert np.abs(traj[-1] - optimum).max() < 1e-3, np.abs(traj[-1] - optimum).max()
+
+
+def test_dsgd_with_overlap_mixes_the_weights_of_the_round_before():
+    comm = CommConfig(overlap=True)
+    tiny = 1e-30  # the steps do not move the weights: only the mixing does
+    cfg = AlgorithmConfig(name="dsgd", primal_steps=1, optimizer="sgd", lr=tiny, lr_final=tiny)
+
+    def agent(ex):
+        schedule = CommSchedule(ex.graph, comm)
+        algo = quadratic.make_agent(ex.rank, 2, ex, cfg, 3, schedule)
+        with torch.no_grad():
+            algo.flat.data.fill_(float(ex.rank))  # 0 and 1
+        out = []
+        for k in range(3):
+            algo.round(k)
+            out.append(float(algo.flat.data[0]))
+        algo.finish_pending()
+        return out
+
+    a, b = LoopbackHub(Graph(2, ((0, 1),))).run(agent)
+    # round 0 hears nothing; round 1 mixes round 0's values (0 and 1) half and half
+    assert a[0] == pytest.approx(0.0, abs=1e-20) and b[0] == pytest.approx(1.0)
+    assert a[1] == pytest.approx(0.5) and b[1] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("compress", "gzip", "comm.compress='gzip' is not one of none, fp16, bf16, int8, topk"),
+        ("topk_fraction", 0.0, "comm.topk_fraction=0.0 must be in (0, 1]"),
+        ("int8_chunk", 0, "comm.int8_chunk=0 must be >= 1"),
+        ("bandwidth_mbps", -1.0, "comm.bandwidth_mbps=-1.0 must be a finite number >= 0"),
+        ("latency_ms", float("inf"), "comm.latency_ms=inf must be a finite number >= 0"),
+    ],
+)
+def test_bad_wire_settings_are_refused_naming_the_field(field, value, message):
+    with pytest.raises(ValueError) as err:
+        CommConfig(**{field: value})
+    assert str(err.value) == message
+
+
+def test_overlap_is_refused_for_dsgt():
+    from ddnerf.config import to_config
+
+    with pytest.raises(ValueError, match="comm.overlap=true needs an algorithm"):
+        to_config({"algorithm": {"name": "dsgt"}, "comm": {"overlap": True}})
+    assert to_config({"algorithm": {"name": "dsgd"}, "comm": {"overlap": True}}).comm.overlap
