@@ -1,10 +1,14 @@
 """Encodings and radiance fields (nn.Modules only; no distributed code)."""
 
+from ddnerf.models.build import FIELDS, build_field, build_model, density_layers
 from ddnerf.models.config import ModelConfig
 from ddnerf.models.encoding import PositionalEncoding
-from ddnerf.models.nerf import NeRF, NeRFField, build_field, build_model, density_layers
+from ddnerf.models.fast import FastField
+from ddnerf.models.nerf import NeRF, NeRFField
 
 __all__ = [
+    "FIELDS",
+    "FastField",
     "ModelConfig",
     "NeRF",
     "NeRFField",

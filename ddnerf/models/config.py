@@ -15,7 +15,14 @@ class ModelConfig:
     """
 
     name: str = "small"
-    """Preset label, e.g. "tiny", "small" or "nerf"; recorded in results, not interpreted."""
+    """Preset label (e.g. "tiny", "small", "nerf", "fast"); recorded in results, not interpreted."""
+
+    kind: str = "nerf"
+    """The field (``models.FIELDS``): ``nerf``, the MLP on γ(x) of the NeRF paper, or
+    ``hashgrid``, a hash-grid encoding with two small MLPs and an occupancy grid that skips
+    empty space (``model=fast``). A hashgrid field uses ``width``, ``dir_freqs``, the
+    ``hash_*``, ``geo_features``, ``bound`` and ``occ_*`` fields, and one pass of ``n_coarse``
+    samples per ray (``n_fine=0``)."""
 
     depth: int = 4
     """Number of hidden layers of the density trunk (paper NeRF: 8)."""
@@ -55,6 +62,45 @@ class ModelConfig:
     chunk: int = 8192
     """Rays per chunk when rendering full images (bounds memory, not the result)."""
 
+    hash_levels: int = 8
+    """Hash grid: resolution levels L."""
+
+    hash_features: int = 2
+    """Hash grid: features F per level and lattice point."""
+
+    hash_log2_table: int = 14
+    """Hash grid: log₂ of the table size per level T (levels whose lattice is smaller are
+    stored densely). The tables hold most of the parameters, so T sets the bytes per message:
+    about L · T · F · 4 bytes."""
+
+    hash_base_res: int = 16
+    """Hash grid: cells per side of the coarsest level."""
+
+    hash_max_res: int = 256
+    """Hash grid: cells per side of the finest level (levels in between grow geometrically)."""
+
+    geo_features: int = 15
+    """Hash grid: features passed from the density MLP to the colour MLP."""
+
+    bound: float = 1.5
+    """Hash grid: the scene lies in [−bound, bound]³ (world units; Blender scenes fit in 1.5,
+    NDC scenes in 1); density is 0 outside."""
+
+    occ_resolution: int = 64
+    """Occupancy grid: cells per side over the scene box."""
+
+    occ_threshold: float = 0.5
+    """Occupancy grid: density at or below which a cell is skipped (0.5: an opacity of 1.5 % per
+    sample at 0.03 spacing, lego's 128 samples over [2, 6])."""
+
+    occ_decay: float = 0.8
+    """Occupancy grid: factor on the old estimate at each update, in (0, 1]. 0.8 empties a cell
+    that stopped holding density within a few updates (0.95, instant-ngp's, took 45 rounds of
+    lego to start skipping at all, for 4 times the step time until then)."""
+
+    occ_every: int = 16
+    """Occupancy grid: training steps between updates."""
+
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"model.name must be a non-empty string, got {self.name!r}")
@@ -86,6 +132,38 @@ class ModelConfig:
                 f"model.raw_noise_std must be finite and >= 0, got {self.raw_noise_std!r}"
             )
         _check_min("chunk", self.chunk, 1)
+        if self.kind not in ("nerf", "hashgrid"):
+            raise ValueError(f"model.kind={self.kind!r} is not one of nerf, hashgrid")
+        if self.kind == "hashgrid":
+            self._check_hashgrid()
+
+    def _check_hashgrid(self) -> None:
+        if self.n_fine or self.fine:
+            raise ValueError(
+                "model.kind=hashgrid takes one pass of n_coarse samples per ray (the occupancy "
+                f"grid skips empty space instead): set model.n_fine=0 model.fine=false, got "
+                f"n_fine={self.n_fine}, fine={self.fine}"
+            )
+        for name, low in (
+            ("hash_levels", 1), ("hash_features", 1), ("hash_log2_table", 4),
+            ("hash_base_res", 1), ("geo_features", 1), ("occ_resolution", 1), ("occ_every", 1),
+        ):  # fmt: skip
+            _check_min(name, getattr(self, name), low)
+        if self.hash_log2_table > 30:
+            raise ValueError(f"model.hash_log2_table must be <= 30, got {self.hash_log2_table}")
+        if not _is_int(self.hash_max_res) or self.hash_max_res < self.hash_base_res:
+            raise ValueError(
+                f"model.hash_max_res must be an integer >= hash_base_res={self.hash_base_res}, "
+                f"got {self.hash_max_res!r}"
+            )
+        if not 0.0 < self.bound < math.inf:
+            raise ValueError(f"model.bound must be a finite number > 0, got {self.bound!r}")
+        if not 0.0 <= self.occ_threshold < math.inf:
+            raise ValueError(
+                f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
+            )
+        if not 0.0 < self.occ_decay <= 1.0:
+            raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
 
 
 def _check_min(name: str, value: int, minimum: int) -> None:

@@ -9,7 +9,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ddnerf.models.config import ModelConfig
 from ddnerf.models.encoding import PositionalEncoding
 
 
@@ -107,42 +106,3 @@ class NeRF(nn.Module):
     def fine_or_coarse(self) -> nn.Module:
         """The field used for the hierarchical pass."""
         return self.fine if self.fine is not None else self.coarse
-
-
-def build_field(cfg: ModelConfig) -> NeRFField:
-    """One NeRFField with the sizes of `cfg`."""
-    return NeRFField(
-        depth=cfg.depth,
-        width=cfg.width,
-        skips=list(cfg.skips),
-        pos_freqs=cfg.pos_freqs,
-        dir_freqs=cfg.dir_freqs,
-        use_viewdirs=cfg.use_viewdirs,
-    )
-
-
-def build_model(cfg: ModelConfig) -> NeRF:
-    """Build the coarse field, then (if `cfg.fine`) the fine field, in that order.
-
-    Note:
-        Initialisation draws from torch's global generator, so agents that call
-        `torch.manual_seed(s)` before this get identical Θ⁰.
-    """
-    coarse = build_field(cfg)
-    fine = build_field(cfg) if cfg.fine else None
-    return NeRF(coarse, fine)
-
-
-def density_layers(model: NeRF) -> dict[str, list[nn.Parameter]]:
-    """The trunk layers that compute density, per field: ``{"coarse.0": [W, b], ...}``.
-
-    These are the paper's "densityNet" layers (Fig. 6): the layers before the density head,
-    in order, for the coarse field and, when there is one, the fine field.
-    """
-    fields = {"coarse": model.coarse, "fine": model.fine}
-    return {
-        f"{name}.{i}": list(layer.parameters())
-        for name, field in fields.items()
-        if field is not None
-        for i, layer in enumerate(getattr(field, "trunk", []))
-    }

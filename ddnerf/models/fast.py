@@ -1,0 +1,89 @@
+"""The fast field (``model.kind=hashgrid``): hash-grid encoding, two small MLPs, occupancy grid.
+
+σ and a geometry feature come from a one-hidden-layer MLP on the multi-resolution hash encoding
+of x; the colour from a one-hidden-layer MLP on that feature and γ(d). Most of the parameters
+are the hash tables, and most of a step's work is gathering from them rather than matrix
+products, which is what makes a step cheap on a CPU. The occupancy grid skips samples in empty
+space: the field is only evaluated where its own grid says there is density.
+
+# Shapes: N points, L·F encoding features, G geometry features
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from ddnerf.models.encoding import PositionalEncoding
+from ddnerf.models.hashgrid import HashGrid
+from ddnerf.models.occupancy import OccupancyGrid
+
+MAX_LOG_DENSITY = 15.0  # σ = exp(h) is clipped at e^15: beyond that a sample is opaque anyway
+
+
+class FastField(nn.Module):
+    """Radiance field ``(x, d) -> (c, σ)`` on a hash grid, with empty-space skipping.
+
+    ``[h, g] = MLP_σ(enc(x))``, ``σ = exp(min(h, 15))``, ``c = sigmoid(MLP_c([g, γ(d)]))``, where
+    enc is the hash encoding of x mapped from [−bound, bound]³ to [0, 1]³. σ = 0 (and c = 0)
+    outside the box and wherever the occupancy grid says the cell is empty; the MLPs run only
+    on the remaining samples.
+
+    Args:
+        grid: the hash-grid encoding.
+        occupancy: the empty-space grid, over the same box.
+        width: hidden units of both MLPs.
+        geo_features: G, features passed from the density MLP to the colour MLP.
+        dir_freqs: octaves of the direction encoding.
+    """
+
+    def __init__(
+        self,
+        grid: HashGrid,
+        occupancy: OccupancyGrid,
+        width: int,
+        geo_features: int,
+        dir_freqs: int,
+    ) -> None:
+        super().__init__()
+        self.grid = grid
+        self.occupancy = occupancy
+        self.bound = occupancy.bound
+        self.density_net = nn.Sequential(
+            nn.Linear(grid.out_dim, width), nn.ReLU(), nn.Linear(width, 1 + geo_features)
+        )
+        self.dir_enc = PositionalEncoding(dir_freqs)
+        self.color_net = nn.Sequential(
+            nn.Linear(geo_features + self.dir_enc.out_dim(3), width),
+            nn.ReLU(),
+            nn.Linear(width, 3),
+        )
+
+    def features(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """σ [N] and the geometry feature [N, G] at points [N, 3] (no skipping)."""
+        h = self.density_net(self.grid((points + self.bound) / (2 * self.bound)))
+        return torch.exp(h[:, 0].clamp(max=MAX_LOG_DENSITY)), h[:, 1:]
+
+    def density(self, points: Tensor) -> Tensor:
+        """σ [N] at points [N, 3], without skipping (what the occupancy grid measures)."""
+        return self.features(points)[0]
+
+    def forward(self, points: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
+        """rgb [..., 3] and σ [...] at points [..., 3] seen along dirs [..., 3]."""
+        shape = points.shape[:-1]
+        points, dirs = points.reshape(-1, 3), dirs.reshape(-1, 3)
+        keep = self.occupancy.occupied(points).nonzero().squeeze(-1)
+        sigma = points.new_zeros(points.shape[0])
+        rgb = points.new_zeros(points.shape[0], 3)
+        if keep.numel():
+            sigma_kept, geo = self.features(points[keep])
+            d_enc = self.dir_enc(F.normalize(dirs[keep], dim=-1))
+            rgb_kept = torch.sigmoid(self.color_net(torch.cat((geo, d_enc), dim=-1)))
+            sigma = sigma.index_put((keep,), sigma_kept)
+            rgb = rgb.index_put((keep,), rgb_kept)
+        return rgb.reshape(*shape, 3), sigma.reshape(shape)
+
+    def before_step(self) -> None:
+        """Called before every training step: keeps the occupancy grid up to date."""
+        self.occupancy.step(self.density)

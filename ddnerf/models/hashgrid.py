@@ -1,0 +1,274 @@
+"""Multi-resolution hash-grid encoding (Müller et al. 2022, "Instant neural graphics primitives").
+
+# Shapes: N points, L levels, F features per level, T_l table rows of level l
+
+Level l has the resolution N_l = ⌊N_min · b^l⌋ with b = exp((ln N_max − ln N_min) / (L − 1)), and
+a table θ_l of T_l = min(2^k, (N_l + 1)^3) feature vectors. A point x ∈ [0, 1]^3 falls in the cell
+with lower corner ⌊x N_l⌋; its encoding at level l is the trilinear interpolation
+
+    y_l(x) = Σ_c w_c(f) θ_l[h_l(c)],   w_c(f) = Π_d (f_d if c_d = 1 else 1 − f_d),
+    f = x N_l − ⌊x N_l⌋
+
+over the 8 corners c of that cell, with the corner index
+h_l(c) = c_x + (N_l + 1)(c_y + (N_l + 1) c_z) where the (N_l + 1)^3 lattice fits the table
+(no collisions), and otherwise the spatial hash
+h_l(c) = (c_x · 1 ⊕ c_y · 2654435761 ⊕ c_z · 805459861) mod T_l. The output is
+[y_0(x), ..., y_{L−1}(x)], level-major.
+
+Implementation notes (what made it fast on CPU, all in plain PyTorch):
+    * Work is laid out with the points innermost, [F, 2, 2, 2, N], so every elementwise op runs
+      over a contiguous run of N values; broadcasts over runs of 2 (corners or F innermost, the
+      first rows of the table below) were several times slower per op. The table is gathered
+      from its transpose [F, Σ_l T_l] with `index_select`.
+    * One Python loop over levels keeps per-level tensors at a few MB. Vectorised over levels,
+      the int64 corner tensors reach 32 MB, which glibc serves from fresh mmaps (page faults on
+      every call: an int64 add of 4M values took 16 ms, 5 ms with MALLOC_MMAP_THRESHOLD_ raised),
+      and the whole encoding was ~2x slower.
+    * The hash is exact in int32: (c · P) mod 2^k = (c · (P mod 2^k)) mod 2^k, and the mask
+      distributes over ⊕, so each term is masked before the products can overflow. int64 is used
+      instead when (N_max + 1) · T_l could exceed 2^31.
+    * A custom autograd Function per level: backward scatters w_c · g into the table with
+      `index_add_` (int64 index; its int32 path is ~20x slower) and gives ∂/∂f analytically.
+      Its backward is built from differentiable ops, so double backward (eikonal losses) works.
+
+Measured 2026-12-13 on a 2-core Xeon, torch 2.13.0+cpu, float32, N = 65536 points, L = 8, F = 2,
+k = 14, N_min = 16, N_max = 256; forward / forward+backward in ms, best of 8 interleaved rounds
+(the machine was shared with other jobs, so expect ±10%):
+
+    layout and gather                                      1 thread     2 threads
+    [N, L, 8], `table[idx]`                               217 / 388     109 / 279
+    [N, L, 8], `F.embedding`                              191 / 573      96 / 456
+    [N, L, 8], Function, backward `index_add_`            185 / 389     104 / 223
+    per level [8, N, F], `table[idx]`                      63 / 159      33 / 148
+    per level [8, N, F], `F.embedding`                     40 / 305      22 / 271
+    per level [8, N, F], `index_select`                    40 / 119      24 / 114
+    per level [8, N, F], Function, backward `index_add_`   40 / 122      22 / 119
+    per level [F, 8, N], autograd through the lerps        34 / 95       24 / 59
+    all levels at once [F, 8, L N], fused Function         72 / 166      55 / 104
+    per level [F, 8, N], fused Function, int64 rows        34 / 89       25 / 63
+    per level [F, 8, N], fused Function, int32 rows (this) 21 / 67       17 / 51
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+_PRIMES = (1, 2654435761, 805459861)
+_INT32_LIMIT = 2**31
+
+
+def level_resolutions(levels: int, base_res: int, max_res: int) -> list[int]:
+    """N_l = ⌊N_min · b^l⌋, b = exp((ln N_max − ln N_min) / (L − 1)); [N_min] for L = 1.
+
+    A relative 1e-9 is added before the floor so that values that are integers in exact
+    arithmetic (such as N_{L−1} = N_max) are not rounded down by floating-point error.
+    """
+    if levels == 1:
+        return [base_res]
+    growth = math.exp((math.log(max_res) - math.log(base_res)) / (levels - 1))
+    return [math.floor(base_res * growth**level * (1 + 1e-9)) for level in range(levels)]
+
+
+def level_table_sizes(resolutions: list[int], log2_table: int) -> list[int]:
+    """T_l = min(2^k, (N_l + 1)^3): dense where the lattice fits, else a 2^k-row hash table."""
+    return [min(2**log2_table, (res + 1) ** 3) for res in resolutions]
+
+
+def grid_bytes(levels: int, features: int, log2_table: int, base_res: int, max_res: int) -> int:
+    """float32 bytes of all tables, 4 · F · Σ_l T_l, without building the module."""
+    resolutions = level_resolutions(levels, base_res, max_res)
+    return 4 * features * sum(level_table_sizes(resolutions, log2_table))
+
+
+def cell_coords(xt: Tensor, res: int) -> tuple[Tensor, Tensor]:
+    """Lower cell corner ⌊x N_l⌋ (clamped to N_l − 1 so x = 1 lies in the last cell) and f.
+
+    Args:
+        xt: points [3, N] in [0, 1], coordinate-major.
+        res: the level's resolution N_l.
+
+    Returns:
+        corner [3, N] (floating, integral values) and f = x N_l − corner [3, N], in [0, 1],
+        differentiable in `xt`.
+    """
+    pos = xt * res
+    corner = pos.detach().floor().clamp_max_(res - 1)
+    return corner, pos - corner
+
+
+def corner_index(corner: Tensor, mult: Tensor, size: int, dense: bool) -> Tensor:
+    """Table rows h_l(c) of the 8 corners c = corner + (c_x, c_y, c_z), c_d ∈ {0, 1}.
+
+    Args:
+        corner: lower cell corner [3, N] (integral values, any dtype).
+        mult: per-axis multipliers [3] in the index dtype: (1, N_l + 1, (N_l + 1)^2) when dense,
+            else the primes mod T_l.
+        size: T_l.
+        dense: sum the terms (dense lattice) instead of XOR-ing them and reducing mod T_l.
+
+    Returns:
+        Rows [8 · N] within [0, T_l), corner-major: the corner (c_z, c_y, c_x) is block
+        4 c_z + 2 c_y + c_x of N entries.
+    """
+    low = corner.to(mult.dtype)
+    terms = torch.stack((low, low + 1), 1)  # [3, 2, N]
+    terms *= mult[:, None, None]
+    if dense:
+        tx, ty, tz = terms.unbind(0)
+        rows = (tz[:, None, None] + ty[None, :, None]) + tx[None, None, :]
+    else:
+        terms &= size - 1
+        tx, ty, tz = terms.unbind(0)
+        rows = (tz[:, None, None] ^ ty[None, :, None]) ^ tx[None, None, :]
+    return rows.view(-1)
+
+
+def trilinear(corners: Tensor, f: Tensor) -> Tensor:
+    """Σ_c w_c(f) e_c as three lerps, along x, then y, then z.
+
+    Args:
+        corners: e [F, 2, 2, 2, N], indexed [feature, c_z, c_y, c_x, point].
+        f: [3, N] fractional position inside the cell (x, y, z).
+
+    Returns:
+        [F, N].
+    """
+    along_x = torch.lerp(corners[:, :, :, 0], corners[:, :, :, 1], f[0])
+    along_y = torch.lerp(along_x[:, :, 0], along_x[:, :, 1], f[1])
+    return torch.lerp(along_y[:, 0], along_y[:, 1], f[2])
+
+
+class _Interpolate(torch.autograd.Function):
+    """One level: (θ_l^T [F, T_l], rows [8 N], f [3, N]) -> y_l [F, N], with a fused backward."""
+
+    @staticmethod
+    def forward(ctx, table_t: Tensor, rows: Tensor, f: Tensor) -> Tensor:
+        ctx.save_for_backward(table_t, rows, f)
+        corners = table_t.index_select(1, rows).view(table_t.shape[0], 2, 2, 2, -1)
+        return trilinear(corners, f)
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> tuple[Tensor, None, Tensor]:
+        """∂/∂θ[h(c)] += w_c g and ∂/∂f_d = Σ_F g · ∂y/∂f_d, from differentiable ops only."""
+        table_t, rows, f = ctx.saved_tensors
+        grad = grad.contiguous()
+        rows = rows.long()  # index_add_ has no fast int32 path on CPU
+        weights = torch.stack((1 - f, f), 1)  # [3, 2, N]: (1 − f_d, f_d)
+        w_zy = weights[2][:, None] * weights[1][None]  # [2, 2, N]
+        w_corner = (w_zy[:, :, None] * weights[0][None, None]).view(8, -1)
+        rows_grad = (grad[:, None] * w_corner).view(grad.shape[0], -1)  # [F, 8 N]
+        table_grad = torch.zeros_like(table_t).index_add_(1, rows, rows_grad)
+        corners = table_t.index_select(1, rows).view(grad.shape[0], 2, 2, 2, -1)
+        # s_c = g · e_c; y is multilinear in f, so ∂y/∂f_d interpolates the d-differences.
+        s = (corners * grad[:, None, None, None]).sum(0)  # [2, 2, 2, N]
+        s_x = torch.lerp(s[:, :, 0], s[:, :, 1], f[0])  # [2, 2, N]
+        s_xy = torch.lerp(s_x[:, 0], s_x[:, 1], f[1])  # [2, N]
+        d_x = ((s[:, :, 1] - s[:, :, 0]) * w_zy).sum((0, 1))
+        d_y = torch.lerp(s_x[0, 1] - s_x[0, 0], s_x[1, 1] - s_x[1, 0], f[2])
+        d_z = s_xy[1] - s_xy[0]
+        return table_grad, None, torch.stack((d_x, d_y, d_z))
+
+
+class HashGrid(nn.Module):
+    """Multi-resolution hash-grid encoding x [N, 3] -> [y_0(x), ..., y_{L−1}(x)] [N, L · F].
+
+    All levels' tables live in one parameter `table` [Σ_l T_l, F] (level l in rows
+    offsets[l] : offsets[l] + T_l), so the encoding flattens to one vector of Σ_l T_l · F values.
+
+    Args:
+        levels: number of levels L (>= 1).
+        features: feature width F per level (>= 1).
+        log2_table: k, the base-2 logarithm of the largest table size (1 to 30).
+        base_res: coarsest resolution N_min (>= 1).
+        max_res: finest resolution N_max (>= base_res).
+        init_scale: table entries start uniform in (−init_scale, init_scale) (>= 0).
+
+    Note:
+        Not differentiable at cell faces (f_d ∈ {0, 1}), like any trilinear interpolation, and
+        ∂y/∂x = 0 outside [0, 1]^3, where x is clamped.
+    """
+
+    def __init__(
+        self,
+        levels: int = 8,
+        features: int = 2,
+        log2_table: int = 14,
+        base_res: int = 16,
+        max_res: int = 256,
+        init_scale: float = 1e-4,
+    ) -> None:
+        super().__init__()
+        _check_args(levels, features, log2_table, base_res, max_res, init_scale)
+        self.levels, self.features, self.log2_table = levels, features, log2_table
+        self.init_scale = init_scale
+        self.out_dim = levels * features
+        self.resolutions = level_resolutions(levels, base_res, max_res)
+        self.table_sizes = level_table_sizes(self.resolutions, log2_table)
+        self.offsets = [sum(self.table_sizes[:level]) for level in range(levels)]
+        self.dense = [
+            (res + 1) ** 3 <= size for res, size in zip(self.resolutions, self.table_sizes)
+        ]
+        fits_int32 = (max(self.resolutions) + 1) * max(self.table_sizes) < _INT32_LIMIT
+        index_dtype = torch.int32 if fits_int32 else torch.int64
+        mults = [
+            (1, res + 1, (res + 1) ** 2) if dense else tuple(p % size for p in _PRIMES)
+            for res, size, dense in zip(self.resolutions, self.table_sizes, self.dense)
+        ]
+        # Not persistent: constants of the architecture, not state to save or exchange.
+        self.register_buffer("mults", torch.tensor(mults, dtype=index_dtype), persistent=False)
+        self.table = nn.Parameter(torch.empty(sum(self.table_sizes), features))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """θ ~ U(−init_scale, init_scale), from torch's global generator like nn.Linear."""
+        nn.init.uniform_(self.table, -self.init_scale, self.init_scale)
+
+    def extra_repr(self) -> str:
+        return (
+            f"levels={self.levels}, features={self.features}, log2_table={self.log2_table}, "
+            f"resolutions={self.resolutions}, params={self.table.numel()}"
+        )
+
+    def corner_indices(self, x: Tensor, level: int) -> Tensor:
+        """Rows h_l(c) within level `level`'s table [N, 8], corner 4 c_z + 2 c_y + c_x."""
+        xt = self._points(x).t().contiguous()
+        corner, _ = cell_coords(xt, self.resolutions[level])
+        rows = corner_index(corner, self.mults[level], self.table_sizes[level], self.dense[level])
+        return rows.view(8, -1).t().long()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Encode points x [N, 3] (clamped to [0, 1]^3) into [N, L · F], level-major."""
+        xt = self._points(x).t().contiguous()
+        tables = self.table.t().contiguous().split(self.table_sizes, dim=1)
+        outs = []
+        for level, (res, size) in enumerate(zip(self.resolutions, self.table_sizes)):
+            corner, f = cell_coords(xt, res)
+            rows = corner_index(corner, self.mults[level], size, self.dense[level])
+            outs.append(_Interpolate.apply(tables[level], rows, f))
+        return torch.stack(outs).permute(2, 0, 1).reshape(x.shape[0], self.out_dim)
+
+    def _points(self, x: Tensor) -> Tensor:
+        if x.ndim != 2 or x.shape[1] != 3:
+            raise ValueError(f"HashGrid expects points of shape [N, 3], got {list(x.shape)}")
+        if x.dtype != self.table.dtype:
+            raise ValueError(f"points are {x.dtype} but the tables are {self.table.dtype}")
+        return x.clamp(0.0, 1.0)
+
+
+def _check_args(
+    levels: int, features: int, log2_table: int, base_res: int, max_res: int, init_scale: float
+) -> None:
+    for name, value, low in (("levels", levels, 1), ("features", features, 1)):
+        if value < low:
+            raise ValueError(f"{name} must be >= {low}, got {value!r}")
+    if not 1 <= log2_table <= 30:
+        raise ValueError(f"log2_table must be in [1, 30], got {log2_table!r}")
+    if base_res < 1:
+        raise ValueError(f"base_res must be >= 1, got {base_res!r}")
+    if max_res < base_res:
+        raise ValueError(f"max_res must be >= base_res ({base_res}), got {max_res!r}")
+    if init_scale < 0:
+        raise ValueError(f"init_scale must be >= 0, got {init_scale!r}")
