@@ -70,15 +70,19 @@ class FastField(nn.Module):
         return self.features(points)[0]
 
     def forward(self, points: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
-        """rgb [..., 3] and σ [...] at points [..., 3] seen along dirs [..., 3]."""
+        """rgb [..., 3] and σ [...] at points [..., 3] seen along dirs [..., 3] (or one per ray,
+        [N, 1, 3] for points [N, S, 3])."""
         shape = points.shape[:-1]
-        points, dirs = points.reshape(-1, 3), dirs.reshape(-1, 3)
+        per_ray = dirs.shape[:-1] != shape  # one direction per ray: look it up per kept sample
+        points = points.reshape(-1, 3)
+        dirs = dirs.reshape(-1, 3)
         keep = self.occupancy.occupied(points).nonzero().squeeze(-1)
         sigma = points.new_zeros(points.shape[0])
         rgb = points.new_zeros(points.shape[0], 3)
         if keep.numel():
             sigma_kept, geo = self.features(points[keep])
-            d_enc = self.dir_enc(F.normalize(dirs[keep], dim=-1))
+            ray = keep // shape[-1] if per_ray else keep
+            d_enc = self.dir_enc(F.normalize(dirs[ray], dim=-1))
             rgb_kept = torch.sigmoid(self.color_net(torch.cat((geo, d_enc), dim=-1)))
             sigma = sigma.index_put((keep,), sigma_kept)
             rgb = rgb.index_put((keep,), rgb_kept)

@@ -65,7 +65,8 @@ class NeRFField(nn.Module):
 
         Args:
             points: sample positions x, [..., 3].
-            dirs: view directions d, [..., 3], any non-zero length (normalised here).
+            dirs: view directions d, [..., 3] or broadcastable to points (one per ray,
+                [N, 1, 3] for points [N, S, 3]), any non-zero length (normalised here).
 
         Returns:
             rgb in (0, 1), [..., 3], and density σ >= 0, [...].
@@ -78,9 +79,11 @@ class NeRFField(nn.Module):
                 h = torch.cat((x_enc, h), dim=-1)
         sigma = F.relu(self.sigma_head(h)).squeeze(-1)
         if self.use_viewdirs:
+            # view_layer([f, γ(d)]) = W_f f + W_d γ(d) + b, with W_d γ(d) once per direction
             d_enc = self.dir_enc(F.normalize(dirs, dim=-1))
-            h = torch.cat((self.feature(h), d_enc), dim=-1)
-            h = F.relu(self.view_layer(h))
+            w_f, w_d = self.view_layer.weight.split((h.shape[-1], d_enc.shape[-1]), dim=1)
+            h = F.linear(self.feature(h), w_f, self.view_layer.bias) + F.linear(d_enc, w_d)
+            h = F.relu(h)
         rgb = torch.sigmoid(self.rgb_head(h))
         return rgb, sigma
 

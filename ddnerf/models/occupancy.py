@@ -56,6 +56,8 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("density", torch.full((resolution**3,), float("inf")))
         self.register_buffer("steps", torch.zeros((), dtype=torch.int64))
         self.register_buffer("updates", torch.zeros((), dtype=torch.int64))
+        # min(threshold, mean estimate), set by each update; −1 (every cell occupied) before
+        self.register_buffer("cutoff", torch.tensor(-1.0))
 
     def inside(self, points: Tensor) -> Tensor:
         """Whether each point [N, 3] lies in the box (strictly inside), [N] bool."""
@@ -69,19 +71,13 @@ class OccupancyGrid(nn.Module):
 
     def occupied(self, points: Tensor) -> Tensor:
         """Whether the field must be evaluated at each point [N, 3]: inside the box and in a cell
-        whose estimate exceeds ``cutoff()``, [N] bool."""
+        whose estimate exceeds ``cutoff``, [N] bool."""
         keep = self.inside(points)
-        return keep & (self.density[self.cell_index(points)] > self.cutoff())
-
-    def cutoff(self) -> float:
-        """The estimate a cell must exceed to be occupied: ``min(threshold, mean estimate)``."""
-        if int(self.updates) == 0:
-            return -1.0  # every cell occupied until the first measurement
-        return min(self.threshold, float(self.density.mean()))
+        return keep & (self.density[self.cell_index(points)] > self.cutoff)
 
     def fraction(self) -> float:
         """The share of cells that are occupied."""
-        return float((self.density > self.cutoff()).float().mean())
+        return float((self.density > self.cutoff).float().mean())
 
     def cell_centers(self) -> Tensor:
         """Centre of every cell, [R³, 3], in flat-index order."""
@@ -106,6 +102,7 @@ class OccupancyGrid(nn.Module):
         else:
             torch.maximum(self.density * self.decay, new, out=self.density)
         self.updates += 1
+        self.cutoff.fill_(min(self.threshold, float(self.density.mean())))
 
     def step(self, density_fn: Callable[[Tensor], Tensor]) -> bool:
         """Counts one training step; updates every ``every`` steps (also the first). Returns

@@ -30,15 +30,13 @@ def query_field(
 ) -> tuple[Tensor, Tensor]:
     """Evaluate `field` at x = o + t d; returns rgb [N, S, 3] and σ [N, S].
 
-    The field sees one flat batch of N*S points (and the matching directions, `viewdirs`
-    [N, 3] when given, else d), so its matrix products are as large as possible.
+    The field sees the N×S points [N, S, 3] and one direction per ray [N, 1, 3] (`viewdirs`
+    when given, else d), which broadcasts over the samples: a field encodes each ray's
+    direction once, not once per sample.
     """
-    n_rays, n_samples = t.shape
-    points = points_along_rays(origins, dirs, t).reshape(-1, 3)
+    points = points_along_rays(origins, dirs, t)
     view = dirs if viewdirs is None else viewdirs
-    point_dirs = view[:, None, :].expand(n_rays, n_samples, 3).reshape(-1, 3)
-    rgb, sigma = field(points, point_dirs)
-    return rgb.reshape(n_rays, n_samples, 3), sigma.reshape(n_rays, n_samples)
+    return field(points, view[:, None, :])
 
 
 def perturb_density(sigma: Tensor, std: float, generator: torch.Generator | None) -> Tensor:
