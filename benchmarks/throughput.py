@@ -14,11 +14,12 @@ machine's cores, each agent a process with its share of them:
   products of the same shapes, timed in as many concurrent processes as there are agents, with
   the same threads each.
 - profile: torch.profiler over 10 steps of each trained field, the operators by self time.
-- time to PSNR: ``model=small`` at the foundation benchmark's budget (200 rounds × 5 steps)
-  against ``model=fast``, centralized and 3 C-ADMM agents, PSNR on the test views every few
-  rounds; the training time (evaluations left out) at which each reaches small's final PSNR.
+- time to PSNR: ``model=small`` against ``model=fast`` at the foundation benchmark's budget
+  (200 rounds × 5 steps), centralized and 3 C-ADMM agents, PSNR on the test views every few
+  rounds; the training time (evaluations left out) at which fast reaches small's final PSNR.
 - codecs: ``comm.compress`` none / fp16 / bf16 / int8 / topk (0.1 and 0.05), 3 C-ADMM agents,
-  ``model=fast``: PSNR against the bytes sent.
+  ``model=fast``, 100 rounds: PSNR against the bytes sent; none and topk again with seed 1, for
+  the spread between runs.
 - overlap: a 10 Mbit/s, 20 ms emulated link, ``comm.overlap`` off and on.
 
 Writes benchmarks/results/throughput/report.md and its plots (``throughput_report.py``); run
@@ -44,8 +45,8 @@ MODELS = {
     "small": ["model=small"],  # with the algorithm defaults: Adam 5e-3 -> 5e-4
     "fast": ["+experiment=fast"],  # model=fast, Adam 1e-2 -> 1e-3, C-ADMM rho 1e-4
 }
-SMALL_ROUNDS = 200  # the foundation benchmark's lego budget: 200 rounds x 5 steps
-FAST_ROUNDS = 100
+ROUNDS = 200  # the foundation benchmark's lego budget, 200 rounds x 5 steps, for both fields
+FAST_ROUNDS = 100  # codecs and overlap
 CODECS = {
     "none": ["comm.compress=none"],
     "fp16": ["comm.compress=fp16"],
@@ -54,6 +55,7 @@ CODECS = {
     "topk 0.1": ["comm.compress=topk", "comm.topk_fraction=0.1"],
     "topk 0.05": ["comm.compress=topk", "comm.topk_fraction=0.05"],
 }
+REPEAT = ("none", "topk 0.1", "topk 0.05")  # run again with seed 1: the spread between runs
 LINK = ["comm.bandwidth_mbps=10", "comm.latency_ms=20"]
 
 
@@ -109,9 +111,9 @@ def measure_flops(res: dict, agents: int) -> dict:
 
 def time_jobs(data: Path, reuse: bool) -> list[dict]:
     out = []
-    for model, rounds, every in (("small", SMALL_ROUNDS, 20), ("fast", FAST_ROUNDS, 5)):
+    for model, every in (("small", 20), ("fast", 5)):
         for agents in (1, 3):
-            overrides = [*lego(data), *team(agents), *MODELS[model], f"train.rounds={rounds}"]
+            overrides = [*lego(data), *team(agents), *MODELS[model], f"train.rounds={ROUNDS}"]
             overrides += [f"train.eval_every={every}", f"train.log_every={every}"]
             res = job(f"time-{model}-{agents}", overrides, reuse)
             res["model_name"], res["n"] = model, agents
@@ -121,11 +123,16 @@ def time_jobs(data: Path, reuse: bool) -> list[dict]:
 
 def codec_jobs(data: Path, reuse: bool) -> list[dict]:
     out = []
-    for name, extra in CODECS.items():
-        overrides = [*lego(data), *team(3), *MODELS["fast"], f"train.rounds={FAST_ROUNDS}", *extra]
-        overrides += ["train.eval_every=20", "train.log_every=5"]
-        res = job(f"codec-{name.replace(' ', '-')}", overrides, reuse)
-        res["codec"] = name
+    jobs = [(name, 0) for name in CODECS] + [(name, 1) for name in REPEAT]
+    for name, seed in jobs:
+        overrides = [*lego(data), *team(3), *MODELS["fast"], f"train.rounds={FAST_ROUNDS}"]
+        overrides += [*CODECS[name], "train.eval_every=20", "train.log_every=5"]
+        label = f"codec-{name.replace(' ', '-')}"
+        if seed:
+            overrides.append(f"seed={seed}")
+            label += f"-seed{seed}"
+        res = job(label, overrides, reuse)
+        res["codec"], res["seed"] = name, seed
         out.append(res)
     return out
 

@@ -162,37 +162,40 @@ def time_section(runs: list[dict], path: Path) -> str:
 
 
 def codec_section(runs: list[dict], path: Path) -> str:
-    base = next((r for r in runs if r["codec"] == "none"), None)
+    base = {r["seed"]: r for r in runs if r["codec"] == "none"}
     lines = [
-        "| codec | bytes per message | MB sent per agent | fewer bytes than none | "
-        "mean PSNR | ΔPSNR vs none | worst agent |",
-        "|---|---|---|---|---|---|---|",
+        "| codec | seed | bytes per message | MB sent per agent | fewer bytes than none | "
+        "mean PSNR | ΔPSNR vs none (same seed) | worst agent |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     points = []
     for res in runs:
-        sent = sum(a["bytes_sent"] for a in res["per_agent"]) / len(res["per_agent"])
-        ratio = base_sent(base) / sent if base else float("nan")
+        ref = base.get(res["seed"])
+        sent = sent_per_agent(res)
         psnr = res["mean"]["psnr"]
-        delta = psnr - base["mean"]["psnr"] if base else float("nan")
+        delta = f"{psnr - ref['mean']['psnr']:+.2f}" if ref else "–"
         worst = min(a["psnr"] for a in res["per_agent"])
+        ratio = sent_per_agent(ref) / sent if ref else float("nan")
         lines.append(
-            f"| {res['codec']} | {res['communication']['message_bytes']} | {sent / 1e6:.1f} | "
-            f"{ratio:.2f}x | {psnr:.2f} | {delta:+.2f} | {worst:.2f} |"
+            f"| {res['codec']} | {res['seed']} | {res['communication']['message_bytes']} | "
+            f"{sent / 1e6:.1f} | {ratio:.2f}x | {psnr:.2f} | {delta} | {worst:.2f} |"
         )
-        points.append((sent / 1e6, psnr, res["codec"]))
+        points.append((sent / 1e6, psnr, res["codec"], res["seed"]))
     fig, ax = plt.subplots(figsize=(5.5, 3.6))
-    for mb, psnr, name in points:
-        ax.scatter(mb, psnr)
-        ax.annotate(name, (mb, psnr), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    for mb, psnr, name, seed in points:
+        ax.scatter(mb, psnr, marker="o" if seed == 0 else "x", color="C0" if seed == 0 else "C1")
+        if seed == 0:
+            ax.annotate(name, (mb, psnr), textcoords="offset points", xytext=(4, 4), fontsize=8)
     ax.set(xlabel="MB sent per agent (log)", ylabel="mean test PSNR dB", xscale="log")
+    ax.set_title("o: seed 0, x: seed 1", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return "\n".join(lines)
 
 
-def base_sent(base: dict) -> float:
-    return sum(a["bytes_sent"] for a in base["per_agent"]) / len(base["per_agent"])
+def sent_per_agent(res: dict) -> float:
+    return sum(a["bytes_sent"] for a in res["per_agent"]) / len(res["per_agent"])
 
 
 def overlap_section(runs: list[dict]) -> str:
@@ -275,10 +278,10 @@ def write_report(record: dict, out: Path) -> None:
         sections += [
             "## Time to PSNR: small vs fast",
             "",
-            "small: the foundation benchmark's lego budget, 200 rounds × 5 steps of 1024 rays "
-            "(Adam 5e-3 → 5e-4, C-ADMM ρ 1e-3); fast: `+experiment=fast`, 100 rounds × 5 steps "
-            "(Adam 1e-2 → 1e-3, ρ 1e-4). Test PSNR on 8 views every 20 (small) or 5 (fast) "
-            "rounds; training seconds exclude those evaluations.",
+            "Both at the foundation benchmark's lego budget, 200 rounds × 5 steps of 1024 rays "
+            "per agent. small: Adam 5e-3 → 5e-4, C-ADMM ρ 1e-3; fast: `+experiment=fast`, Adam "
+            "1e-2 → 1e-3, ρ 1e-4. Test PSNR on 8 views every 20 (small) or 5 (fast) rounds, "
+            "of the worst agent; training seconds exclude those evaluations.",
             "",
             time_section(record["time"], out / "time_to_psnr.png"),
             "",

@@ -39,14 +39,21 @@ def compressed_agent(ex, compress: str) -> dict:
     return {"got": got, "seen": seen, "sent": ex.ledger.sent, "received": ex.ledger.received}
 
 
-def _gloo_compressed(rank: int, world_size: int, compress: str) -> dict:
-    return compressed_agent(GlooExchange(LINE, rank, timeout_s=30), compress)
+def _gloo_compressed(rank: int, world_size: int) -> dict:
+    return {c: compressed_agent(GlooExchange(LINE, rank, timeout_s=30), c) for c in LOSSY}
+
+
+@pytest.fixture(scope="module")
+def over_gloo(tmp_path_factory) -> dict:
+    """Every lossy codec over one real 2-process group: {codec: [agent 0, agent 1]}."""
+    ranks = run_group(_gloo_compressed, 2, tmp_path_factory.mktemp("gloo"), timeout_s=120)
+    return {c: [ranks[0][c], ranks[1][c]] for c in LOSSY}
 
 
 @pytest.mark.parametrize("compress", LOSSY)
-def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, tmp_path):
+def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, over_gloo):
     loop = LoopbackHub(LINE).run(compressed_agent, compress)
-    real = run_group(_gloo_compressed, 2, tmp_path, compress, timeout_s=90)
+    real = over_gloo[compress]
     per_message = HEADER_BYTES + wire_bytes(compress, P, fraction=0.1)
     assert per_message < 4 * P  # fewer bytes than float32, header included
     for res in (loop, real):
