@@ -17,9 +17,9 @@ machine's cores, each agent a process with its share of them:
 - time to PSNR: ``model=small`` against ``model=fast`` at the foundation benchmark's budget
   (200 rounds × 5 steps), centralized and 3 C-ADMM agents, PSNR on the test views every few
   rounds; the training time (evaluations left out) at which fast reaches small's final PSNR.
-- codecs: ``comm.compress`` none / fp16 / bf16 / int8 / topk (0.1 and 0.05), 3 C-ADMM agents,
-  ``model=fast``, 100 rounds: PSNR against the bytes sent; none and topk again with seed 1, for
-  the spread between runs.
+- codecs: ``comm.compress`` none / fp16 / bf16 / int8 / int4 / topk (0.1 and 0.05), 3 C-ADMM
+  agents, ``model=fast``, 100 rounds: PSNR against the bytes sent; all but fp16 and bf16 again
+  with seed 1, for the spread between runs.
 - overlap: a 10 Mbit/s, 20 ms emulated link, ``comm.overlap`` off and on.
 
 Writes benchmarks/results/throughput/report.md and its plots (``throughput_report.py``); run
@@ -52,10 +52,17 @@ CODECS = {
     "fp16": ["comm.compress=fp16"],
     "bf16": ["comm.compress=bf16"],
     "int8": ["comm.compress=int8"],
+    "int4": ["comm.compress=int4"],
     "topk 0.1": ["comm.compress=topk", "comm.topk_fraction=0.1"],
     "topk 0.05": ["comm.compress=topk", "comm.topk_fraction=0.05"],
 }
-REPEAT = ("none", "topk 0.1", "topk 0.05")  # run again with seed 1: the spread between runs
+REPEAT = (
+    "none",
+    "int8",
+    "int4",
+    "topk 0.1",
+    "topk 0.05",
+)  # run again with seed 1: the spread between runs
 LINK = ["comm.bandwidth_mbps=10", "comm.latency_ms=20"]
 
 
@@ -176,7 +183,7 @@ def main() -> None:
     t0 = time.perf_counter()
     saved = RUNS / "record.json"  # the parts not run now come from the last invocation
     record = json.loads(saved.read_text()) if saved.exists() else {}
-    record["machine"] = machine()
+    record["machine"], record["data"] = machine(), str(args.data)
     if "time" in parts:
         record["time"] = time_jobs(args.data, args.reuse)
     if "profile" in parts:

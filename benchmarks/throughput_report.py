@@ -230,7 +230,7 @@ def overlap_section(runs: list[dict]) -> str:
 def commands(runs: list[dict], data: str) -> list[str]:
     out = []
     for res in runs:
-        overrides = [o.replace(data, "DATA") for o in res["overrides"]]
+        overrides = [o.replace(data, "DATA") if data else o for o in res["overrides"]]
         out.append("    python -m ddnerf.train " + shlex.join(overrides))
     return out
 

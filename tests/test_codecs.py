@@ -18,7 +18,7 @@ from ddnerf.comm.codecs import (
 P = 1000
 CHUNK = 64  # 1000 = 15 * 64 + 40: the last chunk is partial
 FRACTION = 0.1
-STATEFUL = ("int8", "topk")
+STATEFUL = ("int8", "int4", "topk")
 
 
 def pair(name, initial, fraction=FRACTION, chunk=CHUNK):
@@ -75,12 +75,13 @@ def test_cast_codecs_within_relative_bound(name, rel, sub):
     assert torch.equal(rx.decode(wire), decoded)
 
 
-def test_int8_error_within_half_a_step_per_chunk():
+@pytest.mark.parametrize(("name", "levels"), [("int8", 127), ("int4", 7)])
+def test_int_codecs_error_within_half_a_step_per_chunk(name, levels):
     initial, (x,) = walk(2, 1)
-    tx, rx = pair("int8", initial)
+    tx, rx = pair(name, initial)
     wire, decoded = tx.encode(x)
     d = x - initial
-    s = torch.cat([c.abs().max().reshape(1) / 127 for c in d.split(CHUNK)])
+    s = torch.cat([c.abs().max().reshape(1) / levels for c in d.split(CHUNK)])
     s_each = s.repeat_interleave(CHUNK)[:P]
     # float32 rounding of r + q s adds at most an ulp of x on top of the s/2 of quantisation
     slack = 2 * torch.finfo(torch.float32).eps * x.abs()
@@ -196,6 +197,7 @@ def test_compression_ratios_for_100k_float32_values():
     assert size["fp16"] == size["bf16"] == 2 * n
     assert size["topk"] <= 0.8 * n  # 5x fewer bytes than float32
     assert size["int8"] == n + 4 * 98  # ⌈100000 / 1024⌉ = 98 scales: 1.004 bytes a value
+    assert size["int4"] == n // 2 + 4 * 98  # two values a byte: 7.9x fewer than float32
     x = torch.randn(n, generator=torch.Generator().manual_seed(10))
     for name in CODECS:
         wire, _ = build_codec(name, n).encode(x)
@@ -221,6 +223,13 @@ def corrupt(name, wire):
         w = wire.clone()
         w[-1] = 128  # the int8 value -128, outside the symmetric range [-127, 127]
         bad["q = -128"] = w
+    if name == "int4":
+        w = wire.clone()
+        w[4:8] = nan_bytes(1)
+        bad["nan scale"] = w
+        w = wire.clone()
+        w[-1] = 0  # a nibble of 0 is the value -8, outside the symmetric range [-7, 7]
+        bad["q = -8"] = w
     if name == "topk":
         for case, value in [("index P", P), ("index -1", -1)]:
             w = wire.clone()
@@ -242,7 +251,7 @@ def test_decode_rejects_bad_wires_and_keeps_its_state(name):
     rx.decode(tx.encode(x1)[0])  # one good round first, so the state is not the initial one
     wire, sent = tx.encode(x2)
     cases = corrupt(name, wire)
-    assert len(cases) == {"none": 3, "fp16": 3, "bf16": 3, "int8": 6, "topk": 7}[name]
+    assert len(cases) == {"none": 3, "fp16": 3, "bf16": 3, "int8": 6, "int4": 5, "topk": 7}[name]
     for case, bad in cases.items():
         before = rx.state_dict()
         with pytest.raises(CodecError) as info:
@@ -281,7 +290,7 @@ def test_stateless_codecs_have_empty_state():
 
 
 def test_build_codec_rejects_unknown_names_and_bad_options():
-    with pytest.raises(ValueError, match="'gzip' is not one of none, fp16, bf16, int8, topk"):
+    with pytest.raises(ValueError, match="'gzip' is not one of none, fp16, bf16, int8, int4, topk"):
         build_codec("gzip", P)
     with pytest.raises(ValueError, match="comm.compress='gzip'"):
         wire_bytes("gzip", P)

@@ -79,7 +79,8 @@ def test_resume_under_compression_is_bit_identical(clean, tmp_path):
     killed = tmp_path / "killed"
     proc = run([*BASE, "fault.rank=1", "fault.kill_round=5"], killed, TORCHRUN_RESTART, 300)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "resuming from round 3" in proc.stderr
+    assert "resuming from round 3" in proc.stdout + proc.stderr
+    assert results(killed)["resumed_from"] == [3]
     for rank in (0, 1):
         a, b = params(clean, rank), params(killed, rank)
         assert torch.equal(a["algorithm"]["params"], b["algorithm"]["params"])

@@ -17,7 +17,7 @@ from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
 
 LINE = build_graph(TopologyConfig(name="line"), 2)
-LOSSY = ["fp16", "bf16", "int8", "topk"]
+LOSSY = ["fp16", "bf16", "int8", "int4", "topk"]
 P, ROUNDS = 1000, 4
 
 
@@ -63,7 +63,9 @@ def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, over_
                 assert torch.equal(res[other]["got"][rnd][me], res[me]["seen"][rnd][other])
                 err = (res[other]["got"][rnd][me] - message(me, rnd)).abs().max()
                 moved = (message(me, rnd) - message(me, 0)).abs().max()  # topk's worst lag
-                bound = 2 * moved if compress == "topk" else 0.01 * message(me, rnd).abs().max()
+                bound = {"topk": 2 * moved, "int4": 2 * moved / 7}.get(
+                    compress, 0.01 * message(me, rnd).abs().max()
+                )
                 assert err <= bound  # lossy, but close
             assert res[me]["sent"] == res[me]["received"] == ROUNDS * per_message
     for a, b in zip(loop, real):  # the same bits over threads and over gloo
@@ -216,7 +218,11 @@ def test_dsgd_with_overlap_mixes_the_weights_of_the_round_before():
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("compress", "gzip", "comm.compress='gzip' is not one of none, fp16, bf16, int8, topk"),
+        (
+            "compress",
+            "gzip",
+            "comm.compress='gzip' is not one of none, fp16, bf16, int8, int4, topk",
+        ),
         ("topk_fraction", 0.0, "comm.topk_fraction=0.0 must be in (0, 1]"),
         ("int8_chunk", 0, "comm.int8_chunk=0 must be >= 1"),
         ("bandwidth_mbps", -1.0, "comm.bandwidth_mbps=-1.0 must be a finite number >= 0"),

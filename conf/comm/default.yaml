@@ -6,8 +6,8 @@ drop_prob: 0.0
 # Seconds to wait for a neighbour's message (or the others at a round's bookkeeping) before
 # stopping with a message naming the agent that stalled.
 timeout_s: 120.0
-# Codec of every message: none | fp16 | bf16 | int8 | topk (topk sends topk_fraction of the
-# values each round; int8 one float32 scale per int8_chunk values).
+# Codec of every message: none | fp16 | bf16 | int8 | int4 | topk (topk sends topk_fraction of
+# the values each round; int8 and int4 one float32 scale per int8_chunk values).
 compress: none
 topk_fraction: 0.1
 int8_chunk: 1024

@@ -2,14 +2,15 @@
 
 Per link and direction the exchange holds two codec objects built from the same ``initial``
 buffer: the sender's (only ``encode``) and the receiver's (only ``decode``). Stateful codecs
-(``int8``, ``topk``) send the change since the last value sent, relative to a reference ``r``
-that both ends update with the very same float operations, so the two ends stay bit-identical
-after every encode/decode pair. What a round leaves unsent stays in ``x − r`` and goes out in
-later rounds (error feedback).
+(``int8``, ``int4``, ``topk``) send the change since the last value sent, relative to a
+reference ``r`` that both ends update with the very same float operations, so the two ends stay
+bit-identical after every encode/decode pair. What a round leaves unsent stays in ``x − r``
+and goes out in later rounds (error feedback).
 
 - ``none``: the values themselves, lossless.
 - ``fp16`` / ``bf16``: the values cast to float16 / bfloat16; stateless.
 - ``int8``: ``d = x − r``; per chunk ``s = max|d| / 127``, ``q = round(d / s)``, ``r ← r + q s``.
+- ``int4``: the same with ``s = max|d| / 7``, two 4-bit values per byte.
 - ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
   ``r[idx] ← r[idx] + d[idx]``.
 """
@@ -68,11 +69,11 @@ def from_bytes(wire: torch.Tensor, start: int, count: int, dtype: torch.dtype) -
     return wire[start : start + count * size].clone().view(dtype)
 
 
-def chunk_scales(d: torch.Tensor, chunk: int) -> torch.Tensor:
-    """Per-chunk int8 scales ``s_c = max_{i in c} |d_i| / 127`` as float32, shape [C]."""
+def chunk_scales(d: torch.Tensor, chunk: int, levels: int = 127) -> torch.Tensor:
+    """Per-chunk scales ``s_c = max_{i in c} |d_i| / levels`` as float32, shape [C]."""
     pad = (-d.numel()) % chunk
     amax = torch.nn.functional.pad(d.abs(), (0, pad)).view(-1, chunk).amax(dim=1)
-    return (amax / 127).to(torch.float32)
+    return (amax / levels).to(torch.float32)
 
 
 def per_value(scales: torch.Tensor, numel: int, chunk: int, dtype: torch.dtype) -> torch.Tensor:
@@ -80,10 +81,10 @@ def per_value(scales: torch.Tensor, numel: int, chunk: int, dtype: torch.dtype) 
     return scales.to(dtype).repeat_interleave(chunk)[:numel]
 
 
-def quantise(d: torch.Tensor, s: torch.Tensor) -> torch.Tensor:
-    """``q_i = clamp(round(d_i / s_i), −127, 127)`` as int8, and 0 where ``s_i = 0``."""
+def quantise(d: torch.Tensor, s: torch.Tensor, levels: int = 127) -> torch.Tensor:
+    """``q_i = clamp(round(d_i / s_i), −levels, levels)`` as int8, and 0 where ``s_i = 0``."""
     safe = torch.where(s > 0, s, torch.ones_like(s))
-    q = torch.round(d / safe).clamp(-127, 127)
+    q = torch.round(d / safe).clamp(-levels, levels)
     return torch.where(s > 0, q, torch.zeros_like(q)).to(torch.int8)
 
 
@@ -281,12 +282,25 @@ class Int8Codec(_DeltaCodec):
     """
 
     name = "int8"
+    levels = 127
 
     @classmethod
     def wire_spec(
         cls, numel: int, dtype: torch.dtype, *, fraction: float, chunk: int
     ) -> tuple[torch.dtype, int]:
-        return torch.uint8, 4 * math.ceil(numel / chunk) + numel
+        return torch.uint8, 4 * math.ceil(numel / chunk) + cls.packed_bytes(numel)
+
+    @staticmethod
+    def packed_bytes(numel: int) -> int:
+        return numel
+
+    def pack(self, q: torch.Tensor) -> torch.Tensor:
+        """The quantised values [P] int8 as wire bytes."""
+        return q.view(torch.uint8)
+
+    def unpack(self, packed: torch.Tensor) -> torch.Tensor:
+        """Wire bytes back to [P] int8 values."""
+        return packed.view(torch.int8)
 
     def _apply(self, q: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
         """``r + q s``: the one update both ends compute."""
@@ -296,23 +310,51 @@ class Int8Codec(_DeltaCodec):
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         d = self._start(x)
-        scales = chunk_scales(d, self.chunk)
+        scales = chunk_scales(d, self.chunk, self.levels)
         if not bool(torch.isfinite(scales).all()):
             raise ValueError(f"{self.name} codec: the change since the last message overflows")
-        q = quantise(d, per_value(scales, self.numel, self.chunk, d.dtype))
+        q = quantise(d, per_value(scales, self.numel, self.chunk, d.dtype), self.levels)
         decoded = self._commit(self._apply(q, scales), ValueError)
-        return as_bytes(scales, q), decoded
+        return as_bytes(scales, self.pack(q)), decoded
 
     def decode(self, wire: torch.Tensor) -> torch.Tensor:
         self._check_wire(wire)
         n_scales = math.ceil(self.numel / self.chunk)
         scales = from_bytes(wire, 0, n_scales, torch.float32)
-        q = from_bytes(wire, 4 * n_scales, self.numel, torch.int8)
+        q = self.unpack(from_bytes(wire, 4 * n_scales, self.packed_bytes(self.numel), torch.uint8))
         if not bool((torch.isfinite(scales) & (scales >= 0)).all()):
             raise CodecError(f"{self.name} wire: a scale is negative or not finite")
-        if bool((q == -128).any()):
-            raise CodecError(f"{self.name} wire: a quantised value is -128, outside [-127, 127]")
+        if bool(((q < -self.levels) | (q > self.levels)).any()):  # abs(-128) overflows int8
+            raise CodecError(
+                f"{self.name} wire: a quantised value lies outside [-{self.levels}, {self.levels}]"
+            )
         return self._commit(self._apply(q, scales), CodecError)
+
+
+class Int4Codec(Int8Codec):
+    """int8's scheme with 4-bit values: ``q ∈ [−7, 7]``, ``s_c = max |d| / 7``, two values per
+    byte (``q + 8`` in each nibble, the first value in the low one).
+
+    Wire: C float32 scales then ⌈P/2⌉ bytes: about 8x fewer bytes than float32. Error feedback
+    carries the coarser rounding into the next messages.
+    """
+
+    name = "int4"
+    levels = 7
+
+    @staticmethod
+    def packed_bytes(numel: int) -> int:
+        return (numel + 1) // 2
+
+    def pack(self, q: torch.Tensor) -> torch.Tensor:
+        nibbles = torch.nn.functional.pad(q.to(torch.int16) + 8, (0, q.numel() % 2))
+        pairs = nibbles.view(-1, 2)
+        return (pairs[:, 0] | (pairs[:, 1] << 4)).to(torch.uint8)
+
+    def unpack(self, packed: torch.Tensor) -> torch.Tensor:
+        wide = packed.to(torch.int16)
+        nibbles = torch.stack((wide & 15, wide >> 4), dim=1).reshape(-1)[: self.numel]
+        return (nibbles - 8).to(torch.int8)
 
 
 class TopkCodec(_DeltaCodec):
@@ -371,6 +413,7 @@ CODECS: dict[str, type[Codec]] = {
     "fp16": Fp16Codec,
     "bf16": Bf16Codec,
     "int8": Int8Codec,
+    "int4": Int4Codec,
     "topk": TopkCodec,
 }
 """Codecs by their ``comm.compress`` name."""
@@ -401,7 +444,8 @@ def build_codec(
 def wire_bytes(name: str, numel: int, *, fraction: float = 0.1, chunk: int = 1024) -> int:
     """Payload bytes of one message of ``numel`` float32 values, without the header.
 
-    ``none``: 4P; ``fp16``/``bf16``: 2P; ``int8``: 4⌈P / chunk⌉ + P; ``topk``: 8⌈f P⌉.
+    ``none``: 4P; ``fp16``/``bf16``: 2P; ``int8``: 4⌈P / chunk⌉ + P; ``int4``:
+    4⌈P / chunk⌉ + ⌈P / 2⌉; ``topk``: 8⌈f P⌉.
     """
     cls = _lookup(name)
     check_options(numel, fraction, chunk)

@@ -45,12 +45,13 @@ class CommConfig:
             stalled (seconds).
         compress: the codec of every message (``ddnerf.comm.codecs``): ``none`` (float32 as
             is), ``fp16``/``bf16`` (half the bytes), ``int8`` (the change since the last value
-            sent, a float32 scale per ``int8_chunk`` values: about 4x fewer bytes), ``topk``
+            sent, a float32 scale per ``int8_chunk`` values: about 4x fewer bytes), ``int4``
+            (the same with 4-bit values, two per byte: about 8x fewer bytes), ``topk``
             (the ``topk_fraction`` largest changes since the last value sent, as int32 index
             and float32 value: 5x fewer bytes at 0.1). int8 and topk carry what they leave out
-            into later rounds (error feedback), so nothing is lost over time.
+            into later rounds (error feedback), so nothing is lost over time (int4 too).
         topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
-        int8_chunk: values per float32 scale of ``int8``.
+        int8_chunk: values per float32 scale of ``int8`` and ``int4``.
         bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
             ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
             (0: no emulation). For showing the effect of a robot's radio on one machine.
