@@ -244,7 +244,9 @@ def write_report(record: dict, out: Path) -> None:
         "Produced by `python benchmarks/throughput.py --data DATA` (do not edit by hand; "
         "`python benchmarks/throughput_report.py` rewrites it from the runs). DATA holds "
         "nerf_synthetic/lego; every job trains on lego at 100×100 on this machine's cores, "
-        "each agent a process with its share of the threads.",
+        "each agent a process with its share of the threads. The parts can run in separate "
+        "invocations (`--parts`); the machine block is the last one's, and the list at the end "
+        "names every invocation.",
         "",
         machine_block(record["machine"]),
         "",
