@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 import torch
-from test_reliability import TORCHRUN_RESTART
+from test_reliability import TORCHRUN_RESTART, results
 from test_train import TINY, metrics, run
 
 from ddnerf import checkpoint
@@ -25,11 +24,8 @@ BASE = [o for o in TINY if o != "model=tiny"] + FAST + ["agents=2", "train.round
 BASE += ["train.log_every=2", "comm.compress=int8", "train.checkpoint_every=3"]
 
 
-def results(run_dir: Path) -> dict:
-    return json.loads((run_dir / "results.json").read_text())
-
-
-def params(run_dir: Path, rank: int, rounds: int = 8) -> torch.Tensor:
+def state(run_dir: Path, rank: int, rounds: int = 8) -> dict:
+    """Agent ``rank``'s checkpoint after the last round."""
     return checkpoint.load(checkpoint.agent_path(run_dir, rounds, rank))
 
 
@@ -54,7 +50,7 @@ def test_fast_field_with_int8_counts_the_compressed_bytes(clean):
     rows = metrics(clean)
     assert all(0 < r["occupied"] <= 1 and r["train_s"] > 0 for r in rows)
     # every agent measures its own field: the grids are buffers, never sent, and differ
-    grids = [params(clean, r)["buffers"]["coarse.occupancy.density"] for r in (0, 1)]
+    grids = [state(clean, r)["buffers"]["coarse.occupancy.density"] for r in (0, 1)]
     assert not torch.equal(grids[0], grids[1])
 
 
@@ -82,7 +78,7 @@ def test_resume_under_compression_is_bit_identical(clean, tmp_path):
     assert "resuming from round 3" in proc.stdout + proc.stderr
     assert results(killed)["resumed_from"] == [3]
     for rank in (0, 1):
-        a, b = params(clean, rank), params(killed, rank)
+        a, b = state(clean, rank), state(killed, rank)
         assert torch.equal(a["algorithm"]["params"], b["algorithm"]["params"])
         assert torch.equal(
             a["buffers"]["coarse.occupancy.density"], b["buffers"]["coarse.occupancy.density"]

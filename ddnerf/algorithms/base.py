@@ -172,8 +172,7 @@ class Algorithm:
         if comm.compress == "none":
             payload = self.message_numel * self.flat.data.element_size()
         else:
-            options = {"fraction": comm.topk_fraction, "chunk": comm.int8_chunk}
-            payload = wire_bytes(comm.compress, self.message_numel, **options)
+            payload = wire_bytes(comm.compress, self.message_numel, **comm.codec_options)
         return payload + HEADER_BYTES
 
     def state_dict(self, into: dict[str, Any] | None = None) -> dict[str, Any]:

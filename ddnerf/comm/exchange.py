@@ -126,7 +126,8 @@ class Pending:
     round: int
     wire: dict[int, torch.Tensor]  # what is sent to each peer
     own: dict[int, torch.Tensor]  # this agent's buffer as each peer will decode it
-    numel: int
+    numel: int  # of the buffer, and its dtype
+    dtype: torch.dtype
     posted_at: float
     seconds: float  # spent in ``start``
     handle: Any  # the implementation's messages in flight
@@ -237,7 +238,8 @@ class Exchange(ABC):
             wire[j] = self._outgoing(round, j, wire[j])
         handle = self._start(wire, round)
         # the emulated link's clock starts with the call: encoding is part of the transfer
-        return Pending(round, wire, own, buf.numel(), t0, time.perf_counter() - t0, handle)
+        seconds = time.perf_counter() - t0
+        return Pending(round, wire, own, buf.numel(), buf.dtype, t0, seconds, handle)
 
     def finish(self, pending: Pending) -> Received:
         """Waits for the peers' messages of ``pending``'s round and checks and decodes them."""
@@ -281,11 +283,12 @@ class Exchange(ABC):
 
     def _start_codecs(self, first: torch.Tensor) -> None:
         """One encoder and one decoder per neighbour, all starting from ``first``."""
-        c = self.comm
-        options = {"fraction": c.topk_fraction, "chunk": c.int8_chunk}
         for table in (self._encoders, self._decoders):
             for j in self.neighbors:
-                table[j] = build_codec(c.compress, first.numel(), first.detach(), **options)
+                table[j] = self._new_codec(first.numel(), first.detach())
+
+    def _new_codec(self, numel: int, initial: torch.Tensor | None = None) -> Codec:
+        return build_codec(self.comm.compress, numel, initial, **self.comm.codec_options)
 
     def _accept(
         self, peer: int, got: torch.Tensor, got_round: int, pending: Pending
@@ -295,8 +298,7 @@ class Exchange(ABC):
         if self.compressed and codec is None:
             return None, "it arrived before this agent's first message set up the codec"
         want_numel = pending.numel if codec is None else codec.wire_numel
-        own = next(iter(pending.own.values()))
-        want_dtype = own.dtype if codec is None else codec.wire_dtype
+        want_dtype = pending.dtype if codec is None else codec.wire_dtype
         problem = message_problem(got, got_round, want_numel, want_dtype, pending.round)
         if problem is not None or codec is None:
             return got, problem
@@ -320,11 +322,9 @@ class Exchange(ABC):
         """Restores what ``codec_state`` returned."""
         if not self.compressed or not state:
             return
-        c = self.comm
-        options = {"fraction": c.topk_fraction, "chunk": c.int8_chunk}
         for key, table in (("send", self._encoders), ("recv", self._decoders)):
             for j, codec_state in state[key].items():
-                table[int(j)] = build_codec(c.compress, int(state["numel"]), **options)
+                table[int(j)] = self._new_codec(int(state["numel"]))
                 table[int(j)].load_state_dict(codec_state)
 
     def _outgoing(self, round: int, peer: int, buf: torch.Tensor) -> torch.Tensor:

@@ -89,6 +89,11 @@ class CommConfig:
             if not 0.0 <= value < 1e12:
                 raise ValueError(f"comm.{name}={value} must be a finite number >= 0")
 
+    @property
+    def codec_options(self) -> dict[str, float | int]:
+        """The codec options: ``{"fraction": topk_fraction, "chunk": int8_chunk}``."""
+        return {"fraction": self.topk_fraction, "chunk": self.int8_chunk}
+
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:
     """Whether link {i, j} is up in ``round``: a uniform draw from (seed, round, min, max) >= p.

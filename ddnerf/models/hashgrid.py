@@ -31,7 +31,8 @@ Implementation notes (what made it fast on CPU, all in plain PyTorch):
       `index_add_` (int64 index; its int32 path is ~20x slower) and gives ∂/∂f analytically.
       Its backward is built from differentiable ops, so double backward (eikonal losses) works.
 
-Measured 2026-12-13 on a 2-core Xeon, torch 2.13.0+cpu, float32, N = 65536 points, L = 8, F = 2,
+Measured 2026-12-13 by a one-off script timing each variant (not kept in the repository) on a
+2-core Xeon, torch 2.13.0+cpu, float32, N = 65536 points, L = 8, F = 2,
 k = 14, N_min = 16, N_max = 256; forward / forward+backward in ms, best of 8 interleaved rounds
 (the machine was shared with other jobs, so expect ±10%):
 
