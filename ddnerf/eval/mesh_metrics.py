@@ -1,0 +1,169 @@
+"""Mesh quality against a ground-truth surface, as in Co-SLAM / NICE-SLAM's evaluation.
+
+# Shapes: P points, Q points of the other set, N views, H×W depth maps.
+
+Both surfaces are compared as point samples (``mesh.sample_surface``). Scene units are metres,
+so distances are reported in centimetres (×100) and ratios in percent. Before scoring, points
+can be culled to what the cameras could see (``visibility``, ``cull``): a reconstruction is
+not blamed for surfaces no depth map observed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ddnerf.data.views import Views
+
+
+def _as_points(points: np.ndarray, name: str) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{name} must have shape [P, 3], got {points.shape}")
+    return points
+
+
+def project(points: np.ndarray, views: Views, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates and z-depths of world points in view n.
+
+    With c2w = [R | t] and camera coordinates q = Rᵀ (p − t), the z-depth is d = −q_z and
+    (inverting the ray d·R [(u′ − c_x)/f_x, −(v′ − c_y)/f_y, −1] of ``rays.camera_rays``)
+    u′ = c_x + f_x q_x / d, v′ = c_y − f_y q_y / d; pixel (u, v) = (⌊u′⌋, ⌊v′⌋).
+
+    Returns:
+        (uv′ float64 [P, 2], only meaningful where d > 0; d float64 [P]).
+    """
+    pose = np.asarray(views.poses[n], dtype=np.float64)
+    q = (points - pose[:3, 3]) @ pose[:3, :3]
+    depth = -q[:, 2]
+    fx, fy, cx, cy = views.camera(n)
+    safe = np.where(depth > 0, depth, 1.0)
+    uv = np.stack([cx + fx * q[:, 0] / safe, cy - fy * q[:, 1] / safe], axis=-1)
+    return uv, depth
+
+
+def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
+    """Which views saw each point: bool [P, N].
+
+    Point p is visible in view n when, with (u′, v′, d) from ``project`` and (u, v) = (⌊u′⌋, ⌊v′⌋):
+    d > 0, 0 ≤ u < W, 0 ≤ v < H, D_n[v, u] > 0 (a depth was measured) and
+    d ≤ D_n[v, u] + tolerance (p is not hidden behind the observed surface).
+
+    Args:
+        points: float [P, 3] world points.
+        views: views with ``depths``.
+        tolerance: slack in scene units for points on (or just behind) the observed surface.
+    """
+    points = _as_points(points, "points")
+    if views.depths is None:
+        raise ValueError("visibility needs views with depth maps (views.depths is None)")
+    if not tolerance >= 0:
+        raise ValueError(f"tolerance must be >= 0, got {tolerance}")
+    out = np.zeros((len(points), len(views)), dtype=bool)
+    for n in range(len(views)):
+        uv, depth = project(points, views, n)
+        inside = (
+            (depth > 0)
+            & (uv[:, 0] >= 0) & (uv[:, 0] < views.width)
+            & (uv[:, 1] >= 0) & (uv[:, 1] < views.height)
+        )  # fmt: skip
+        idx = np.flatnonzero(inside)
+        u = np.floor(uv[idx, 0]).astype(np.int64)
+        v = np.floor(uv[idx, 1]).astype(np.int64)
+        measured = views.depths[n][v, u].astype(np.float64)
+        out[idx, n] = (measured > 0) & (depth[idx] <= measured + tolerance)
+    return out
+
+
+def cull(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
+    """The points visible in at least one view: points[any_n visibility[:, n]], [P′, 3]."""
+    points = _as_points(points, "points")
+    return points[visibility(points, views, tolerance).any(axis=1)]
+
+
+def nearest_distances(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """d_i = min_j |queries_i − points_j|, float64 [P] (inf for every query if points is empty)."""
+    if len(points) == 0:
+        return np.full(len(queries), np.inf)
+    return cKDTree(points).query(queries, k=1, workers=-1)[0]
+
+
+def _percent_within(distances: np.ndarray, threshold: float) -> float:
+    """100 · mean_i [d_i < threshold] (0 for no distances)."""
+    return 100.0 * float(np.mean(distances < threshold)) if len(distances) else 0.0
+
+
+def mesh_metrics(
+    pred_points: np.ndarray, gt_points: np.ndarray, threshold: float = 0.05
+) -> dict[str, float]:
+    """Accuracy, completion and F-score of a reconstruction sampled as points.
+
+    With a_i = min_j |p_i − g_j| over predicted points p and c_j = min_i |g_j − p_i| over
+    ground-truth points g, and τ = ``threshold`` (scene units):
+
+        accuracy_cm      = 100 · mean_i a_i
+        completion_cm    = 100 · mean_j c_j
+        chamfer_l1_cm    = (accuracy_cm + completion_cm) / 2
+        precision        = 100 · mean_i [a_i < τ]            (%)
+        completion_ratio = recall = 100 · mean_j [c_j < τ]   (%)
+        fscore           = 2 P R / (P + R)                   (%, 0 when P = R = 0)
+
+    An empty prediction gives infinite distances and zero ratios.
+
+    Raises:
+        ValueError: empty ground truth, bad shapes, threshold ≤ 0.
+    """
+    pred = _as_points(pred_points, "pred_points")
+    gt = _as_points(gt_points, "gt_points")
+    if len(gt) == 0:
+        raise ValueError("gt_points is empty: nothing to compare against")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be > 0, got {threshold}")
+    to_gt = nearest_distances(pred, gt)
+    to_pred = nearest_distances(gt, pred)
+    accuracy = 100.0 * float(to_gt.mean()) if len(pred) else float("inf")
+    completion = 100.0 * float(to_pred.mean())
+    precision, recall = _percent_within(to_gt, threshold), _percent_within(to_pred, threshold)
+    total = precision + recall
+    return {
+        "accuracy_cm": accuracy,
+        "completion_cm": completion,
+        "completion_ratio": recall,
+        "chamfer_l1_cm": 0.5 * (accuracy + completion),
+        "precision": precision,
+        "recall": recall,
+        "fscore": 2.0 * precision * recall / total if total > 0 else 0.0,
+    }
+
+
+def completion_ratio(pred_points: np.ndarray, gt_points: np.ndarray, threshold: float) -> float:
+    """100 · mean_j [min_i |g_j − p_i| < threshold] (%); nan for an empty ``gt_points``.
+
+    Used on a subset of the ground truth, e.g. the surface seen only by other agents
+    (``seen_only_by_others``), where an empty subset has no meaningful score.
+    """
+    pred = _as_points(pred_points, "pred_points")
+    gt = _as_points(gt_points, "gt_points")
+    if not threshold > 0:
+        raise ValueError(f"threshold must be > 0, got {threshold}")
+    if len(gt) == 0:
+        return float("nan")
+    return _percent_within(nearest_distances(gt, pred), threshold)
+
+
+def seen_only_by_others(visible: np.ndarray, owner: np.ndarray, agent: int) -> np.ndarray:
+    """Points another agent saw and ``agent`` never did, bool [P].
+
+    seen_p = (∃ n: owner_n ≠ agent ∧ visible[p, n]) ∧ ¬(∃ n: owner_n = agent ∧ visible[p, n]).
+
+    Args:
+        visible: bool [P, N] from ``visibility``.
+        owner: int [N], the agent whose training views include view n.
+        agent: the agent to score.
+    """
+    visible = np.asarray(visible, dtype=bool)
+    owner = np.asarray(owner).reshape(-1)
+    if visible.ndim != 2 or visible.shape[1] != len(owner):
+        raise ValueError(f"visible has shape {visible.shape}, expected [P, {len(owner)}] for owner")
+    mine = owner == agent
+    return visible[:, ~mine].any(axis=1) & ~visible[:, mine].any(axis=1)
