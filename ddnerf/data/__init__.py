@@ -1,4 +1,4 @@
-"""Datasets: readers, the procedural scene, camera rays and view partitions."""
+"""Datasets: readers, the procedural scene and room, camera rays and view partitions."""
 
 from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig
@@ -6,6 +6,8 @@ from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset, prepare_scen
 from ddnerf.data.partition import PARTITIONS, partition_views, select_views
 from ddnerf.data.procedural import generate_procedural
 from ddnerf.data.rays import RayBatcher, camera_rays
+from ddnerf.data.replica import load_replica
+from ddnerf.data.room import generate_room, read_room_scene
 from ddnerf.data.views import DatasetError, Views
 
 __all__ = [
@@ -18,9 +20,12 @@ __all__ = [
     "camera_rays",
     "evenly_spaced",
     "generate_procedural",
+    "generate_room",
     "load_blender",
     "load_dataset",
+    "load_replica",
     "partition_views",
     "prepare_scene",
+    "read_room_scene",
     "select_views",
 ]

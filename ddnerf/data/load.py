@@ -16,6 +16,8 @@ from ddnerf.data.llff import load_llff
 from ddnerf.data.nerfstudio import load_nerfstudio
 from ddnerf.data.partition import select_views
 from ddnerf.data.procedural import generate_procedural, scene_params
+from ddnerf.data.replica import load_replica
+from ddnerf.data.room import generate_room, room_params
 from ddnerf.data.views import Views
 
 if TYPE_CHECKING:
@@ -32,8 +34,13 @@ def procedural_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
     params = scene_params(
         cfg.scene_seed, cfg.resolution, cfg.train_views, _procedural_tests(cfg), cfg.near, cfg.far
     )
+    return _hashed(Path(cache_dir), "procedural", cfg.scene_seed, params)
+
+
+def _hashed(cache_dir: Path, kind: str, seed: int, params: dict) -> Path:
+    """``cache_dir/<kind>_s<seed>_<first 10 hex digits of the SHA-1 of params>``."""
     digest = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:10]
-    return Path(cache_dir) / f"procedural_s{cfg.scene_seed}_{digest}"
+    return cache_dir / f"{kind}_s{seed}_{digest}"
 
 
 def _procedural_tests(cfg: DatasetConfig) -> int:
@@ -52,6 +59,39 @@ def _generate_procedural(cfg: DatasetConfig, cache_dir: Path) -> Path:
         near=cfg.near,
         far=cfg.far,
     )
+
+
+def room_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
+    """Folder of the generated room: ``cfg.root`` or ``cache_dir/room_s<seed>_<hash>``.
+
+    The hash covers every room parameter (``room.room_params``), so different settings never
+    share a folder.
+    """
+    if cfg.root:
+        return Path(cfg.root)
+    params = room_params(cfg.scene_seed, cfg.resolution, cfg.frames, cfg.trajectories)
+    return _hashed(Path(cache_dir), "room", cfg.scene_seed, params)
+
+
+def _generate_room(cfg: DatasetConfig, cache_dir: Path) -> Path:
+    """Generate (or reuse) the room and return its NICE-SLAM Replica-layout folder."""
+    return generate_room(
+        room_root(cfg, cache_dir),
+        seed=cfg.scene_seed,
+        width=cfg.resolution,
+        frames=cfg.frames,
+        trajectories=cfg.trajectories,
+    )
+
+
+def _read_room(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    # the room's PNGs are written with its own scale, so dataset.depth_scale does not apply
+    folder = _generate_room(cfg, cache_dir)
+    return load_replica(folder, cfg.downscale, cfg.hold_every, cfg.near, cfg.far)
+
+
+def _read_replica(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_replica(cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale)
 
 
 def _blender_splits(folder: Path, cfg: DatasetConfig) -> tuple[Views, Views]:
@@ -90,11 +130,14 @@ DATASETS: dict[str, Reader] = {
     "llff": _read_llff,
     "nerfstudio": _read_nerfstudio,
     "eyeful": _read_eyeful,
+    "replica": _read_replica,
+    "room": _read_room,
 }
 """Dataset name -> reader ``(cfg, cache_dir) -> (train split, whole test split)``."""
 
 GENERATED: dict[str, Callable[[DatasetConfig, Path], Path]] = {
     "procedural": _generate_procedural,
+    "room": _generate_room,
 }
 """Datasets written to disk before they are read (once, by one process)."""
 
@@ -121,7 +164,8 @@ def load_dataset(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
 
     Args:
         cfg: dataset configuration.
-        cache_dir: folder for generated data (the procedural scene); created if needed.
+        cache_dir: folder for generated data (the procedural scene, the room); created if
+            needed.
 
     Raises:
         DatasetError: the scene on disk is missing or malformed.

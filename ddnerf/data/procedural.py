@@ -27,6 +27,7 @@ import math
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
 
@@ -233,33 +234,47 @@ def generate_procedural(
         ValueError: invalid parameters.
         DatasetError: ``root`` exists, is not empty and is not this scene.
     """
-    root = Path(root)
     params = scene_params(seed, resolution, train_views, test_views, near, far)
-    if _is_scene(root, params):
+    return publish_generated(Path(root), params, _is_scene, _write_scene, "a procedural scene")
+
+
+def publish_generated(
+    root: Path,
+    params: dict,
+    is_done: Callable[[Path, dict], bool],
+    write: Callable[[Path, dict], None],
+    what: str,
+) -> Path:
+    """Generate a scene into ``root`` atomically, or reuse it: the one way generated data lands.
+
+    ``write(folder, params)`` fills a temporary sibling ``root.name + ".tmp-*"``, which is
+    renamed to ``root`` only when complete, so a crash never leaves a scene that looks whole.
+    If ``is_done(root, params)`` already, ``root`` is reused as is; a copy that another process
+    published at the same moment is accepted.
+
+    Raises:
+        DatasetError: ``root`` exists, is not empty and is not this scene (``what``).
+    """
+    if is_done(root, params):
         return root
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise DatasetError(
-            f"{root}: exists but is not a procedural scene with parameters {params}; "
+            f"{root}: exists but is not {what} with parameters {params}; "
             "remove it or choose another folder"
         )
     root.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=root.name + ".tmp-", dir=root.parent))
     try:
         tmp.chmod(0o755)
-        _write_scene(tmp, params)
-        _publish(tmp, root, params)
+        write(tmp, params)
+        try:
+            if root.is_dir():
+                root.rmdir()
+            os.rename(tmp, root)
+        except OSError:
+            if not is_done(root, params):
+                raise
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return root
-
-
-def _publish(tmp: Path, root: Path, params: dict) -> None:
-    """Rename the finished ``tmp`` to ``root``; accept a copy another process just published."""
-    try:
-        if root.is_dir():
-            root.rmdir()
-        os.rename(tmp, root)
-    except OSError:
-        if not _is_scene(root, params):
-            raise

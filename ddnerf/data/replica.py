@@ -1,0 +1,409 @@
+"""Reader for RGB-D sequences in NICE-SLAM's Replica and Apartment (Azure Kinect) layouts.
+
+# Shapes: N frames, H image height, W image width, d downscale factor.
+
+On disk, NICE-SLAM Replica (also what ``room.generate_room`` writes)::
+
+    root/results/frame000000.jpg   colour, 8 bit
+    root/results/depth000000.png   uint16 z-depth, metres = value / scale, 0 = no measurement
+    root/traj.txt                  per frame one line of 16 numbers: row-major 4x4 camera-to-world
+
+NICE-SLAM Apartment (Azure Kinect)::
+
+    root/color/00000.jpg
+    root/depth/00000.png
+    root/scene/trajectory.log      per frame a header line "id id fitness", then 4 lines of 4
+
+Optionally ``cam_params.json`` in root or its parent (Co-SLAM's format)::
+
+    {"camera": {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
+                "scale": 6553.5}}
+
+Conventions: the files' camera-to-world poses are OpenCV's (x right, y down, z forward); ddnerf's
+Blender pose negates the y and z columns. Their principal point counts pixel centres at integers;
+ddnerf's at u + ½, so ``c_x = cx + ½`` and ``c_y = cy + ½``. Depth is z-depth, as in ``views``.
+Frames are sorted by file name, which is the camera's trajectory order; frame i's depth image is
+the one with the same name after its prefix ("frame"/"depth" for Replica, none for Apartment).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+
+from ddnerf.data.blender import (
+    area_downscale,
+    finite_float32,
+    read_json,
+    read_number,
+    read_rgba,
+    require_file,
+    scene_folder,
+)
+from ddnerf.data.partition import hold_out
+from ddnerf.data.views import DatasetError, Views
+
+log = logging.getLogger("ddnerf")
+
+CAMERA_KEYS = ("w", "h", "fx", "fy", "cx", "cy")
+ROTATION_TOLERANCE = 1e-3
+"""Largest ``|RᵀR − I|`` entry and ``|det R − 1|`` accepted for a pose's rotation."""
+
+
+class Layout(NamedTuple):
+    """Where one layout keeps its files, and its camera when there is no ``cam_params.json``."""
+
+    name: str
+    colour: str
+    depth: str
+    colour_prefix: str
+    depth_prefix: str
+    trajectory: str
+    camera: dict
+
+
+REPLICA = Layout(
+    "NICE-SLAM Replica", "results/frame*.jpg", "results/depth*.png", "frame", "depth",
+    "traj.txt", {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
+                 "scale": 6553.5},
+)  # fmt: skip
+APARTMENT = Layout(
+    # camera from NICE-SLAM's configs/Apartment/apartment.yaml (Azure Kinect, depth in mm)
+    "NICE-SLAM Apartment", "color/*.jpg", "depth/*.png", "", "", "scene/trajectory.log",
+    {"w": 1280, "h": 720, "fx": 607.4694213867188, "fy": 607.4534912109375,
+     "cx": 636.9967041015625, "cy": 369.2689514160156, "scale": 1000.0},
+)  # fmt: skip
+
+
+def detect_layout(root: Path) -> Layout:
+    """Replica when ``results/`` or ``traj.txt`` exists, Apartment for ``color/`` or ``scene/``.
+
+    Raises:
+        DatasetError: neither layout is there.
+    """
+    if (root / "results").is_dir() or (root / "traj.txt").is_file():
+        return REPLICA
+    if (root / "color").is_dir() or (root / "scene" / "trajectory.log").is_file():
+        return APARTMENT
+    raise DatasetError(
+        f"{root}: found neither results/frame*.jpg, results/depth*.png and traj.txt (NICE-SLAM "
+        "Replica) nor color/*.jpg, depth/*.png and scene/trajectory.log (NICE-SLAM Apartment)"
+    )
+
+
+def pair_files(root: Path, layout: Layout) -> list[tuple[Path, Path]]:
+    """(colour, depth) paths of every frame, sorted by name; each file must have its partner.
+
+    Raises:
+        DatasetError: no colour image, or a colour image without its depth image or the reverse.
+    """
+    colours, depths = sorted(root.glob(layout.colour)), sorted(root.glob(layout.depth))
+    if not colours:
+        raise DatasetError(f"{root / layout.colour}: no colour images ({layout.name} layout)")
+    key_c = {p.stem[len(layout.colour_prefix) :]: p for p in colours}
+    key_d = {p.stem[len(layout.depth_prefix) :]: p for p in depths}
+    counts = f"{len(colours)} colour images, {len(depths)} depth files"
+    for keys, others, what, prefix, pattern in (
+        (key_c, key_d, "depth file", layout.depth_prefix, layout.depth),
+        (key_d, key_c, "colour image", layout.colour_prefix, layout.colour),
+    ):
+        unpaired = sorted(keys.keys() - others.keys())
+        if unpaired:
+            key = unpaired[0]
+            missing = root / Path(pattern).parent / f"{prefix}{key}{Path(pattern).suffix}"
+            raise DatasetError(f"{missing}: {what} does not exist (for {keys[key].name}; {counts})")
+    return [(key_c[k], key_d[k]) for k in key_c]
+
+
+def _numbers(path: Path, lineno: int, text: str, count: int) -> np.ndarray:
+    """The ``count`` numbers on one line of a trajectory file, float64."""
+    tokens = text.split()
+    if len(tokens) != count:
+        raise DatasetError(f"{path}: line {lineno} has {len(tokens)} numbers, expected {count}")
+    values = []
+    for token in tokens:
+        try:
+            values.append(float(token))
+        except ValueError:
+            raise DatasetError(f"{path}: line {lineno}: {token[:40]!r} is not a number") from None
+    return np.array(values)
+
+
+def _lines(path: Path) -> list[tuple[int, str]]:
+    """(1-based line number, text) of the non-empty lines of a text file."""
+    require_file(path, "trajectory")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as err:
+        raise DatasetError(f"{path}: trajectory file could not be read ({err})") from err
+    return [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
+
+
+def read_trajectory(path: Path, layout: Layout) -> list[tuple[np.ndarray, str]]:
+    """(OpenCV camera-to-world float64 [4, 4], "line 3") of every pose in the trajectory file.
+
+    Raises:
+        DatasetError: naming the file and line, for a line that is not a row of numbers, and for
+            a trajectory.log whose non-empty lines are not blocks of 1 + 4.
+    """
+    lines = _lines(path)
+    if layout is REPLICA:
+        return [(_numbers(path, n, t, 16).reshape(4, 4), f"line {n}") for n, t in lines]
+    if len(lines) % 5:
+        raise DatasetError(
+            f"{path}: {len(lines)} non-empty lines are not a multiple of 5 (per frame a header "
+            "'id id fitness' and 4 lines of 4 numbers)"
+        )
+    poses = []
+    for start in range(0, len(lines), 5):
+        _numbers(path, *lines[start], 3)
+        rows = [_numbers(path, n, t, 4) for n, t in lines[start + 1 : start + 5]]
+        poses.append((np.stack(rows), f"lines {lines[start][0]}-{lines[start + 4][0]}"))
+    return poses
+
+
+def check_pose(c2w: np.ndarray, path: Path, where: str) -> None:
+    """A rigid camera-to-world: finite in float32, rotation with ``|RᵀR − I|, |det R − 1| ≤ 1e-3``,
+    last row 0 0 0 1.
+
+    Raises:
+        DatasetError: naming ``path`` and ``where`` (the line).
+    """
+    if not finite_float32(c2w):
+        raise DatasetError(f"{path}: {where}: pose has non-finite values (or beyond float32)")
+    rot = c2w[:3, :3]
+    ortho = float(np.abs(rot.T @ rot - np.eye(3)).max())
+    det = float(np.linalg.det(rot))
+    if ortho > ROTATION_TOLERANCE or abs(det - 1.0) > ROTATION_TOLERANCE:
+        raise DatasetError(
+            f"{path}: {where}: pose's 3x3 block is not a rotation (det {det:.6g}, "
+            f"max |RᵀR − I| {ortho:.3g}, tolerance {ROTATION_TOLERANCE})"
+        )
+    if np.abs(c2w[3] - [0.0, 0.0, 0.0, 1.0]).max() > ROTATION_TOLERANCE:
+        raise DatasetError(f"{path}: {where}: pose's last row is not 0 0 0 1")
+
+
+def read_camera(root: Path, layout: Layout) -> tuple[dict, str]:
+    """Camera (w, h, fx, fy, cx, cy, scale) from ``cam_params.json`` in root or its parent,
+    else the layout's default; and where it came from, for messages.
+
+    Raises:
+        DatasetError: the file is not Co-SLAM's format, or has a non-positive size, focal length
+            or scale.
+    """
+    for folder in (root, root.parent):
+        path = folder / "cam_params.json"
+        if path.is_file():
+            return _parse_camera(path, layout.camera["scale"]), str(path)
+    return dict(layout.camera), f"the {layout.name} default camera"
+
+
+def _parse_camera(path: Path, default_scale: float) -> dict:
+    camera = read_json(path, "camera parameters").get("camera")
+    if not isinstance(camera, dict):
+        raise DatasetError(f"{path}: missing object 'camera' (Co-SLAM's cam_params.json format)")
+    for key in CAMERA_KEYS:
+        if key not in camera:
+            raise DatasetError(f"{path}: 'camera' is missing key '{key}'")
+    out = {k: read_number(camera[k], f"{path}: 'camera.{k}'") for k in CAMERA_KEYS}
+    out["scale"] = read_number(camera.get("scale", default_scale), f"{path}: 'camera.scale'")
+    for key in ("w", "h"):
+        if out[key] != int(out[key]) or out[key] < 1:
+            raise DatasetError(f"{path}: 'camera.{key}' must be an integer >= 1, got {out[key]}")
+        out[key] = int(out[key])
+    for key in ("fx", "fy", "scale"):
+        if out[key] <= 0.0:
+            raise DatasetError(f"{path}: 'camera.{key}' must be > 0, got {out[key]}")
+    return out
+
+
+def read_depth(path: Path, scale: float) -> np.ndarray:
+    """A uint16 depth PNG in metres, ``value / scale``, float32 [H, W] (0: no measurement).
+
+    Raises:
+        DatasetError: the file does not decode or is not single-channel 16 bit.
+    """
+    require_file(path, "depth")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DatasetError(f"{path}: depth image could not be decoded (truncated or not a PNG)")
+    if raw.dtype != np.uint16 or raw.ndim != 2:
+        raise DatasetError(
+            f"{path}: depth must be a single-channel 16-bit PNG, got {raw.dtype} {raw.shape}"
+        )
+    return (raw.astype(np.float64) / scale).astype(np.float32)
+
+
+def crop_to_multiple(image: np.ndarray, factor: int) -> np.ndarray:
+    """The top-left ``(⌊H/d⌋ d, ⌊W/d⌋ d)`` of an image, so that d divides its size."""
+    h, w = image.shape[0] // factor * factor, image.shape[1] // factor * factor
+    return image[:h, :w]
+
+
+def downscale_nearest(depth: np.ndarray, factor: int) -> np.ndarray:
+    """Depth of the pixel nearest each d x d block's centre: ``z'[v, u] = z[d v + ⌊d/2⌋, d u +
+    ⌊d/2⌋]`` (exactly the centre for odd d, ½ pixel right of and below it for even d), so no
+    depth is ever averaged across an edge. The size is floored (``crop_to_multiple``)."""
+    half = factor // 2
+    return np.ascontiguousarray(crop_to_multiple(depth, factor)[half::factor, half::factor])
+
+
+def _check_sizes(
+    colour: Path,
+    depth: Path,
+    rgb: np.ndarray,
+    z: np.ndarray,
+    first: tuple[Path, tuple[int, ...]] | None,
+    camera: dict,
+    source: str,
+) -> None:
+    """Frame sizes: as the ``first`` frame's (path, (H, W)), else the camera's, and the depth's."""
+    wh = f"{rgb.shape[1]}x{rgb.shape[0]}"
+    if first is not None and rgb.shape[:2] != first[1]:
+        raise DatasetError(
+            f"{colour}: image is {wh}, {first[0].name} is {first[1][1]}x{first[1][0]}"
+        )
+    if first is None and rgb.shape[:2] != (camera["h"], camera["w"]):
+        raise DatasetError(f"{colour}: image is {wh}, {source} says {camera['w']}x{camera['h']}")
+    if z.shape != rgb.shape[:2]:
+        raise DatasetError(
+            f"{depth}: depth image is {z.shape[1]}x{z.shape[0]}, colour image {colour.name} is {wh}"
+        )
+
+
+class Frames(NamedTuple):
+    """The frames kept (a depth measurement), downscaled: indices into the sequence, images
+    float32 [H, W, 3], depths float32 [H, W] metres, file sizes in bytes (colour + depth)."""
+
+    kept: list[int]
+    images: list[np.ndarray]
+    depths: list[np.ndarray]
+    sizes: list[int]
+
+
+def _read_frames(
+    pairs: list[tuple[Path, Path]], camera: dict, source: str, scale: float, factor: int
+) -> Frames:
+    """Read, check and downscale every frame; skip (with a warning) all-zero depth images."""
+    kept, images, depths, sizes = [], [], [], []
+    first = None
+    for i, (colour, depth) in enumerate(pairs):
+        rgb = read_rgba(colour)[..., :3]
+        z = read_depth(depth, scale)
+        _check_sizes(colour, depth, rgb, z, first, camera, source)
+        if first is None:
+            first = (colour, rgb.shape[:2])
+            if min(first[1]) < factor:
+                raise DatasetError(f"{colour}: downscale {factor} exceeds the image size")
+        if not z.any():
+            log.warning("%s: depth image is all zero (no measurement); frame skipped", depth)
+            continue
+        kept.append(i)
+        images.append(area_downscale(np.ascontiguousarray(crop_to_multiple(rgb, factor)), factor))
+        depths.append(downscale_nearest(z, factor))
+        sizes.append(colour.stat().st_size + depth.stat().st_size)
+    return Frames(kept, images, depths, sizes)
+
+
+def load_replica(
+    root: str | Path,
+    downscale: int = 1,
+    hold_every: int = 8,
+    near: float = 0.05,
+    far: float = 12.0,
+    depth_scale: float | None = None,
+) -> tuple[Views, Views]:
+    """Load an RGB-D sequence (layouts in the module doc) as (train, test) views.
+
+    Frames whose depth image is all zero are skipped with a warning. Of the rest, in sequence
+    order, frames 0, k, 2k, ... (k = ``hold_every``) are the test split and the others train;
+    both keep the sequence (trajectory) order. Downscaling by d crops the image to a multiple
+    of d (floor), averages colour over d x d blocks (``cv2.INTER_AREA``), keeps the depth of
+    the pixel nearest each block's centre (``downscale_nearest``) and divides f_x, f_y, c_x,
+    c_y by d.
+
+    Args:
+        root: sequence folder.
+        downscale: integer factor d >= 1.
+        hold_every: k >= 2, see above.
+        near: near bound stored in the views, metres.
+        far: far bound stored in the views, metres.
+        depth_scale: PNG depth units per metre; None takes ``cam_params.json``'s ``scale`` or
+            the layout's default (6553.5 for Replica, 1000 for Apartment).
+
+    Returns:
+        (train, test) with images, depths in metres, Blender-convention poses and intrinsics.
+
+    Raises:
+        DatasetError: one line naming the file (and line) for missing or undecodable images,
+            unpaired colour and depth files, sizes that differ (from each other, the camera's
+            w x h or the colour image), a trajectory of another length than the frames, a
+            malformed or non-rigid pose, or when every depth image is all zero.
+        ValueError: ``depth_scale`` not a finite number > 0, or ``hold_every`` < 2.
+    """
+    if depth_scale is not None and not 0.0 < depth_scale < math.inf:
+        raise ValueError(f"depth_scale={depth_scale!r} must be a finite number > 0")
+    root = scene_folder(root, downscale)
+    factor = int(downscale)
+    layout = detect_layout(root)
+    pairs = pair_files(root, layout)
+    trajectory = root / layout.trajectory
+    poses = read_trajectory(trajectory, layout)
+    if len(poses) != len(pairs):
+        raise DatasetError(
+            f"{trajectory}: {len(poses)} poses for {len(pairs)} frames "
+            f"(colour images {root / layout.colour})"
+        )
+    for c2w, where in poses:
+        check_pose(c2w, trajectory, where)
+    camera, source = read_camera(root, layout)
+    scale = camera["scale"] if depth_scale is None else float(depth_scale)
+    frames = _read_frames(pairs, camera, source, scale, factor)
+    if not frames.kept:
+        raise DatasetError(f"{root}: every depth image is all zero; no frame to load")
+    train, test = hold_out(len(frames.kept), hold_every)
+    if len(train) == 0:
+        raise DatasetError(
+            f"{root}: {len(frames.kept)} frame(s) leave no training view with "
+            f"hold_every={hold_every}"
+        )
+    c2w = np.stack([poses[i][0] for i in frames.kept])
+    names = [pairs[i][0].stem for i in frames.kept]
+    split = [_views(idx, c2w, names, camera, factor, frames, (near, far)) for idx in (train, test)]
+    return split[0], split[1]
+
+
+def _views(
+    idx: np.ndarray,
+    c2w: np.ndarray,
+    names: list[str],
+    camera: dict,
+    factor: int,
+    frames: Frames,
+    bounds: tuple[float, float],
+) -> Views:
+    """Kept frames ``idx`` as Views (stacked straight from the per-frame arrays, so a split costs
+    one copy): Blender poses from the OpenCV ``c2w`` [N, 4, 4], intrinsics ``(fx, fy, cx + ½,
+    cy + ½) / d``, ``bounds`` = (near, far)."""
+    c2w = c2w[idx]
+    c2w[:, :3, 1:3] *= -1.0  # OpenCV (y down, z forward) -> Blender (y up, z backwards)
+    k = np.array([camera["fx"], camera["fy"], camera["cx"] + 0.5, camera["cy"] + 0.5]) / factor
+    height, width = frames.images[0].shape[:2]
+    return Views(
+        images=np.stack([frames.images[i] for i in idx]),
+        poses=c2w.astype(np.float32),
+        focal=float(k[0]),
+        height=height,
+        width=width,
+        near=float(bounds[0]),
+        far=float(bounds[1]),
+        names=[names[i] for i in idx],
+        depths=np.stack([frames.depths[i] for i in idx]),
+        file_bytes=np.asarray([frames.sizes[i] for i in idx], dtype=np.int64),
+        intrinsics=np.tile(k.astype(np.float32), (len(idx), 1)),
+    )

@@ -1,0 +1,390 @@
+"""Procedural room: three zones behind partition walls, exact RGB-D, one trajectory per agent.
+
+# Shapes: F frames per trajectory, T trajectories, H x W image, M = H W rays of one view.
+
+World: metres, z up, Blender-convention cameras. An open-top room, interior x ∈ [−3, 3],
+y ∈ [−2, 2], z ∈ [0, 2.4]: a floor slab (top at z = 0), four 0.1 m walls just outside the
+interior, and partition walls at x = ±1 (0.1 m thick, y from −2 to 0.6, leaving a doorway at
+y ∈ [0.6, 2]) that cut it into the zones left, middle and right. Floor and long walls are one
+box per zone, every zone with its own colours and pattern, and each zone holds 2–3 pieces of
+furniture drawn from the seed (a table; a shelf or cabinet against a wall; maybe a stool or a
+ball on the table), none touching another, a wall or a camera's 0.3 m neighbourhood.
+
+Trajectory a explores zone a: F frames on a circle of radius 0.5 m around the zone's centre at
+height 1.4 ± 0.1 m, each looking across the circle's centre (so the yaw sweeps 360°), pitched
+down 25°. Horizontal field of view 90°: ``f_x = f_y = ½ W / tan 45° = ½ W``, H = ⌊0.75 W + ½⌋,
+principal point at the image centre. Through the partitions, most of a zone is seen by its own
+trajectory only (e.g. the part of the left end wall with y < 0.6 by trajectory 0 alone).
+
+Frames are ray-cast exactly (``primitives``, rays as in ``rays.camera_rays`` so the nearest t is
+the z-depth) with the view-independent Lambert shading of ``procedural``; pixels that see the
+open top are black with depth 0. Written in the NICE-SLAM Replica layout of ``replica``::
+
+    results/frame000000.jpg    colour, JPEG quality 95 (trajectory 0's frames, then 1's, ...)
+    results/depth000000.png    uint16 round(z-depth x 6553.5)
+    traj.txt                   per frame 16 numbers (%.9g): camera-to-world, OpenCV convention
+    cam_params.json            Co-SLAM camera: w, h, fx, fy, cx = W/2 − ½, cy = H/2 − ½, scale
+    mesh.ply                   ground truth: the primitives' meshes with vertex colours
+    scene.json                 params, light, primitives, bounds, zones, trajectories (last)
+"""
+
+from __future__ import annotations
+
+import colorsys
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from ddnerf.data.blender import as_matrix, read_json
+from ddnerf.data.primitives import INTERSECT, PATTERNS, Primitive, albedo, primitive_mesh, shade
+from ddnerf.data.procedural import AMBIENT, LIGHT, publish_generated
+from ddnerf.data.views import DatasetError
+
+FORMAT_VERSION = 1
+WALL_HEIGHT, THICK, DOOR_Y = 2.4, 0.1, 0.6
+ZONES = (("left", -3.0, -1.05), ("middle", -0.95, 0.95), ("right", 1.05, 3.0))
+"""Zone name and interior x range (y ∈ [−2, 2] for all)."""
+SEGMENTS_X = (-3.1, -1.0, 1.0, 3.1)
+"""x boundaries of each zone's floor and long-wall boxes (partition centre planes)."""
+BOUNDS = ((-3.1, -2.1, -0.1), (3.1, 2.1, 2.5))
+"""Interior (floor top, walls' inner faces, wall tops) padded by 0.1 m."""
+LOOP_RADIUS, HEIGHT, BOB, PITCH_DEG = 0.5, 1.4, 0.1, 25.0
+CLEARANCE = 0.3
+DEPTH_SCALE = 6553.5
+"""PNG depth units per metre (Replica's); 65535 units = 10 m, beyond the room's 7.6 m diagonal."""
+
+
+def _box(lo: tuple, hi: tuple, colors: tuple, pattern: str, frequency: float) -> Primitive:
+    """Axis-aligned box from its corners."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    return Primitive(
+        "box", _r((lo + hi) / 2), _r((hi - lo) / 2), colors, pattern, round(frequency, 6)
+    )
+
+
+def _r(values: object) -> tuple[float, ...]:
+    """Rounded to 6 decimals, so that scene.json round-trips exactly."""
+    return tuple(round(float(v), 6) for v in values)
+
+
+def _colors(hue: float, sat: tuple[float, float], val: tuple[float, float]) -> tuple:
+    """A light and a dark albedo of one hue, for a pattern to alternate between."""
+    light = colorsys.hsv_to_rgb(hue % 1.0, sat[0], val[0])
+    dark = colorsys.hsv_to_rgb((hue + 0.04) % 1.0, sat[1], val[1])
+    return _r(light), _r(dark)
+
+
+def zone_shell(zone: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
+    """Zone ``zone``'s floor, long-wall, end-wall and partition-face boxes in its own colours."""
+    xa, xb = SEGMENTS_X[zone], SEGMENTS_X[zone + 1]
+    wall = _colors(hue, (0.35, 0.55), (0.9, 0.6))
+    pattern, freq = str(rng.choice(["checker", "stripes"])), float(rng.uniform(2.5, 4.0))
+    boxes = [((xa, 2.0, 0.0), (xb, 2.1, WALL_HEIGHT)), ((xa, -2.1, 0.0), (xb, -2.0, WALL_HEIGHT))]
+    if zone == 0:
+        boxes.append(((-3.1, -2.0, 0.0), (-3.0, 2.0, WALL_HEIGHT)))
+    if zone == 2:
+        boxes.append(((3.0, -2.0, 0.0), (3.1, 2.0, WALL_HEIGHT)))
+    for x in (xa, xb):  # this zone's half of each partition it borders
+        if abs(x) == 1.0:
+            near_x = x + (THICK / 2 if x == xa else -THICK / 2)
+            boxes.append(((min(x, near_x), -2.0, 0.0), (max(x, near_x), DOOR_Y, WALL_HEIGHT)))
+    prims = [_box(lo, hi, wall, pattern, freq) for lo, hi in boxes]
+    floor = _colors(hue + 0.5, (0.25, 0.45), (0.8, 0.45))
+    tiles = float(rng.uniform(1.5, 2.5))
+    prims.append(_box((xa, -2.1, -THICK), (xb, 2.1, 0.0), floor, "checker", tiles))
+    return prims
+
+
+FURNITURE_HALF = {
+    "table": ((0.3, 0.45), (0.22, 0.32), (0.375, 0.375)),
+    "cabinet": ((0.2, 0.3), (0.18, 0.25), (0.4, 0.45)),
+    "shelf": ((0.3, 0.45), (0.12, 0.18), (0.8, 0.95)),
+}
+"""Half-extent ranges (x, y, z) of the box furniture, metres."""
+
+
+def _footprint_ok(
+    lo: np.ndarray, hi: np.ndarray, top: float, centre: np.ndarray, placed: list
+) -> bool:
+    """No other footprint within 0.1 m, and ≥ 0.3 m (+ 5 cm) from every camera of the zone:
+    the camera circle lies at horizontal distance ≥ dist(centre, footprint) − 0.5 and height
+    ≥ 1.3 from it."""
+    if any((lo < q_hi + 0.1).all() and (q_lo < hi + 0.1).all() for q_lo, q_hi in placed):
+        return False
+    horizontal = np.linalg.norm(np.maximum(np.maximum(lo - centre, centre - hi), 0.0))
+    low_enough = top <= HEIGHT - BOB - CLEARANCE - 0.05
+    return low_enough or horizontal >= LOOP_RADIUS + CLEARANCE + 0.05
+
+
+def _place(rng: np.random.Generator, kind: str, zone: int, placed: list) -> tuple:
+    """Seeded position of one piece of furniture in the zone: (center, half extents)."""
+    _, x0, x1 = ZONES[zone]
+    centre = np.array([(x0 + x1) / 2, 0.0])
+    for _ in range(500):
+        if kind == "stool":
+            r, hz = rng.uniform(0.15, 0.22), rng.uniform(0.2, 0.3)
+            half = np.array([r, r, hz])
+        else:
+            half = np.array([rng.uniform(*span) for span in FURNITURE_HALF[kind]])
+            if kind != "shelf" and rng.uniform() < 0.5:
+                half[:2] = half[1::-1]
+        x = rng.uniform(x0 + 0.05 + half[0], x1 - 0.05 - half[0])
+        if kind in ("shelf", "cabinet"):  # against the front or back wall
+            y = rng.choice([-1.0, 1.0]) * (2.0 - 0.02 - half[1])
+        else:
+            y = rng.uniform(-1.95 + half[1], 1.95 - half[1])
+        lo, hi = np.array([x, y]) - half[:2], np.array([x, y]) + half[:2]
+        if _footprint_ok(lo, hi, 2 * half[2], centre, placed):
+            placed.append((lo, hi))
+            return np.array([x, y, half[2]]), half
+    raise RuntimeError(f"room: could not place a {kind} in zone {ZONES[zone][0]}")
+
+
+def _look(rng: np.random.Generator, hue: float) -> tuple:
+    """Colours, pattern and frequency of one piece of furniture, as in ``procedural``."""
+    pattern = str(rng.choice(PATTERNS))
+    freq = 2.0 * int(rng.integers(2, 5)) if pattern == "sectors" else float(rng.uniform(4, 8))
+    return _colors(hue, (0.7, 0.55), (0.92, 0.45)), pattern, freq
+
+
+def zone_furniture(zone: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
+    """2–3 pieces: a table, a shelf or cabinet, and with probability ½ a stool or a ball."""
+    kinds = ["table", str(rng.choice(["shelf", "cabinet"]))]
+    if rng.uniform() < 0.5:
+        kinds.append(str(rng.choice(["stool", "ball"])))
+    placed: list = []
+    prims = []
+    for kind in kinds:
+        colors, pattern, freq = _look(rng, hue + rng.uniform(0.2, 0.8))
+        if kind == "ball":  # resting on the table, top ≤ 0.95 m: clear of the cameras
+            table = prims[0]
+            r = float(rng.uniform(0.08, 0.1))
+            center = (table.center[0], table.center[1], 2 * table.size[2] + r)
+            ball = Primitive("sphere", _r(center), (round(r, 6),), colors, pattern, round(freq, 6))
+            prims.append(ball)
+            continue
+        center, half = _place(rng, kind, zone, placed)
+        kw = {"colors": colors, "pattern": pattern, "frequency": round(freq, 6)}
+        if kind == "stool":
+            prims.append(Primitive("cylinder", _r(center), _r(half[1:]), **kw))
+        else:
+            prims.append(Primitive("box", _r(center), _r(half), **kw))
+    return prims
+
+
+def sample_room(seed: int) -> list[Primitive]:
+    """Every primitive of room ``seed``: per zone its shell, then its furniture."""
+    rng = np.random.default_rng([seed, 1])
+    hue0 = float(rng.uniform())
+    prims = []
+    for zone in range(len(ZONES)):
+        hue = hue0 + zone / len(ZONES)
+        prims += zone_shell(zone, hue, rng) + zone_furniture(zone, hue, rng)
+    return prims
+
+
+def camera_pose(eye: np.ndarray, forward: np.ndarray) -> np.ndarray:
+    """Blender camera-to-world [4, 4] at ``eye`` looking along ``forward``, image x horizontal.
+
+    ``x = f × e_z / |f × e_z|``, ``y = x × f``, ``z = −f`` (so x × y = z, det 1).
+    """
+    f = forward / np.linalg.norm(forward)
+    right = np.cross(f, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    c2w = np.eye(4)
+    c2w[:3, 0], c2w[:3, 1], c2w[:3, 2], c2w[:3, 3] = right, np.cross(right, f), -f, eye
+    return c2w
+
+
+def trajectory_poses(zone: int, frames: int, phase: float) -> np.ndarray:
+    """F Blender poses float64 [F, 4, 4] circling zone ``zone`` (module doc).
+
+    ``θ_k = phase + 2πk/F``; eye ``(x_c + r cos θ, r sin θ, 1.4 + 0.1 sin 2θ)``, looking along
+    ``(−cos θ cos p, −sin θ cos p, −sin p)`` with r = 0.5 m and pitch p = 25°. Values are rounded
+    to float32, which is what the reader returns from ``traj.txt``.
+    """
+    _, x0, x1 = ZONES[zone]
+    theta = phase + 2.0 * math.pi * np.arange(frames) / frames
+    eye = np.stack(
+        [(x0 + x1) / 2 + LOOP_RADIUS * np.cos(theta), LOOP_RADIUS * np.sin(theta),
+         HEIGHT + BOB * np.sin(2.0 * theta)], -1
+    )  # fmt: skip
+    p = math.radians(PITCH_DEG)
+    look = np.stack([-np.cos(theta) * math.cos(p), -np.sin(theta) * math.cos(p)], -1)
+    look = np.concatenate([look, np.full((frames, 1), -math.sin(p))], -1)
+    poses = np.stack([camera_pose(e, f) for e, f in zip(eye, look)])
+    return poses.astype(np.float32).astype(np.float64)
+
+
+def room_poses(seed: int, frames: int, trajectories: int) -> np.ndarray:
+    """Trajectory 0's F poses, then 1's, ...: float64 [T F, 4, 4]; phases drawn from the seed."""
+    phases = np.random.default_rng([seed, 2]).uniform(0.0, 2.0 * math.pi, len(ZONES))
+    return np.concatenate([trajectory_poses(a, frames, phases[a]) for a in range(trajectories)])
+
+
+def image_size(width: int) -> tuple[int, int]:
+    """(H, W) = (⌊0.75 W + ½⌋, W)."""
+    return int(math.floor(0.75 * width + 0.5)), int(width)
+
+
+def render_frame(prims: list[Primitive], c2w: np.ndarray, width: int) -> tuple[np.ndarray, ...]:
+    """Ray-cast one view: (rgb float64 [H, W, 3] in [0, 1], z-depth float64 [H, W], 0 = miss).
+
+    ``d = R [(u + ½ − W/2)/f, −(v + ½ − H/2)/f, −1]`` with f = W/2, so the nearest hit
+    ``t* = min_p t_p`` is the z-depth; missed pixels are black.
+    """
+    height, width = image_size(width)
+    focal = 0.5 * width
+    u = (np.arange(width) + 0.5 - 0.5 * width) / focal
+    v = (np.arange(height) + 0.5 - 0.5 * height) / focal
+    uu, vv = np.meshgrid(u, v, indexing="xy")
+    d = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3) @ c2w[:3, :3].T
+    o = np.broadcast_to(c2w[:3, 3], d.shape)
+    hits = [INTERSECT[p.kind](o, d, p) for p in prims]
+    t_all = np.stack([t for t, _ in hits])
+    nearest, t = t_all.argmin(0), t_all.min(0)
+    hit = np.isfinite(t)
+    rgb = np.zeros_like(d)
+    light = np.asarray(LIGHT) / np.linalg.norm(LIGHT)
+    for i, (prim, (_, normal)) in enumerate(zip(prims, hits)):
+        sel = hit & (nearest == i)
+        rgb[sel] = shade(albedo(o[sel] + t[sel, None] * d[sel], prim), normal[sel], light, AMBIENT)
+    depth = np.where(hit, t, 0.0)
+    return rgb.reshape(height, width, 3), depth.reshape(height, width)
+
+
+def _write_frames(folder: Path, prims: list[Primitive], poses: np.ndarray, width: int) -> None:
+    """Render every pose into ``folder/results`` and write ``traj.txt``."""
+    (folder / "results").mkdir()
+    lines = []
+    for i, c2w in enumerate(poses):
+        rgb, depth = render_frame(prims, c2w, width)
+        bgr = np.round(255.0 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)[..., ::-1]
+        units = np.round(depth * DEPTH_SCALE)
+        if units.max() > np.iinfo(np.uint16).max:
+            raise ValueError(f"room: depth {depth.max():.2f} m does not fit a uint16 PNG")
+        for name, image, flags in (
+            (f"frame{i:06d}.jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]),
+            (f"depth{i:06d}.png", units.astype(np.uint16), []),
+        ):
+            if not cv2.imwrite(str(folder / "results" / name), np.ascontiguousarray(image), flags):
+                raise OSError(f"{folder / 'results' / name}: could not be written")
+        opencv = c2w.copy()
+        opencv[:3, 1:3] *= -1.0  # Blender (y up, z backwards) -> OpenCV (y down, z forward)
+        lines.append(" ".join(f"{x:.9g}" for x in opencv.reshape(-1)))
+    (folder / "traj.txt").write_text("\n".join(lines) + "\n")
+
+
+def _write_room(folder: Path, params: dict) -> None:
+    """Write every file of the room into ``folder``; ``scene.json`` last."""
+    prims = sample_room(params["seed"])
+    frames, count = params["frames"], params["trajectories"]
+    _write_frames(folder, prims, room_poses(params["seed"], frames, count), params["width"])
+    height, width = image_size(params["width"])
+    camera = {"w": width, "h": height, "fx": 0.5 * width, "fy": 0.5 * width}
+    camera.update(cx=0.5 * width - 0.5, cy=0.5 * height - 0.5, scale=DEPTH_SCALE)
+    (folder / "cam_params.json").write_text(json.dumps({"camera": camera}, indent=1))
+    trimesh.util.concatenate([primitive_mesh(p) for p in prims]).export(folder / "mesh.ply")
+    scene = {
+        "format_version": FORMAT_VERSION,
+        "kind": "room",
+        "params": params,
+        "light": LIGHT,
+        "ambient": AMBIENT,
+        "bounds": BOUNDS,
+        "zones": [{"name": n, "min": [x0, -2.0], "max": [x1, 2.0]} for n, x0, x1 in ZONES],
+        "trajectories": [[a * frames, (a + 1) * frames] for a in range(count)],
+        "primitives": [asdict(p) for p in prims],
+    }
+    (folder / "scene.json").write_text(json.dumps(scene, indent=1))
+
+
+def room_params(seed: int = 0, width: int = 80, frames: int = 40, trajectories: int = 3) -> dict:
+    """The checked, JSON-ready parameters that fully determine a room.
+
+    Raises:
+        ValueError: width < 16, frames < 2, or trajectories not in 1..3 (one per zone).
+    """
+    for name, value, low, high in (
+        ("width", width, 16, math.inf),
+        ("frames", frames, 2, math.inf),
+        ("trajectories", trajectories, 1, len(ZONES)),
+    ):
+        if isinstance(value, bool) or int(value) != value or not low <= value <= high:
+            span = f">= {low}" if high == math.inf else f"in {low}..{high} (one per zone)"
+            raise ValueError(f"{name} must be an integer {span}, got {value!r}")
+    return {
+        "seed": int(seed),
+        "width": int(width),
+        "frames": int(frames),
+        "trajectories": int(trajectories),
+    }
+
+
+def read_room_scene(root: str | Path) -> dict:
+    """The parsed ``scene.json`` of a generated room (keys in ``_write_room``; ``bounds`` is
+    [[x, y, z]_min, [x, y, z]_max] in metres, ``trajectories`` the [first, end) frame ranges).
+
+    Raises:
+        DatasetError: the file is missing, not JSON, not a room of this format version, or its
+            bounds or trajectories are malformed.
+    """
+    path = Path(root) / "scene.json"
+    scene = read_json(path, "room scene")
+    if scene.get("kind") != "room" or scene.get("format_version") != FORMAT_VERSION:
+        raise DatasetError(f"{path}: not a room scene of format version {FORMAT_VERSION}")
+    for key in ("params", "bounds", "zones", "trajectories", "primitives"):
+        if key not in scene:
+            raise DatasetError(f"{path}: missing key '{key}'")
+    bounds = as_matrix(scene["bounds"], (2, 3), path, "'bounds'")
+    if not (bounds[0] < bounds[1]).all():
+        raise DatasetError(f"{path}: 'bounds' minimum must be below its maximum on every axis")
+    ranges = scene["trajectories"]
+    ok = isinstance(ranges, list) and all(
+        isinstance(r, list) and len(r) == 2 and all(type(i) is int for i in r) and 0 <= r[0] < r[1]
+        for r in ranges
+    )
+    if not ok or not ranges:
+        raise DatasetError(f"{path}: 'trajectories' must be a list of [first, end) frame ranges")
+    return scene
+
+
+def _is_room(root: Path, params: dict) -> bool:
+    """Whether ``root`` holds a complete room generated with exactly ``params``."""
+    try:
+        scene = json.loads((root / "scene.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(scene, dict):
+        return False
+    ours = scene.get("kind") == "room" and scene.get("format_version") == FORMAT_VERSION
+    return ours and scene.get("params") == params
+
+
+def generate_room(
+    root: str | Path, seed: int = 0, width: int = 80, frames: int = 40, trajectories: int = 3
+) -> Path:
+    """Generate the room into ``root`` (NICE-SLAM Replica layout) and return ``root``.
+
+    Written into a temporary sibling ``root.name + ".tmp-*"`` and renamed to ``root`` only when
+    complete; a ``root`` that already holds this room is reused as is (several processes may
+    call this at once).
+
+    Args:
+        root: target folder; its parent is created if needed.
+        seed: seed of the furniture, colours and trajectory phases.
+        width: image width W in pixels (>= 16); H = ⌊0.75 W + ½⌋.
+        frames: frames per trajectory (>= 2).
+        trajectories: 1..3; trajectory a explores zone a (left, middle, right).
+
+    Raises:
+        ValueError: invalid parameters.
+        DatasetError: ``root`` exists, is not empty and is not this room.
+    """
+    params = room_params(seed, width, frames, trajectories)
+    return publish_generated(Path(root), params, _is_room, _write_room, "a room")

@@ -1,0 +1,141 @@
+"""RGB-D frames as they arrive along a robot's trajectory, and ray batches drawn from them.
+
+# Shapes: N frames, B batch size, M measured pixels of all frames.
+
+Offline (``train.mode=offline``) an agent holds all of its frames from the start. Online
+(``train.mode=online``) its frames arrive in trajectory order, F = ``train.frames_per_round``
+per communication round: in round k it holds the first min(n, F (k + 1)) frames of each of its
+segments (one segment per trajectory it owns: an agent owns one, the centralised server all of
+them, each arriving at the robots' pace). Every ``train.keyframe_every``-th frame it has received
+is a keyframe; each batch draws ``train.current_fraction`` of its rays from the F newest frames
+of each segment and the rest from the keyframes (Co-SLAM's mapping: the current window plus a
+keyframe buffer, so old parts of the map keep being refreshed).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from ddnerf.data.rays import view_rays
+from ddnerf.data.views import Views
+
+
+class RGBDBatch(NamedTuple):
+    """Training rays with a depth measurement: origins, dirs, rgb [B, 3], depth [B] (> 0)."""
+
+    origins: Tensor
+    dirs: Tensor
+    rgb: Tensor
+    depth: Tensor
+
+
+class FrameStream:
+    """Which frames an agent holds in each round, online or offline.
+
+    Args:
+        segments: [start, end) frame ranges of the agent's views, one per trajectory it owns,
+            each in arrival order.
+        online: frames arrive over the rounds; else every frame is there from round 0.
+        per_round: F, frames of each segment that arrive per round.
+        keyframe_every: every such frame received (0, K, 2K, ... within a segment) is a keyframe.
+    """
+
+    def __init__(
+        self, segments: list[tuple[int, int]], online: bool, per_round: int, keyframe_every: int
+    ) -> None:
+        self.segments = [(int(a), int(b)) for a, b in segments]
+        self.online, self.per_round, self.keyframe_every = online, per_round, keyframe_every
+        self.start_round(0)
+
+    def start_round(self, k: int) -> None:
+        """Makes round k's frames ``current`` (the training loop calls this every round)."""
+        self.round = k
+        self.current = self.frames(k)
+
+    def rounds_to_receive(self) -> int:
+        """Rounds until the last frame has arrived (1 offline)."""
+        if not self.online:
+            return 1
+        longest = max(b - a for a, b in self.segments)
+        return -(-longest // self.per_round)
+
+    def received(self, k: int) -> int:
+        """Frames held in round k, over all segments."""
+        if not self.online:
+            return sum(b - a for a, b in self.segments)
+        return sum(min(b - a, self.per_round * (k + 1)) for a, b in self.segments)
+
+    def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """(current frames, keyframes) held in round k, as frame indices.
+
+        Offline, every frame is both: batches are uniform over all measured pixels.
+        """
+        if not self.online:
+            every = np.concatenate([np.arange(a, b) for a, b in self.segments])
+            return every, every
+        n = self.per_round * (k + 1)
+        current, keys = [], []
+        for a, b in self.segments:
+            end = min(b, a + n)
+            current.append(np.arange(max(a, end - self.per_round), end))
+            keys.append(np.arange(a, end, self.keyframe_every))
+        return np.concatenate(current), np.concatenate(keys)
+
+
+class RGBDBatcher:
+    """Random batches of measured rays (depth > 0) from a chosen set of frames.
+
+    Rays are precomputed once. A batch picks frames uniformly from the set, then a measured
+    pixel uniformly within each picked frame, so every frame counts the same whatever its
+    number of valid pixels; ``uniform`` draws uniformly over all measured pixels instead.
+    """
+
+    def __init__(self, views: Views, batch_size: int, generator: torch.Generator) -> None:
+        if views.depths is None:
+            raise ValueError("model=sdf needs depth images: this dataset has none")
+        origins, dirs, rgb, depth, counts = [], [], [], [], []
+        for n in range(len(views)):
+            rays = view_rays(views, n)
+            valid = torch.from_numpy(views.depths[n] > 0)
+            origins.append(rays.origins[valid])
+            dirs.append(rays.dirs[valid])
+            rgb.append(torch.from_numpy(views.images[n])[valid])
+            depth.append(torch.from_numpy(views.depths[n])[valid])
+            counts.append(int(valid.sum()))
+        self.origins, self.dirs = torch.cat(origins), torch.cat(dirs)
+        self.rgb, self.depth = torch.cat(rgb).float(), torch.cat(depth).float()
+        self.counts = torch.tensor(counts, dtype=torch.int64)
+        self.offsets = torch.cumsum(self.counts, 0) - self.counts
+        self.batch_size, self.generator = int(batch_size), generator
+
+    def _take(self, idx: Tensor) -> RGBDBatch:
+        return RGBDBatch(self.origins[idx], self.dirs[idx], self.rgb[idx], self.depth[idx])
+
+    def uniform(self) -> RGBDBatch:
+        """B rays uniform over every measured pixel."""
+        idx = torch.randint(int(self.counts.sum()), (self.batch_size,), generator=self.generator)
+        return self._take(idx)
+
+    def from_frames(self, frames: np.ndarray, count: int) -> Tensor:
+        """``count`` ray indices: a frame uniformly from ``frames``, then a pixel within it."""
+        frames = torch.as_tensor(frames, dtype=torch.int64)
+        frames = frames[self.counts[frames] > 0]
+        if not len(frames):
+            raise ValueError("none of the frames to sample from has a measured pixel")
+        pick = frames[torch.randint(len(frames), (count,), generator=self.generator)]
+        within = (torch.rand(count, generator=self.generator) * self.counts[pick]).long()
+        return self.offsets[pick] + torch.minimum(within, self.counts[pick] - 1)
+
+    def next(
+        self, current: np.ndarray, keyframes: np.ndarray, current_fraction: float
+    ) -> RGBDBatch:
+        """B rays: ``round(B · current_fraction)`` from ``current``, the rest from ``keyframes``."""
+        n_current = round(self.batch_size * current_fraction)
+        parts = [self.from_frames(current, n_current)] if n_current else []
+        if self.batch_size - n_current:
+            parts.append(self.from_frames(keyframes, self.batch_size - n_current))
+        return self._take(torch.cat(parts))
