@@ -21,6 +21,7 @@ from functools import cached_property
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from omegaconf import OmegaConf
 from tqdm import tqdm
@@ -33,6 +34,9 @@ from ddnerf.comm.exchange import GlooExchange, PeerError
 from ddnerf.comm.schedule import CommSchedule, build_schedule
 from ddnerf.config import Config
 from ddnerf.data import RayBatcher, Views, load_dataset, partition_views, prepare_scene
+from ddnerf.data.load import room_root
+from ddnerf.data.stream import FrameStream, RGBDBatcher
+from ddnerf.eval import mapping
 from ddnerf.eval.evaluate import evaluate, save_images
 from ddnerf.eval.gradients import plot_gradients
 from ddnerf.eval.metrics import consensus_distance, lpips_metric
@@ -49,6 +53,7 @@ from ddnerf.eval.traffic import communication_summary, format_traffic, raw_data_
 from ddnerf.faults import Faults
 from ddnerf.models import NeRF, build_model, density_layers
 from ddnerf.rendering import render_rays
+from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
 
 log = logging.getLogger("ddnerf")
 
@@ -59,13 +64,22 @@ class SetupError(Exception):
 
 @dataclass
 class Setup:
-    """What an agent holds before its first round."""
+    """What an agent holds before its first round.
+
+    For RGB-D mapping (``model=sdf``) also: the [start, end) ranges of ``train`` that are its
+    trajectories (one; all of them for the centralised server), the scene box, and, for the
+    final evaluation only, every agent's training cameras with the trajectory each belongs to.
+    """
 
     train: Views
     test: Views
     schedule: CommSchedule
     partition: list[list[str]]
     raw: dict[str, Any]
+    segments: list[tuple[int, int]] = field(default_factory=list)
+    bounds: torch.Tensor | None = None
+    cameras: Views | None = None
+    owner: Any = None
 
 
 @dataclass
@@ -107,6 +121,7 @@ class Run:
     gen: torch.Generator  # the agent's ray sampling
     faults: Faults
     t_start: float
+    stream: FrameStream | None = None  # the frames held in each round (model=sdf)
     progress: Progress = field(default_factory=Progress)
     last_good: dict[str, Any] | None = None  # the snapshot at the start of the current round
 
@@ -184,11 +199,19 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
     if setup is None:
         return 2
     torch.manual_seed(cfg.seed)  # the same Θ⁰ on every agent
-    run = _build(cfg, info, run_dir, setup, build_model(cfg.model), t_start)
+    run = _build(cfg, info, run_dir, setup, build_model(cfg.model, setup.bounds), t_start)
     start = _agreed_resume(run)
     if start is None:
         return 2
     run.faults.arm(resumed=start > 0)
+    if info.is_main and run.stream is not None and run.stream.online:
+        need = run.stream.rounds_to_receive()
+        if cfg.train.rounds < need:
+            log.warning(
+                "train.rounds=%d ends before the last frames arrive (round %d at "
+                "train.frames_per_round=%d): the rest are never trained on",
+                cfg.train.rounds, need, cfg.train.frames_per_round,
+            )  # fmt: skip
     if info.is_main:
         algo = run.algo
         log.info(
@@ -251,11 +274,70 @@ def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     talks = ALGORITHMS[cfg.algorithm.name].communicates
     trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path
     schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
-    return Setup(train.subset(parts[info.rank]), test, schedule, names, raw_data_cost(train))
+    setup = Setup(train.subset(parts[info.rank]), test, schedule, names, raw_data_cost(train))
+    if cfg.model.kind == "sdf":
+        _mapping_setup(cfg, setup, train, info)
+    return setup
+
+
+def _mapping_setup(cfg: Config, setup: Setup, train: Views, info: dist.DistInfo) -> None:
+    """The trajectories, scene box and evaluation cameras of RGB-D mapping.
+
+    The trajectories are the partition into ``cfg.agents`` parts, whoever trains: the
+    centralised server holds them all, each arriving at its robot's pace.
+    """
+    if train.depths is None:
+        raise ValueError(f"model=sdf needs depth images; dataset={cfg.dataset.name} has none")
+    parts = partition_views(train.poses, cfg.agents, cfg.dataset.partition)
+    owner = np.zeros(len(train), dtype=np.int64)
+    for a, idx in enumerate(parts):
+        owner[idx] = a
+    mine = parts if cfg.algorithm.name == "centralized" else [parts[info.rank]]
+    order = np.concatenate(mine)
+    setup.train = train.subset(order)
+    ends = np.cumsum([len(p) for p in mine])
+    setup.segments = [(int(e - len(p)), int(e)) for p, e in zip(mine, ends)]
+    setup.cameras, setup.owner = train, owner
+    if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
+        pad = 2 * cfg.model.truncation
+        setup.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
 
 
 def _topology_name(cfg: Config, algo: Algorithm) -> str:
     return cfg.topology.name if algo.communicates else "none"
+
+
+def make_rgbd_loss_fn(
+    cfg: Config,
+    model: NeRF,
+    views: Views,
+    gen: torch.Generator,
+    stream: FrameStream,
+    faults: Faults | None = None,
+) -> Callable[[], torch.Tensor]:
+    """The RGB-D mapping loss L_i (``model=sdf``): each call draws ``cfg.train.batch_rays``
+    measured rays from the frames ``stream`` holds in its current round (``data.stream``),
+    samples them around the measured depth and returns the weighted sum of the colour, depth,
+    SDF and free-space losses (``rendering.sdf``)."""
+    batcher = RGBDBatcher(views, cfg.train.batch_rays, gen)
+    m, field_ = cfg.model, model.coarse
+    weights = RGBDLossWeights(m.w_color, m.w_depth, m.w_sdf, m.w_free)
+
+    def loss_fn() -> torch.Tensor:
+        if stream.online:
+            current, keys = stream.current
+            batch = batcher.next(current, keys, cfg.train.current_fraction)
+        else:
+            batch = batcher.uniform()
+        t = depth_guided_samples(
+            batch.depth, views.near, m.truncation, m.n_coarse, m.n_surface, gen
+        )
+        s, rgb = field_(batch.origins[:, None, :] + t[..., None] * batch.dirs[:, None, :])
+        losses = rgbd_losses(s, rgb, t, batch.rgb, batch.depth, m.truncation)
+        loss = total_loss(losses, weights)
+        return loss if faults is None else faults.loss(loss)
+
+    return loss_fn
 
 
 def make_loss_fn(
@@ -287,14 +369,22 @@ def make_loss_fn(
 def _build(cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model, t_start) -> Run:
     gen = torch.Generator().manual_seed(cfg.seed * 7919 + info.rank + 1)
     faults = Faults(cfg.fault, info.rank)
-    loss_fn = make_loss_fn(cfg, model, setup.train, gen, faults)
+    stream = None
+    if cfg.model.kind == "sdf":
+        t = cfg.train
+        stream = FrameStream(
+            setup.segments, t.mode == "online", t.frames_per_round, t.keyframe_every
+        )
+        loss_fn = make_rgbd_loss_fn(cfg, model, setup.train, gen, stream, faults)
+    else:
+        loss_fn = make_loss_fn(cfg, model, setup.train, gen, faults)
     exchange = GlooExchange(setup.schedule.potential, info.rank, timeout_s=cfg.comm.timeout_s)
     exchange.configure(cfg.comm)
     exchange.outgoing = faults.outgoing
     cls = ALGORITHMS[cfg.algorithm.name]
     algo = cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
     algo.watch(density_layers(model))
-    return Run(cfg, info, run_dir, setup, algo, gen, faults, t_start)
+    return Run(cfg, info, run_dir, setup, algo, gen, faults, t_start, stream)
 
 
 def _agreed_resume(run: Run) -> int | None:
@@ -393,6 +483,8 @@ def _train(run: Run, start: int) -> None:
         if every and k > start and k % every == 0:
             _save_checkpoint(run, run.last_good)
         run.faults.at_round_start(k)
+        if run.stream is not None:
+            run.stream.start_round(k)
         if info.is_main and algo.communicates:
             _log_connectivity(setup.schedule, k)
         last = k == rounds - 1
@@ -413,6 +505,8 @@ def _train(run: Run, start: int) -> None:
         row.update(window, bytes_sent_total=algo.exchange.ledger.sent)
         row["bytes_received_total"] = algo.exchange.ledger.received
         row["messages_rejected"] = len(algo.exchange.ledger.rejected)
+        if run.stream is not None:
+            row["frames"] = run.stream.received(k)
         if hasattr(algo.model.coarse, "occupancy"):
             row["occupied"] = algo.model.coarse.occupancy.fraction()
         row["edges_up"] = len(setup.schedule.graph(k).edges)
@@ -422,7 +516,7 @@ def _train(run: Run, start: int) -> None:
             row["grad_objective"] = stats.grad_norms["objective"]
         if cfg.train.eval_every and ((k + 1) % cfg.train.eval_every == 0 or last):
             t_eval = time.perf_counter()
-            row["psnr"] = _quick_psnr(cfg, algo, setup)
+            row.update(_quick_eval(cfg, algo, setup))
             run.progress.eval_s += time.perf_counter() - t_eval
         row["train_s"] = run.elapsed() - run.progress.eval_s
         window.update(dict.fromkeys(window, 0))
@@ -463,31 +557,40 @@ def _consensus(algo: Algorithm) -> float:
     return float(dist.all_mean(torch.tensor([mine], dtype=torch.float64)))
 
 
-def _quick_psnr(cfg: Config, algo: Algorithm, setup: Setup) -> float:
+def _quick_eval(cfg: Config, algo: Algorithm, setup: Setup) -> dict[str, float]:
+    """PSNR on the test views (and depth L1 for an RGB-D map), for metrics.jsonl."""
+    if cfg.model.kind == "sdf":
+        depths, images = mapping.render_rgbd(algo.model.coarse, cfg.model, setup.test)
+        scores = mapping.view_scores(depths, images, setup.test)
+        return {"psnr": scores["psnr"], "depth_l1_cm": scores["depth_l1_cm"]}
     white = cfg.dataset.white_background
-    return evaluate(algo.model, cfg.model, setup.test, white, with_lpips=False).psnr
+    return {"psnr": evaluate(algo.model, cfg.model, setup.test, white, with_lpips=False).psnr}
 
 
 def _finish(run: Run) -> None:
     """Evaluates every agent on the same test views; rank 0 writes results.json and the table."""
     cfg, info, run_dir, algo, setup = run.cfg, run.info, run.run_dir, run.algo, run.setup
     renders = run_dir / "renders"
-    res = evaluate(
-        algo.model, cfg.model, setup.test, cfg.dataset.white_background,
-        save_dir=renders / f"agent_{info.rank}",
-    )  # fmt: skip
+    if cfg.model.kind == "sdf":
+        scores = _evaluate_map(run, renders / f"agent_{info.rank}")
+    else:
+        res = evaluate(
+            algo.model, cfg.model, setup.test, cfg.dataset.white_background,
+            save_dir=renders / f"agent_{info.rank}",
+        )  # fmt: skip
+        scores = {"psnr": res.psnr, "ssim": res.ssim, "lpips": res.lpips}
+        scores["per_view_psnr"] = res.per_view_psnr
+    per_view = scores.pop("per_view_psnr")
     mine = {
         "rank": info.rank,
         "train_views": setup.partition[info.rank],
-        "psnr": res.psnr,
-        "ssim": res.ssim,
-        "lpips": res.lpips,
+        **scores,
         "bytes_sent": algo.exchange.ledger.sent,
         "bytes_received": algo.exchange.ledger.received,
         "messages_rejected": len(algo.exchange.ledger.rejected),
         "rejections": [list(r) for r in algo.exchange.ledger.rejected],
         **run.progress.totals,  # compute / communication / waiting seconds of training
-        "per_view_psnr": res.per_view_psnr,
+        "per_view_psnr": per_view,
     }
     per_agent = dist.guarded("the final evaluation", dist.gather_objects, mine)
     if not info.is_main:
@@ -495,13 +598,73 @@ def _finish(run: Run) -> None:
     save_images(renders / "gt", setup.test.names, setup.test.images)
     render_grid(renders, info.world_size, setup.test.names, run_dir / "renders.png")
     results = _results(run, per_agent)
+    if cfg.model.kind == "sdf":
+        results["mapping"] = _mapping_summary(run, per_agent)
     write_json_atomic(run_dir / "results.json", results)
     plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
     rows = read_metrics(run_dir / "metrics.jsonl")
     plot_gradients({f"{cfg.algorithm.name}, agent 0": rows}, run_dir / "gradients.png")
     print(format_table(results, lpips_metric()[1]), flush=True)
+    if "mapping" in results:
+        print(mapping.format_mapping(results), flush=True)
     print(format_traffic(results["communication"]), flush=True)
     print(f"results: {run_dir / 'results.json'}", flush=True)
+
+
+def _gt_mesh_path(cfg: Config, run_dir: Path) -> Path | None:
+    """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""
+    if cfg.dataset.gt_mesh:
+        return Path(cfg.dataset.gt_mesh)
+    if cfg.dataset.name == "room":
+        return room_root(cfg.dataset, run_dir / "data") / "mesh.ply"
+    return None
+
+
+def _evaluate_map(run: Run, render_dir: Path) -> dict[str, Any]:
+    """This agent's held-out view scores, mesh (PLY and picture) and mesh metrics."""
+    cfg, setup, rank = run.cfg, run.setup, run.info.rank
+    field_ = run.algo.model.coarse
+    depths, images = mapping.render_rgbd(field_, cfg.model, setup.test)
+    scores = mapping.view_scores(depths, images, setup.test)
+    save_images(render_dir, setup.test.names, images)
+    mesh_dir = run.run_dir / "meshes"
+    mesh = mapping.agent_mesh(field_, cfg.model, mesh_dir / f"agent_{rank}.ply")
+    box = field_.bounds.numpy()
+    mapping.save_overview(mesh, box, mesh_dir / f"agent_{rank}.png", setup.cameras)
+    scores["lpips"] = None  # not defined for this mode's renders: see results["mapping"]
+    gt_path = _gt_mesh_path(cfg, run.run_dir)
+    scores["mesh"] = None
+    if gt_path is not None:
+        gt = mapping.GroundTruth(
+            mapping.load_gt_mesh(gt_path), setup.cameras, setup.owner, mapping.SAMPLES, cfg.seed
+        )
+        scores["mesh"] = gt.score(mesh, mapping.SAMPLES, cfg.seed + 1)
+        if run.info.is_main:
+            mapping.save_overview(gt.mesh, box, mesh_dir / "gt.png", setup.cameras)
+    return scores
+
+
+def _mapping_summary(run: Run, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
+    """results.json's ``mapping``: the mode, the ground truth used, mean mesh metrics; and
+    ``meshes.png``, every agent's mesh beside the ground truth."""
+    cfg = run.cfg
+    gt_path = _gt_mesh_path(cfg, run.run_dir)
+    meshes = [a["mesh"] for a in per_agent]
+    keys = ("accuracy_cm", "completion_cm", "completion_ratio", "chamfer_l1_cm", "fscore")
+    summary: dict[str, Any] = {
+        "mode": cfg.train.mode,
+        "frames_per_round": cfg.train.frames_per_round,
+        "keyframe_every": cfg.train.keyframe_every,
+        "threshold_cm": 100 * mapping.THRESHOLD,
+        "gt_mesh": None if gt_path is None else str(gt_path),
+        "mean": {k: mean_of([m[k] if m else None for m in meshes]) for k in keys},
+        "depth_l1_cm": mean_of([a["depth_l1_cm"] for a in per_agent]),
+        "segments": run.setup.segments if cfg.algorithm.name == "centralized" else None,
+    }
+    if gt_path is None:
+        summary["mesh_metrics"] = "unavailable: no ground-truth mesh (set dataset.gt_mesh=PATH)"
+    mapping.overview_figure(run.run_dir / "meshes", len(per_agent), run.run_dir / "meshes.png")
+    return summary
 
 
 def _results(run: Run, per_agent: list[dict[str, Any]]) -> dict[str, Any]:

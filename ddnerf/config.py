@@ -41,6 +41,13 @@ class TrainConfig:
         checkpoint_every: rounds between checkpoints (0: none but the final one). A run started
             in a run folder that holds checkpoints resumes from the newest round every agent
             has (``ddnerf.checkpoint``).
+        mode: ``offline``, every agent holds all of its frames from the start, or ``online``,
+            frames arrive along each trajectory, ``frames_per_round`` per round
+            (``data.stream``; RGB-D mapping with ``model=sdf``).
+        frames_per_round: online: F, frames of each trajectory that arrive per round (paper: 5).
+        keyframe_every: online: every such frame received is a keyframe.
+        current_fraction: online: share of each batch's rays drawn from the newest F frames;
+            the rest come from the keyframes.
     """
 
     rounds: int = 150
@@ -51,6 +58,10 @@ class TrainConfig:
     progress: bool = True
     timeout_s: float = 600.0
     checkpoint_every: int = 50
+    mode: str = "offline"
+    frames_per_round: int = 5
+    keyframe_every: int = 5
+    current_fraction: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
@@ -64,6 +75,13 @@ class TrainConfig:
             raise ValueError(f"train.timeout_s={self.timeout_s} must be a finite number > 0")
         if self.checkpoint_every < 0:
             raise ValueError(f"train.checkpoint_every={self.checkpoint_every} must be >= 0")
+        if self.mode not in ("offline", "online"):
+            raise ValueError(f"train.mode={self.mode!r} must be offline or online")
+        for name in ("frames_per_round", "keyframe_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
+        if not 0.0 <= self.current_fraction <= 1.0:
+            raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
 
 
 @dataclass
@@ -99,6 +117,11 @@ class Config:
             raise ValueError(
                 "comm.overlap=true needs an algorithm that can use one-round-old weights "
                 "(cadmm or dsgd); DSGT's gradient tracking needs this round's values"
+            )
+        if self.train.mode == "online" and self.model.kind != "sdf":
+            raise ValueError(
+                "train.mode=online streams RGB-D frames for model=sdf; "
+                f"model.kind={self.model.kind} trains offline"
             )
         views = self.dataset.num_views
         if views is not None and views < self.num_agents:

@@ -5,6 +5,7 @@ from ddnerf.models.config import ModelConfig
 from ddnerf.models.encoding import PositionalEncoding
 from ddnerf.models.fast import FastField
 from ddnerf.models.nerf import NeRF, NeRFField
+from ddnerf.models.sdf import SDFField
 
 __all__ = [
     "FIELDS",
@@ -13,6 +14,7 @@ __all__ = [
     "NeRF",
     "NeRFField",
     "PositionalEncoding",
+    "SDFField",
     "build_field",
     "build_model",
     "density_layers",

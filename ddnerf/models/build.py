@@ -4,16 +4,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from torch import nn
+import torch
+from torch import Tensor, nn
 
 from ddnerf.models.config import ModelConfig
 from ddnerf.models.fast import FastField
 from ddnerf.models.hashgrid import HashGrid
 from ddnerf.models.nerf import NeRF, NeRFField
 from ddnerf.models.occupancy import OccupancyGrid
+from ddnerf.models.sdf import SDFField
 
 
-def nerf_field(cfg: ModelConfig) -> NeRFField:
+def nerf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRFField:
     """One NeRFField with the sizes of `cfg`."""
     return NeRFField(
         depth=cfg.depth,
@@ -25,39 +27,66 @@ def nerf_field(cfg: ModelConfig) -> NeRFField:
     )
 
 
-def fast_field(cfg: ModelConfig) -> FastField:
-    """A FastField with the hash grid and occupancy grid of `cfg`."""
-    grid = HashGrid(
+def hash_grid(cfg: ModelConfig) -> HashGrid:
+    """The hash-grid encoding with the ``hash_*`` sizes of `cfg`."""
+    return HashGrid(
         levels=cfg.hash_levels,
         features=cfg.hash_features,
         log2_table=cfg.hash_log2_table,
         base_res=cfg.hash_base_res,
         max_res=cfg.hash_max_res,
     )
+
+
+def fast_field(cfg: ModelConfig, bounds: Tensor | None = None) -> FastField:
+    """A FastField with the hash grid and occupancy grid of `cfg` (its box is ``cfg.bound``)."""
+    grid = hash_grid(cfg)
     occupancy = OccupancyGrid(
         cfg.occ_resolution, cfg.bound, cfg.occ_threshold, cfg.occ_decay, cfg.occ_every
     )
     return FastField(grid, occupancy, cfg.width, cfg.geo_features, cfg.dir_freqs)
 
 
-FIELDS: dict[str, Callable[[ModelConfig], nn.Module]] = {"nerf": nerf_field, "hashgrid": fast_field}
-"""``model.kind`` -> the function that builds one field of that kind."""
+def sdf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> SDFField:
+    """An SDFField over ``cfg.bounds``, else over `bounds` [2, 3], else over the unit cube (a
+    placeholder that a checkpoint's buffers replace)."""
+    if cfg.bounds is not None:
+        bounds = torch.tensor(cfg.bounds, dtype=torch.float32).reshape(2, 3)
+    elif bounds is None:
+        bounds = torch.tensor([[0.0] * 3, [1.0] * 3])
+    return SDFField(
+        hash_grid(cfg), bounds, cfg.blob_bins, cfg.width, cfg.geo_features, cfg.truncation
+    )
 
 
-def build_field(cfg: ModelConfig) -> nn.Module:
+FIELDS: dict[str, Callable[[ModelConfig, Tensor | None], nn.Module]] = {
+    "nerf": nerf_field,
+    "hashgrid": fast_field,
+    "sdf": sdf_field,
+}
+"""``model.kind`` -> the function that builds one field of that kind (and scene box, for the
+fields that take one from the data)."""
+
+
+def build_field(cfg: ModelConfig, bounds: Tensor | None = None) -> nn.Module:
     """One field of ``cfg.kind`` with the sizes of `cfg`."""
-    return FIELDS[cfg.kind](cfg)
+    return FIELDS[cfg.kind](cfg, bounds)
 
 
-def build_model(cfg: ModelConfig) -> NeRF:
+def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
     """Build the coarse field, then (if `cfg.fine`) the fine field, in that order.
+
+    Args:
+        cfg: the model's config.
+        bounds: [2, 3] the scene box from the data, for fields that need one and have no
+            ``cfg.bounds`` (``sdf``).
 
     Note:
         Initialisation draws from torch's global generator, so agents that call
         `torch.manual_seed(s)` before this get identical Θ⁰.
     """
-    coarse = build_field(cfg)
-    fine = build_field(cfg) if cfg.fine else None
+    coarse = build_field(cfg, bounds)
+    fine = build_field(cfg, bounds) if cfg.fine else None
     return NeRF(coarse, fine)
 
 
@@ -66,14 +95,16 @@ def density_layers(model: NeRF) -> dict[str, list[nn.Parameter]]:
 
     These are the paper's "densityNet" layers (Fig. 6): for a NeRF field the trunk layers
     before the density head, in order; for a hash-grid field the hash tables ("grid") and the
-    density MLP's layers. For the coarse field and, when there is one, the fine field.
+    density MLP's layers; for an SDF field the hash tables and the SDF decoder's layers. For the
+    coarse field and, when there is one, the fine field.
     """
     fields = {"coarse": model.coarse, "fine": model.fine}
     out = {}
     for name, field in fields.items():
-        if isinstance(field, FastField):
+        if isinstance(field, (FastField, SDFField)):
             out[f"{name}.grid"] = list(field.grid.parameters())
-            linears = [m for m in field.density_net if isinstance(m, nn.Linear)]
+            net = field.density_net if isinstance(field, FastField) else field.sdf_net
+            linears = [m for m in net if isinstance(m, nn.Linear)]
             out.update({f"{name}.{i}": list(m.parameters()) for i, m in enumerate(linears)})
         elif field is not None:
             out.update({f"{name}.{i}": list(m.parameters()) for i, m in enumerate(field.trunk)})

@@ -18,11 +18,15 @@ class ModelConfig:
     """Preset label (e.g. "tiny", "small", "nerf", "fast"); recorded in results, not interpreted."""
 
     kind: str = "nerf"
-    """The field (``models.FIELDS``): ``nerf``, the MLP on γ(x) of the NeRF paper, or
+    """The field (``models.FIELDS``): ``nerf``, the MLP on γ(x) of the NeRF paper;
     ``hashgrid``, a hash-grid encoding with two small MLPs and an occupancy grid that skips
-    empty space (``model=fast``). A hashgrid field uses ``width``, ``dir_freqs``, the
+    empty space (``model=fast``); or ``sdf``, a signed-distance + colour field for RGB-D
+    mapping (``model=sdf``). A hashgrid field uses ``width``, ``dir_freqs``, the
     ``hash_*``, ``geo_features``, ``bound`` and ``occ_*`` fields, and one pass of ``n_coarse``
-    samples per ray (``n_fine=0``)."""
+    samples per ray (``n_fine=0``). An sdf field uses ``width``, the ``hash_*``,
+    ``geo_features``, ``blob_bins``, ``truncation``, ``bounds``, ``n_coarse`` (uniform samples
+    per training ray), ``n_surface``, ``eval_samples``, the ``w_*`` loss weights and
+    ``mesh_voxel``."""
 
     depth: int = 4
     """Number of hidden layers of the density trunk (paper NeRF: 8)."""
@@ -101,6 +105,40 @@ class ModelConfig:
     occ_every: int = 16
     """Occupancy grid: training steps between updates."""
 
+    blob_bins: int = 16
+    """SDF field: one-blob bins per axis of the smooth position encoding."""
+
+    truncation: float = 0.1
+    """SDF field: the truncation distance τ, scene units (metres for RGB-D scenes): the band
+    around the measured surface where the SDF loss applies; ŝ is the distance in units of τ."""
+
+    n_surface: int = 11
+    """SDF field: extra samples per training ray within ±τ of the measured depth."""
+
+    eval_samples: int = 256
+    """SDF field: evenly spaced samples over [near, far] when searching a ray's first zero
+    crossing (test-view depth and colour); the crossing is then interpolated linearly."""
+
+    bounds: list[float] | None = None
+    """SDF field: the scene box [x_min, y_min, z_min, x_max, y_max, z_max], scene units; null
+    takes it from the data (the points every training depth map sees, padded by 2 τ)."""
+
+    w_color: float = 5.0
+    """SDF field: weight of the colour loss (Co-SLAM's)."""
+
+    w_depth: float = 0.1
+    """SDF field: weight of the rendered-depth loss (Co-SLAM's)."""
+
+    w_sdf: float = 10.0
+    """SDF field: weight of the SDF loss in the truncation band (ŝ in units of τ: Co-SLAM's 1000
+    on distances in metres with τ = 0.1)."""
+
+    w_free: float = 10.0
+    """SDF field: weight of the free-space loss in front of the band (Co-SLAM's)."""
+
+    mesh_voxel: float = 0.03
+    """SDF field: grid spacing of marching cubes for the final mesh, scene units."""
+
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"model.name must be a non-empty string, got {self.name!r}")
@@ -132,10 +170,38 @@ class ModelConfig:
                 f"model.raw_noise_std must be finite and >= 0, got {self.raw_noise_std!r}"
             )
         _check_min("chunk", self.chunk, 1)
-        if self.kind not in ("nerf", "hashgrid"):
-            raise ValueError(f"model.kind={self.kind!r} is not one of nerf, hashgrid")
+        if self.kind not in ("nerf", "hashgrid", "sdf"):
+            raise ValueError(f"model.kind={self.kind!r} is not one of nerf, hashgrid, sdf")
         if self.kind == "hashgrid":
             self._check_hashgrid()
+        if self.kind == "sdf":
+            self._check_sdf()
+
+    def _check_sdf(self) -> None:
+        if self.n_fine or self.fine:
+            raise ValueError(
+                "model.kind=sdf samples around the measured depth instead of a fine pass: set "
+                f"model.n_fine=0 model.fine=false, got n_fine={self.n_fine}, fine={self.fine}"
+            )
+        self._check_grid()
+        for name, low in (("blob_bins", 1), ("n_surface", 0), ("eval_samples", 2)):
+            _check_min(name, getattr(self, name), low)
+        for name in ("truncation", "mesh_voxel"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not 0.0 < value < math.inf:
+                raise ValueError(f"model.{name} must be a finite number > 0, got {value!r}")
+        for name in ("w_color", "w_depth", "w_sdf", "w_free"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not 0.0 <= value < math.inf:
+                raise ValueError(f"model.{name} must be a finite number >= 0, got {value!r}")
+        if self.bounds is not None:
+            b = list(self.bounds)
+            ok = len(b) == 6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in b)
+            if not ok or not all(b[i] < b[i + 3] for i in range(3)):
+                raise ValueError(
+                    "model.bounds must be null or [x_min, y_min, z_min, x_max, y_max, z_max] "
+                    f"with finite values and each min < max, got {b!r}"
+                )
 
     def _check_hashgrid(self) -> None:
         if self.n_fine or self.fine:
@@ -144,9 +210,22 @@ class ModelConfig:
                 f"grid skips empty space instead): set model.n_fine=0 model.fine=false, got "
                 f"n_fine={self.n_fine}, fine={self.fine}"
             )
+        self._check_grid()
+        for name, low in (("occ_resolution", 1), ("occ_every", 1)):
+            _check_min(name, getattr(self, name), low)
+        if not 0.0 < self.bound < math.inf:
+            raise ValueError(f"model.bound must be a finite number > 0, got {self.bound!r}")
+        if not 0.0 <= self.occ_threshold < math.inf:
+            raise ValueError(
+                f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
+            )
+        if not 0.0 < self.occ_decay <= 1.0:
+            raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
+
+    def _check_grid(self) -> None:
         for name, low in (
             ("hash_levels", 1), ("hash_features", 1), ("hash_log2_table", 4),
-            ("hash_base_res", 1), ("geo_features", 1), ("occ_resolution", 1), ("occ_every", 1),
+            ("hash_base_res", 1), ("geo_features", 1),
         ):  # fmt: skip
             _check_min(name, getattr(self, name), low)
         if self.hash_log2_table > 30:
@@ -156,14 +235,6 @@ class ModelConfig:
                 f"model.hash_max_res must be an integer >= hash_base_res={self.hash_base_res}, "
                 f"got {self.hash_max_res!r}"
             )
-        if not 0.0 < self.bound < math.inf:
-            raise ValueError(f"model.bound must be a finite number > 0, got {self.bound!r}")
-        if not 0.0 <= self.occ_threshold < math.inf:
-            raise ValueError(
-                f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
-            )
-        if not 0.0 < self.occ_decay <= 1.0:
-            raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
 
 
 def _check_min(name: str, value: int, minimum: int) -> None:
