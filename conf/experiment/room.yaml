@@ -1,11 +1,15 @@
 # @package _global_
 # Room-scale RGB-D mapping on 2 CPU cores: the procedural room, three robots whose frames
 # arrive online (5 per round), and a CPU-sized SDF field (8 hash levels of 2^14 x 2 features,
-# about 1 MB per message; conf/model/sdf.yaml has Co-SLAM's sizes, 6.85 MB).
+# about 1 MB per message; conf/model/sdf.yaml has Co-SLAM's sizes, 6.85 MB). Each trajectory
+# has 80 frames, every 16th held out: its 75 training frames arrive in 15 rounds, the run's length.
 #   python -m ddnerf.train +experiment=room algorithm=cadmm
 defaults:
   - override /dataset: room
   - override /model: sdf
+dataset:
+  frames: 80
+  hold_every: 16
 model:
   hash_levels: 8
   hash_log2_table: 14
@@ -15,7 +19,7 @@ train:
   mode: online
   frames_per_round: 5
   keyframe_every: 5
-  rounds: 16
+  rounds: 15
   batch_rays: 1024
   log_every: 2
   checkpoint_every: 0
