@@ -6,13 +6,14 @@ online, ``train.frames_per_round`` per round. The benchmark trains
 - ``cadmm`` (3 agents on a ring), ``centralized`` (one server with every robot's frames, each at
   its robot's pace) and ``independent`` (3 agents, no communication);
 - ``cadmm`` with ``comm.every`` 2 and 4 (communication every 2nd / 4th round);
+- ``cadmm`` with ρ = 1e-4, 1e-3 and 1e-1 (the experiment's ρ is 1e-2);
 
 then writes benchmarks/results/mapping/report.md with the per-agent mesh metrics, the
 completion ratio of each agent on the surface only the others saw, the communication table
 (raw RGB-D tensors and files against weights) and the ``comm.every`` sweep, and PNGs: every
 agent's mesh from a fixed viewpoint beside the ground truth, and the unseen-part completion.
 
-    python benchmarks/mapping.py                 # all runs (about 35 min on 2 cores)
+    python benchmarks/mapping.py                 # all runs (about 30 min on 2 cores)
     python benchmarks/mapping.py --reuse         # rebuild the report from finished runs
 """
 
@@ -30,13 +31,9 @@ from common import REPO, machine, machine_block, run_job  # noqa: E402
 RUNS = REPO / "benchmarks" / "runs" / "mapping"
 RESULTS = REPO / "benchmarks" / "results" / "mapping"
 
-SETTING = [
-    "dataset=room",
-    "model=sdf",
-    "train.mode=online",
-    "+experiment=room",
-]
-"""Every job's overrides (the CPU-sized field and step sizes are in conf/experiment/room.yaml)."""
+SETTING = ["+experiment=room"]
+"""Every job's overrides: dataset=room model=sdf train.mode=online with a CPU-sized field and
+its step sizes (conf/experiment/room.yaml)."""
 
 JOBS = {
     "cadmm": ["algorithm=cadmm", "topology=ring"],
@@ -44,6 +41,10 @@ JOBS = {
     "independent": ["algorithm=independent"],
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
+    # how conf/experiment/room.yaml's rho = 1e-2 was chosen ("cadmm" is the 1e-2 run)
+    "cadmm_rho1e-4": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-4"],
+    "cadmm_rho1e-3": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-3"],
+    "cadmm_rho1e-1": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-1"],
 }
 LABELS = {
     "cadmm": "C-ADMM",
@@ -51,6 +52,9 @@ LABELS = {
     "independent": "independent",
     "cadmm_every2": "C-ADMM, comm.every=2",
     "cadmm_every4": "C-ADMM, comm.every=4",
+    "cadmm_rho1e-4": "C-ADMM, ρ = 1e-4",
+    "cadmm_rho1e-3": "C-ADMM, ρ = 1e-3",
+    "cadmm_rho1e-1": "C-ADMM, ρ = 1e-1",
 }
 
 

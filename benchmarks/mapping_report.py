@@ -101,6 +101,26 @@ def every_table(done: dict[str, dict]) -> list[str]:
     return lines
 
 
+def rho_table(done: dict[str, dict]) -> list[str]:
+    lines = [
+        "| ρ | comp. ratio (%) | F-score (%) | comp. on unseen part (%) | depth L1 (cm) | "
+        "consensus distance |",
+        "|---|---|---|---|---|---|",
+    ]
+    runs = [(n, done[n]["config"]["algorithm"]["rho"]) for n in done if n.startswith("cadmm")]
+    runs = [(n, rho) for n, rho in runs if done[n]["communication"]["every"] == 1]
+    for name, rho in sorted(runs, key=lambda r: r[1]):
+        res = done[name]
+        mean, agents = res["mapping"]["mean"], len(res["per_agent"])
+        part = np.mean([unseen(res, a) for a in range(agents)])
+        lines.append(
+            f"| {rho:g} | {_f(mean['completion_ratio'], 1)} | {_f(mean['fscore'], 1)} | "
+            f"{part:.1f} | {_f(res['mapping']['depth_l1_cm'])} | "
+            f"{res['consensus_distance']:.3f} |"
+        )
+    return lines
+
+
 def mesh_figure(done: dict[str, dict], runs: Path, labels: dict[str, str], out: Path) -> bool:
     """Ground truth, then each main method's agents, each from the fixed overview viewpoint."""
     panels = []
@@ -127,7 +147,7 @@ def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in (*MAIN, "cadmm_every2", "cadmm_every4") if n in done]
+    names = [n for n in (*MAIN, "cadmm_every2", "cadmm_every4", "cadmm_rho1e-3") if n in done]
     count = trajectories(done[names[0]])
     fig, ax = plt.subplots(figsize=(7.5, 3.6))
     width = 0.8 / len(names)
@@ -207,6 +227,10 @@ def write_report(
         "## Communicating less often (paper Fig. 7)",
         "",
         *every_table(done),
+        "",
+        "## Choosing ρ",
+        "",
+        *rho_table(done),
         "",
         "## Jobs",
         "",

@@ -47,11 +47,13 @@ VISIBLE_TOLERANCE = 0.03
 """A surface point counts as seen in a view if it is at most this far behind the measured depth."""
 
 
-def scene_bounds(views: Views, pad: float, stride: int = 4) -> np.ndarray:
+def scene_bounds(views: Views, pad: float, per_view: int = 20_000) -> np.ndarray:
     """The box [2, 3] around every point the depth maps measure, padded by ``pad``.
 
-    Back-projects every ``stride``-th pixel of every view with depth > 0 (``o + D d``).
+    Back-projects about ``per_view`` pixels of every view (every s-th row and column) with
+    depth > 0 (``o + D d``).
     """
+    stride = max(1, int(np.sqrt(views.height * views.width / per_view)))
     points = []
     for n in range(len(views)):
         rays = view_rays(views, n)
@@ -188,13 +190,20 @@ def small_faces(mesh: trimesh.Trimesh, max_edge: float = PICTURE_EDGE) -> trimes
     return fine
 
 
+PICTURE_CAMERAS = 60
+"""At most this many of the training cameras (evenly spaced) decide what a picture shows."""
+
+
 def visible_part(mesh: trimesh.Trimesh, cameras: Views) -> trimesh.Trimesh:
-    """The faces of ``mesh`` whose centre some camera saw (``visibility``): what the metrics
-    judge, without the surfaces a field invents behind walls or outside the room."""
+    """The faces of ``mesh`` whose centre one of (at most ``PICTURE_CAMERAS`` of) the cameras
+    saw (``visibility``): for pictures, what the metrics judge, without the surfaces a field
+    invents behind walls or outside the room."""
     mesh = small_faces(mesh)
     if not len(mesh.faces):
         return mesh
-    keep = visibility(mesh.triangles_center, cameras, VISIBLE_TOLERANCE).any(axis=1)
+    step = -(-len(cameras) // PICTURE_CAMERAS)
+    some = cameras.subset(np.arange(0, len(cameras), step))
+    keep = visibility(mesh.triangles_center, some, VISIBLE_TOLERANCE).any(axis=1)
     part = mesh.copy()
     part.update_faces(keep)
     part.remove_unreferenced_vertices()
