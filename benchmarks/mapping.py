@@ -7,13 +7,14 @@ online, ``train.frames_per_round`` per round. The benchmark trains
   its robot's pace) and ``independent`` (3 agents, no communication);
 - ``cadmm`` with ``comm.every`` 2 and 4 (communication every 2nd / 4th round);
 - ``cadmm`` with ρ = 1e-4, 1e-3 and 1e-1 (the experiment's ρ is 1e-2);
+- the three main jobs again on another room (``dataset.scene_seed=1``), ρ unchanged;
 
 then writes benchmarks/results/mapping/report.md with the per-agent mesh metrics, the
 completion ratio of each agent on the surface only the others saw, the communication table
 (raw RGB-D tensors and files against weights) and the ``comm.every`` sweep, and PNGs: every
 agent's mesh from a fixed viewpoint beside the ground truth, and the unseen-part completion.
 
-    python benchmarks/mapping.py                 # all runs (about 30 min on 2 cores)
+    python benchmarks/mapping.py                 # all runs (about 35 min on 2 cores)
     python benchmarks/mapping.py --reuse         # rebuild the report from finished runs
 """
 
@@ -45,6 +46,10 @@ JOBS = {
     "cadmm_rho1e-4": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-4"],
     "cadmm_rho1e-3": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-3"],
     "cadmm_rho1e-1": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-1"],
+    # ρ was chosen on room 0: another room (furniture, colours, trajectory phases) and seed
+    "room1_cadmm": ["algorithm=cadmm", "topology=ring", "dataset.scene_seed=1", "seed=1"],
+    "room1_centralized": ["algorithm=centralized", "dataset.scene_seed=1", "seed=1"],
+    "room1_independent": ["algorithm=independent", "dataset.scene_seed=1", "seed=1"],
 }
 LABELS = {
     "cadmm": "C-ADMM",
@@ -55,6 +60,9 @@ LABELS = {
     "cadmm_rho1e-4": "C-ADMM, ρ = 1e-4",
     "cadmm_rho1e-3": "C-ADMM, ρ = 1e-3",
     "cadmm_rho1e-1": "C-ADMM, ρ = 1e-1",
+    "room1_cadmm": "C-ADMM",
+    "room1_centralized": "centralized",
+    "room1_independent": "independent",
 }
 
 

@@ -11,6 +11,7 @@ import numpy as np
 from ddnerf.eval.mesh import save_figure
 
 MB = 1e6
+REPLICA_PIXELS = 1200 * 680
 MAIN = ("cadmm", "centralized", "independent")
 
 
@@ -30,13 +31,14 @@ def trajectories(results: dict[str, Any]) -> int:
     return len(results["per_agent"][0]["mesh"]["completion_unseen"])
 
 
-def per_agent_table(done: dict[str, dict], labels: dict[str, str]) -> list[str]:
+def per_agent_table(done: dict[str, dict], labels: dict[str, str], prefix: str = "") -> list[str]:
     lines = [
         "| method | agent | depth L1 (cm) | acc. (cm) | comp. (cm) | comp. ratio (%) | "
-        "Chamfer-L1 (cm) | F-score (%) | comp. on unseen part (%) | training (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "Chamfer-L1 (cm) | F-score (%) | comp. on unseen part (%) | colour PSNR (dB) | "
+        "training (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name in (n for n in MAIN if n in done):
+    for name in (prefix + n for n in MAIN if prefix + n in done):
         res = done[name]
         for a in res["per_agent"]:
             m = a["mesh"]
@@ -48,7 +50,7 @@ def per_agent_table(done: dict[str, dict], labels: dict[str, str]) -> list[str]:
                 f"| {labels[name]} | {a['rank']} | {_f(a['depth_l1_cm'])} | "
                 f"{_f(m['accuracy_cm'])} | {_f(m['completion_cm'])} | "
                 f"{_f(m['completion_ratio'], 1)} | {_f(m['chamfer_l1_cm'])} | "
-                f"{_f(m['fscore'], 1)} | {part} | {res['wall_s']:.0f} |"
+                f"{_f(m['fscore'], 1)} | {part} | {_f(a['psnr'])} | {res['wall_s']:.0f} |"
             )
     return lines
 
@@ -62,12 +64,16 @@ def comm_table(done: dict[str, dict], labels: dict[str, str]) -> list[str]:
         f"| all raw RGB-D training frames as float32 tensors ({c['raw_views']} frames, RGB + "
         f"depth) | {c['raw_float32_bytes'] / MB:.2f} |",
         f"| the same frames as files (JPEG + 16-bit PNG) | {_f(c['raw_files_bytes'] / MB)} |",
+        f"| the same number of frames at Replica's 1200 × 680, as float32 RGB-D (calculated: "
+        f"frames × 1200 × 680 × 4 values × 4 bytes) | "
+        f"{c['raw_views'] * REPLICA_PIXELS * 16 / MB:.0f} |",
         f"| one message: the field's weights | {any_run['model_bytes'] / MB:.3f} |",
     ]
-    for name, res in done.items():
-        comm = res["communication"]
-        if not res["agents"] > 1 or not comm["rounds_communicated"] or name == "independent":
+    for name in ("cadmm", "cadmm_every2", "cadmm_every4"):
+        if name not in done:
             continue
+        res = done[name]
+        comm = res["communication"]
         agents = len(comm["total_received"])
         per_round = sum(comm["per_round_received"]) / agents
         total = sum(comm["total_received"]) / agents
@@ -108,6 +114,7 @@ def rho_table(done: dict[str, dict]) -> list[str]:
         "|---|---|---|---|---|---|",
     ]
     runs = [(n, done[n]["config"]["algorithm"]["rho"]) for n in done if n.startswith("cadmm")]
+    runs = [(n, rho) for n, rho in runs if done[n]["config"]["dataset"]["scene_seed"] == 0]
     runs = [(n, rho) for n, rho in runs if done[n]["communication"]["every"] == 1]
     for name, rho in sorted(runs, key=lambda r: r[1]):
         res = done[name]
@@ -147,9 +154,9 @@ def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> N
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [n for n in (*MAIN, "cadmm_every2", "cadmm_every4", "cadmm_rho1e-3") if n in done]
+    names = [n for n in (*MAIN, "cadmm_every2", "cadmm_every4") if n in done]
     count = trajectories(done[names[0]])
-    fig, ax = plt.subplots(figsize=(7.5, 3.6))
+    fig, ax = plt.subplots(figsize=(7.5, 4.0))
     width = 0.8 / len(names)
     for i, name in enumerate(names):
         values = [unseen(done[name], a) or 0.0 for a in range(count)]
@@ -158,7 +165,7 @@ def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> N
     ax.set_xticks(range(count), [f"agent {a}" for a in range(count)])
     ax.set(ylabel="completion ratio (%), < 5 cm", ylim=(0, 100))
     ax.set_title("the part of the room each agent never saw", fontsize=10)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
@@ -232,7 +239,17 @@ def write_report(
         "",
         *rho_table(done),
         "",
+        "## Another room (`dataset.scene_seed=1 seed=1`, ρ unchanged)",
+        "",
+        "ρ = 1e-2 was chosen on room 0 above; room 1 has other furniture, colours and "
+        "trajectory phases.",
+        "",
+        *per_agent_table(done, labels, prefix="room1_"),
+        "",
         "## Jobs",
+        "",
+        f"{len(done)} jobs, {sum(r['job_wall_s'] for r in done.values()) / 60:.0f} minutes in all "
+        "(each job's wall time includes generating the room and the final evaluation).",
         "",
         *[
             f"- `{name}`: `{' '.join(jobs[name])}` ({done[name]['job_wall_s']:.0f} s)"
