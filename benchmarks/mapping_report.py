@@ -171,6 +171,12 @@ def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> N
     plt.close(fig)
 
 
+def _job_time(res: dict[str, Any]) -> str:
+    """The job's wall time, and when it ran if this report reused its results."""
+    text = f"{res['job_wall_s']:.0f} s"
+    return text + (f"; results of {res['reused']}" if "reused" in res else "")
+
+
 def write_report(
     done: dict[str, dict],
     runs: Path,
@@ -251,10 +257,7 @@ def write_report(
         f"{len(done)} jobs, {sum(r['job_wall_s'] for r in done.values()) / 60:.0f} minutes in all "
         "(each job's wall time includes generating the room and the final evaluation).",
         "",
-        *[
-            f"- `{name}`: `{' '.join(jobs[name])}` ({done[name]['job_wall_s']:.0f} s)"
-            for name in done
-        ],  # fmt: skip
+        *[f"- `{name}`: `{' '.join(jobs[name])}` ({_job_time(done[name])})" for name in done],
         "",
     ]
     (results / "report.md").write_text("\n".join(lines))
