@@ -83,12 +83,13 @@ def main() -> None:
     from mapping_report import write_report
 
     args.results.mkdir(parents=True, exist_ok=True)
-    write_report(done, args.runs, args.results, machine(), [*SETTING], JOBS, LABELS)
+    here = machine()  # before the report's files change the tree
+    write_report(done, args.runs, args.results, here, [*SETTING], JOBS, LABELS)
     (args.results / "record.json").write_text(
-        json.dumps({"machine": machine(), "jobs": list(done)}, indent=1)
+        json.dumps({"machine": here, "jobs": list(done)}, indent=1)
     )
     print(f"report: {args.results / 'report.md'}")
-    print(machine_block(machine()))
+    print(machine_block(here))
 
 
 if __name__ == "__main__":
