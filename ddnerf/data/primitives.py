@@ -155,6 +155,31 @@ def shade(base: np.ndarray, normals: np.ndarray, light: np.ndarray, ambient: flo
     return base * (ambient + (1.0 - ambient) * lambert)
 
 
+def ray_cast(
+    prims: list[Primitive],
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    light: tuple[float, float, float],
+    ambient: float,
+    background: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour [M, 3] and ray parameter t [M] of the nearest hit ``t* = min_p t_p`` of each ray.
+
+    Hits are shaded with ``shade`` (``light`` normalised); misses get ``background`` and t = inf.
+    """
+    hits = [INTERSECT[p.kind](origins, dirs, p) for p in prims]
+    t_all = np.stack([t for t, _ in hits])
+    nearest, t = t_all.argmin(0), t_all.min(0)
+    hit = np.isfinite(t)
+    rgb = np.full_like(dirs, background)
+    unit = np.asarray(light) / np.linalg.norm(light)
+    for i, (prim, (_, normal)) in enumerate(zip(prims, hits, strict=True)):
+        sel = hit & (nearest == i)
+        points = origins[sel] + t[sel, None] * dirs[sel]
+        rgb[sel] = shade(albedo(points, prim), normal[sel], unit, ambient)
+    return rgb, t
+
+
 def primitive_mesh(prim: Primitive) -> trimesh.Trimesh:
     """Triangle mesh of the primitive's surface with ``colors[0]`` as vertex colour."""
     if prim.kind == "sphere":

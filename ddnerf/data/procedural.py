@@ -36,7 +36,7 @@ import numpy as np
 import trimesh
 
 from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
-from ddnerf.data.primitives import INTERSECT, PATTERNS, Primitive, albedo, primitive_mesh, shade
+from ddnerf.data.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
 from ddnerf.data.views import DatasetError
 
 CAMERA_ANGLE_X = 0.6911112070083618
@@ -116,16 +116,8 @@ def render_view(
     u, v = np.meshgrid(pix, -pix, indexing="xy")
     d = np.stack([u, v, -np.ones_like(u)], -1).reshape(-1, 3) @ c2w[:3, :3].T
     o = np.broadcast_to(c2w[:3, 3], d.shape)
-    hits = [INTERSECT[p.kind](o, d, p) for p in prims]
-    t_all = np.stack([t for t, _ in hits])
-    nearest, t = t_all.argmin(0), t_all.min(0)
+    rgb, t = ray_cast(prims, o, d, LIGHT, AMBIENT, background=1.0)
     hit = np.isfinite(t)
-    rgb = np.ones_like(d)
-    light = np.asarray(LIGHT) / np.linalg.norm(LIGHT)
-    for i, (prim, (_, normal)) in enumerate(zip(prims, hits, strict=True)):
-        sel = hit & (nearest == i)
-        points = o[sel] + t[sel, None] * d[sel]
-        rgb[sel] = shade(albedo(points, prim), normal[sel], light, AMBIENT)
     rgba = np.concatenate([rgb, hit[:, None].astype(np.float64)], -1)
     rgba = np.round(255.0 * np.clip(rgba, 0.0, 1.0)).astype(np.uint8)
     depth = np.where(hit, t, 0.0).astype(np.float32)

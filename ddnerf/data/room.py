@@ -41,7 +41,7 @@ import numpy as np
 import trimesh
 
 from ddnerf.data.blender import as_matrix, read_json
-from ddnerf.data.primitives import INTERSECT, PATTERNS, Primitive, albedo, primitive_mesh, shade
+from ddnerf.data.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
 from ddnerf.data.procedural import AMBIENT, LIGHT, publish_generated
 from ddnerf.data.views import DatasetError
 
@@ -245,16 +245,8 @@ def render_frame(prims: list[Primitive], c2w: np.ndarray, width: int) -> tuple[n
     uu, vv = np.meshgrid(u, v, indexing="xy")
     d = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3) @ c2w[:3, :3].T
     o = np.broadcast_to(c2w[:3, 3], d.shape)
-    hits = [INTERSECT[p.kind](o, d, p) for p in prims]
-    t_all = np.stack([t for t, _ in hits])
-    nearest, t = t_all.argmin(0), t_all.min(0)
-    hit = np.isfinite(t)
-    rgb = np.zeros_like(d)
-    light = np.asarray(LIGHT) / np.linalg.norm(LIGHT)
-    for i, (prim, (_, normal)) in enumerate(zip(prims, hits)):
-        sel = hit & (nearest == i)
-        rgb[sel] = shade(albedo(o[sel] + t[sel, None] * d[sel], prim), normal[sel], light, AMBIENT)
-    depth = np.where(hit, t, 0.0)
+    rgb, t = ray_cast(prims, o, d, LIGHT, AMBIENT, background=0.0)
+    depth = np.where(np.isfinite(t), t, 0.0)
     return rgb.reshape(height, width, 3), depth.reshape(height, width)
 
 
