@@ -68,7 +68,8 @@ class Setup:
 
     For RGB-D mapping (``model=sdf``) also: the [start, end) ranges of ``train`` that are its
     trajectories (one; all of them for the centralised server), the scene box, and, for the
-    final evaluation only, every agent's training cameras with the trajectory each belongs to.
+    final evaluation only, every agent's training cameras and the ground-truth surface (read
+    and culled before training, so that a bad mesh file stops the run before it starts).
     """
 
     train: Views
@@ -79,7 +80,8 @@ class Setup:
     segments: list[tuple[int, int]] = field(default_factory=list)
     bounds: torch.Tensor | None = None
     cameras: Views | None = None
-    owner: Any = None
+    gt_mesh: Path | None = None
+    truth: mapping.GroundTruth | None = None
 
 
 @dataclass
@@ -276,12 +278,14 @@ def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
     setup = Setup(train.subset(parts[info.rank]), test, schedule, names, raw_data_cost(train))
     if cfg.model.kind == "sdf":
-        _mapping_setup(cfg, setup, train, info)
+        _mapping_setup(cfg, setup, train, info, data_dir)
     return setup
 
 
-def _mapping_setup(cfg: Config, setup: Setup, train: Views, info: dist.DistInfo) -> None:
-    """The trajectories, scene box and evaluation cameras of RGB-D mapping.
+def _mapping_setup(
+    cfg: Config, setup: Setup, train: Views, info: dist.DistInfo, data_dir: Path
+) -> None:
+    """The trajectories, scene box, evaluation cameras and ground truth of RGB-D mapping.
 
     The trajectories are the partition into ``cfg.agents`` parts, whoever trains: the
     centralised server holds them all, each arriving at its robot's pace.
@@ -297,7 +301,10 @@ def _mapping_setup(cfg: Config, setup: Setup, train: Views, info: dist.DistInfo)
     setup.train = train.subset(order)
     ends = np.cumsum([len(p) for p in mine])
     setup.segments = [(int(e - len(p)), int(e)) for p, e in zip(mine, ends)]
-    setup.cameras, setup.owner = train, owner
+    setup.cameras, setup.gt_mesh = train, _gt_mesh_path(cfg, data_dir)
+    if setup.gt_mesh is not None:
+        mesh = mapping.load_gt_mesh(setup.gt_mesh)
+        setup.truth = mapping.GroundTruth(mesh, train, owner, mapping.SAMPLES, cfg.seed)
     if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
         pad = 2 * cfg.model.truncation
         setup.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
@@ -611,12 +618,12 @@ def _finish(run: Run) -> None:
     print(f"results: {run_dir / 'results.json'}", flush=True)
 
 
-def _gt_mesh_path(cfg: Config, run_dir: Path) -> Path | None:
+def _gt_mesh_path(cfg: Config, data_dir: Path) -> Path | None:
     """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""
     if cfg.dataset.gt_mesh:
         return Path(cfg.dataset.gt_mesh)
     if cfg.dataset.name == "room":
-        return room_root(cfg.dataset, run_dir / "data") / "mesh.ply"
+        return room_root(cfg.dataset, data_dir) / "mesh.ply"
     return None
 
 
@@ -632,23 +639,18 @@ def _evaluate_map(run: Run, render_dir: Path) -> dict[str, Any]:
     box = field_.bounds.numpy()
     mapping.save_overview(mesh, box, mesh_dir / f"agent_{rank}.png", setup.cameras)
     scores["lpips"] = None  # not defined for this mode's renders: see results["mapping"]
-    gt_path = _gt_mesh_path(cfg, run.run_dir)
     scores["mesh"] = None
-    if gt_path is not None:
-        gt = mapping.GroundTruth(
-            mapping.load_gt_mesh(gt_path), setup.cameras, setup.owner, mapping.SAMPLES, cfg.seed
-        )
-        scores["mesh"] = gt.score(mesh, mapping.SAMPLES, cfg.seed + 1)
+    if setup.truth is not None:
+        scores["mesh"] = setup.truth.score(mesh, mapping.SAMPLES, cfg.seed + 1)
         if run.info.is_main:
-            mapping.save_overview(gt.mesh, box, mesh_dir / "gt.png", setup.cameras)
+            mapping.save_overview(setup.truth.mesh, box, mesh_dir / "gt.png", setup.cameras)
     return scores
 
 
 def _mapping_summary(run: Run, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
     """results.json's ``mapping``: the mode, the ground truth used, mean mesh metrics; and
     ``meshes.png``, every agent's mesh beside the ground truth."""
-    cfg = run.cfg
-    gt_path = _gt_mesh_path(cfg, run.run_dir)
+    cfg, gt_path = run.cfg, run.setup.gt_mesh
     meshes = [a["mesh"] for a in per_agent]
     keys = ("accuracy_cm", "completion_cm", "completion_ratio", "chamfer_l1_cm", "fscore")
     summary: dict[str, Any] = {

@@ -82,6 +82,16 @@ def test_a_bad_trajectory_stops_the_run_naming_the_file(tmp_path):
     assert not (tmp_path / "run" / "results.json").exists()
 
 
+def test_a_bad_ground_truth_mesh_stops_the_run_before_training(tmp_path):
+    mesh = tmp_path / "broken_mesh.ply"
+    mesh.write_text("ply\nthis is not a mesh\n")
+    proc = run([*TINY_ROOM, "algorithm=independent", f"dataset.gt_mesh={mesh}"], tmp_path / "run")
+    assert proc.returncode != 0 and proc.stderr.count("ddnerf: error:") == 1, proc.stderr
+    assert "broken_mesh.ply" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert not (tmp_path / "run" / "metrics.jsonl").exists()
+    assert not (tmp_path / "run" / "results.json").exists()
+
+
 def wall_views(xs: list[float]) -> Views:
     """One camera per x at the origin's height, looking down −z at the plane z = −1 (16 × 16
     pixels, 90° field of view: each sees the square |x − x_i| ≤ 1, |y| ≤ 1 of the plane)."""
