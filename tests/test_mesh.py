@@ -13,7 +13,6 @@ import torch
 import trimesh
 
 from ddnerf.data.views import Views
-from ddnerf.eval import mesh as mesh_mod
 from ddnerf.eval.mesh import (
     GREY,
     extract_mesh,
@@ -250,7 +249,7 @@ def test_save_figure_failure_leaves_no_file(tmp_path, monkeypatch):
     def fail(fd):
         raise OSError("disk full")
 
-    monkeypatch.setattr(mesh_mod.os, "fsync", fail)
+    monkeypatch.setattr(os, "fsync", fail)
     with pytest.raises(OSError):
         save_figure([("gt", np.zeros((3, 4, 3), np.uint8))], tmp_path / "a.png", columns=1)
     assert list(tmp_path.iterdir()) == []

@@ -30,7 +30,13 @@ import trimesh
 from ddnerf.data.rays import view_rays
 from ddnerf.data.views import Views
 from ddnerf.eval.mesh import extract_mesh, render_mesh, sample_surface, save_figure, write_mesh
-from ddnerf.eval.mesh_metrics import completion_ratio, mesh_metrics, seen_only_by_others, visibility
+from ddnerf.eval.mesh_metrics import (
+    completion_ratio,
+    cull,
+    mesh_metrics,
+    seen_only_by_others,
+    visibility,
+)
 from ddnerf.eval.metrics import psnr, ssim
 from ddnerf.models.config import ModelConfig
 from ddnerf.rendering.sdf import surface_render
@@ -135,8 +141,7 @@ class GroundTruth:
         """Mesh metrics of ``mesh`` (culled to the cameras) and, per trajectory a, the
         completion ratio on the surface only the other trajectories saw."""
         pred = sample_surface(mesh, samples, seed)
-        if len(pred):
-            pred = pred[visibility(pred, self.cameras, VISIBLE_TOLERANCE).any(axis=1)]
+        pred = cull(pred, self.cameras, VISIBLE_TOLERANCE)
         out: dict[str, Any] = mesh_metrics(pred, self.points, THRESHOLD)
         agents = int(self.owner.max()) + 1
         out["completion_unseen"] = [

@@ -11,16 +11,16 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
 import torch
 import trimesh
 from torch import Tensor
+
+from ddnerf.eval.report import write_atomic
 
 log = logging.getLogger("ddnerf")
 
@@ -149,26 +149,6 @@ def vertex_colors(
     out = np.full((len(verts), 4), 255, dtype=np.uint8)
     out[:, :3] = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8)
     return out
-
-
-def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Runs ``write`` on a temporary file in ``path``'s folder, fsyncs it and renames it to path.
-
-    The folder is created if needed; on any failure the temporary file is removed, so ``path``
-    is either untouched or complete.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with tmp.open("wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: Path) -> None:

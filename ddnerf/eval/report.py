@@ -5,17 +5,36 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes a temporary file, then renames it: a crash never leaves half a file."""
+def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
+    """Runs ``write`` on a temporary file in ``path``'s folder, fsyncs it and renames it to path.
+
+    The folder is created if needed; on any failure the temporary file is removed, so ``path``
+    is either untouched or complete.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        with tmp.open("wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes ``text`` (UTF-8) atomically (``write_atomic``): a crash never leaves half a file."""
+    write_atomic(Path(path), lambda f: f.write(text.encode()))
 
 
 def write_json_atomic(path: Path, obj: Any) -> None:
