@@ -65,7 +65,7 @@ def run_sweep(scene: str, data: Path, pattern: str, sweep_dir: Path, resume: boo
     else:
         cmd = full if len(missing) == len(names) else [
             *base, "+experiment=" + ",".join(missing), *tail
-        ]  # fmt: skip
+        ]
         print("$", shlex.join(cmd[1:]), flush=True)
         subprocess.run(cmd, cwd=REPO, check=True)
     return full[1:-3]
@@ -109,7 +109,7 @@ def main() -> None:
         [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
          "--title", title],
         cwd=REPO, check=True,
-    )  # fmt: skip
+    )
     report = args.out / "report.md"
     body = report.read_text().split("\n", 1)[1]  # below the title
     head = [

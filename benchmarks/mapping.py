@@ -42,7 +42,7 @@ JOBS = {
     "independent": ["algorithm=independent"],
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
-    # how conf/experiment/room.yaml's rho = 1e-2 was chosen ("cadmm" is the 1e-2 run)
+    # how the SDF field's rho = 1e-2 (models/sdf.py) was chosen ("cadmm" is the 1e-2 run)
     "cadmm_rho1e-4": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-4"],
     "cadmm_rho1e-3": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-3"],
     "cadmm_rho1e-1": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-1"],

@@ -161,7 +161,7 @@ def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> N
     for i, name in enumerate(names):
         values = [unseen(done[name], a) or 0.0 for a in range(count)]
         ax.bar(np.arange(count) + (i - (len(names) - 1) / 2) * width, values, width,
-               label=labels[name])  # fmt: skip
+               label=labels[name])
     ax.set_xticks(range(count), [f"agent {a}" for a in range(count)])
     ax.set(ylabel="completion ratio (%), < 5 cm", ylim=(0, 100))
     ax.set_title("the part of the room each agent never saw", fontsize=10)

@@ -44,7 +44,7 @@ def common(lego: Path) -> list[str]:
         "agents=3", "dataset=blender", f"dataset.root={lego}", "dataset.downscale=2",
         "model=small", f"train.rounds={ROUNDS}", "train.batch_rays=512",
         "train.checkpoint_every=10", "train.log_every=5", "train.progress=false",
-    ]  # fmt: skip
+    ]
 
 
 JOBS = {

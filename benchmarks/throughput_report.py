@@ -16,7 +16,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from common import REPO, machine_block  # noqa: E402
 
-from ddnerf.eval.report import read_metrics, write_text_atomic  # noqa: E402
+from ddnerf.eval.report import read_metrics  # noqa: E402
+from ddnerf.io import write_text  # noqa: E402
 
 STEADY_FROM = 20  # throughput is measured over the rounds after this one
 
@@ -275,7 +276,7 @@ def write_report(record: dict, out: Path) -> None:
         ]
     if record.get("profile"):
         sections += ["## Where a step's time goes (torch.profiler, 10 steps)", "",
-                     profile_section(record["profile"])]  # fmt: skip
+                     profile_section(record["profile"])]
     if record.get("time"):
         sections += [
             "## Time to PSNR: small vs fast",
@@ -312,7 +313,7 @@ def write_report(record: dict, out: Path) -> None:
     sections.append(
         "Invocations: " + "; ".join(f"{k}: {v:.1f} min" for k, v in minutes.items()) + "."
     )
-    write_text_atomic(out / "report.md", "\n".join(parts + sections) + "\n")
+    write_text(out / "report.md", "\n".join(parts + sections) + "\n")
 
 
 if __name__ == "__main__":

@@ -22,9 +22,10 @@ from torch.utils._python_dispatch import TorchDispatchMode
 from torch.utils.flop_counter import FlopCounterMode
 
 from ddnerf import checkpoint
-from ddnerf.agent import make_loss_fn
 from ddnerf.config import to_config
 from ddnerf.data import load_dataset
+from ddnerf.faults import Faults
+from ddnerf.tasks import TASKS
 
 aten = torch.ops.aten
 
@@ -53,7 +54,8 @@ def agent0_step(run_dir: Path):
     model = checkpoint.load_model(checkpoint.agent_path(run_dir, cfg.train.rounds, 0))
     threads = max(1, torch.get_num_threads() // max(results["agents"], 1))
     gen = torch.Generator().manual_seed(1)
-    return model, make_loss_fn(cfg, model, views, gen), threads
+    task = TASKS[cfg.task](cfg, 0)
+    return model, task.loss_fn(model, views, gen, Faults(cfg.fault, 0)), threads
 
 
 def count(run_dir: Path, out: Path) -> None:
@@ -67,7 +69,7 @@ def count(run_dir: Path, out: Path) -> None:
     out.write_text(
         json.dumps({"flops_per_step": flops.get_total_flops(), "shape_flops": by_shapes,
                     "shapes": listed})
-    )  # fmt: skip
+    )
 
 
 def matmul(shapes_file: Path, threads: int) -> None:
@@ -108,9 +110,9 @@ def profile_steps(run_dir: Path, out: Path, steps: int = 10) -> None:
     total = sum(e.self_cpu_time_total for e in events)
     top = sorted(events, key=lambda e: e.self_cpu_time_total, reverse=True)[:15]
     rows = [[e.key, e.self_cpu_time_total / 1e3 / steps, 100 * e.self_cpu_time_total / total,
-             e.count // steps] for e in top]  # fmt: skip
+             e.count // steps] for e in top]
     out.write_text(json.dumps({"ms_per_step": 1e3 * wall, "threads": torch.get_num_threads(),
-                               "top": rows}))  # fmt: skip
+                               "top": rows}))
 
 
 if __name__ == "__main__":

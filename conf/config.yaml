@@ -8,7 +8,7 @@ defaults:
   - comm: default
   - _self_
 
-agents: 3
+agents: null  # torchrun's WORLD_SIZE under torchrun, else 3
 seed: 0
 
 hydra:

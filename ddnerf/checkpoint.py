@@ -21,7 +21,6 @@ the group, so this works when each machine keeps its own run folder).
 from __future__ import annotations
 
 import json
-import os
 import re
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from ddnerf.eval.report import write_json_atomic
+from ddnerf.io import write_json, write_torch
 
 FORMAT = 1
 """Version of the checkpoint layout; a file of another version is refused."""
@@ -52,32 +51,8 @@ def agent_path(run_dir: Path, round: int, rank: int) -> Path:
 
 
 def save(path: Path, state: dict[str, Any]) -> None:
-    """Writes ``state`` to ``path`` atomically: a temporary file, fsync, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with tmp.open("wb") as f:
-            torch.save(state, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)  # only left when the write failed
-    _fsync_dir(path.parent)
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+    """Writes ``state`` to ``path`` atomically (``ddnerf.io.write_torch``)."""
+    write_torch(path, state)
 
 
 def load(path: Path) -> dict[str, Any]:
@@ -191,7 +166,7 @@ def prune(run_dir: Path, rank: int, keep_from: int) -> None:
 def write_stopped(run_dir: Path, record: dict[str, Any]) -> Path:
     """Marks the run as stopped by an agent (``stopped.json``): a restart must not resume it."""
     path = Path(run_dir) / STOPPED
-    write_json_atomic(path, record)
+    write_json(path, record)
     return path
 
 
@@ -214,11 +189,11 @@ def load_model(path: Path) -> nn.Module:
         model = load_model("outputs/run/checkpoints/round-000150/agent-0.pt")
     """
     from ddnerf.algorithms.flat import FlatParameters
-    from ddnerf.models import build_model
-    from ddnerf.models.config import ModelConfig
+    from ddnerf.models import FIELDS, build_model
 
     state = load(path)
-    model = build_model(ModelConfig(**state["identity"]["model"]))
+    settings = state["identity"]["model"]
+    model = build_model(FIELDS[settings["kind"]].config(**settings))
     flat = FlatParameters(model)
     params = state["algorithm"]["params"]
     if params.numel() != flat.numel:

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,6 +29,7 @@ from ddnerf.eval.sweep_tables import (
     traffic_tables,
     tuning_table,
 )
+from ddnerf.io import write_text
 
 TUNING_NOTE = (
     "Every learning rate tried with full communication (every=1, no drops), for every "
@@ -81,9 +81,7 @@ def _report(args: argparse.Namespace) -> int:
         raise SweepError(f"{args.out}: cannot create the folder ({e})") from None
     text = report_text(runs, args.out, args.title)
     path = args.out / "report.md"
-    tmp = path.with_name(f".report.md.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)  # a crash never leaves half a report
+    write_text(path, text)  # a crash never leaves half a report
     plots = sum(line.startswith("![") for line in text.splitlines())
     print(f"{len(runs)} runs -> {path} ({plots} plot{'' if plots == 1 else 's'})")
     return 0
@@ -113,10 +111,8 @@ def _gradients(args: argparse.Namespace) -> int:
         panels[_panel_title(run_dir)] = rows
     if args.out.suffix.lower() != ".png":
         raise SweepError(f"{args.out}: the output must be a .png file")
-    tmp = args.out.with_name(f".{args.out.stem}.tmp-{os.getpid()}.png")
     try:
-        plot_gradients(panels, tmp, agent=args.agent)
-        os.replace(tmp, args.out)  # never half a picture under the final name
+        plot_gradients(panels, args.out, agent=args.agent)  # written atomically
     except OSError as e:
         raise SweepError(f"{args.out}: cannot write ({e})") from None
     print(f"{len(panels)} run(s) -> {args.out}")

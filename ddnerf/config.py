@@ -1,26 +1,31 @@
 """The top-level run configuration: one schema that Hydra fills from ``conf/``.
 
-Each component's schema lives next to the component (``data/config.py``, ``models/config.py``,
-``algorithms/config.py``, ``comm/topology.py``, ``comm/schedule.py``); this file only composes
-them and registers the result with Hydra, so every override is type-checked and every value is
-validated before any agent starts.
+Each component's schema lives next to the component. The ``dataset``, ``model`` and
+``algorithm`` groups hold one of several kinds, each with its own schema, found through that
+kind's registry (``data.DATASETS``, ``models.FIELDS``, ``algorithms.ALGORITHMS``) by the key that
+names it (``dataset.name``, ``model.kind``, ``algorithm.name``). Each ``conf/<group>/*.yaml``
+preset starts from its kind's schema (``schema_<kind>`` in Hydra's config store), so a key that
+is not a setting of the chosen kind is refused, with one line naming the key, the kind and its
+settings, before any agent starts; every value is validated too.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import DictConfig, OmegaConf
-from omegaconf.errors import OmegaConfBaseException
+from omegaconf import MISSING, DictConfig, OmegaConf
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 
-from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.algorithms import ALGORITHMS
+from ddnerf.algorithms.cadmm import CADMMConfig
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig
-from ddnerf.data.config import DatasetConfig
+from ddnerf.data.load import DATASETS, ProceduralConfig
 from ddnerf.faults import FaultConfig
-from ddnerf.models.config import ModelConfig
+from ddnerf.models import FIELDS, NeRFConfig
 
 
 @dataclass
@@ -84,30 +89,41 @@ class TrainConfig:
             raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
 
 
+DEFAULT_AGENTS = 3
+"""The team size when ``agents`` is null and torchrun does not give one."""
+
+
 @dataclass
 class Config:
     """One run of a team of agents.
 
     Attributes:
-        agents: number of agent processes (robots). ``algorithm=centralized`` always runs one
-            agent holding every training view.
+        agents: number of agent processes (robots). Null: torchrun's WORLD_SIZE under torchrun,
+            else 3. ``algorithm=centralized`` always runs one agent holding every training view.
         seed: seeds Θ⁰ (identical on every agent) and each agent's ray sampling.
+        dataset: the scene, one of ``data.DATASETS``' schemas.
+        model: the field, one of ``models.FIELDS``' schemas.
+        algorithm: the optimiser, one of ``algorithms.ALGORITHMS``' schemas.
         fault: a fault to inject on purpose (``ddnerf.faults``; none by default).
     """
 
-    agents: int = 3
+    agents: int | None = None
     seed: int = 0
-    dataset: DatasetConfig = field(default_factory=DatasetConfig)
-    model: ModelConfig = field(default_factory=ModelConfig)
-    algorithm: AlgorithmConfig = field(default_factory=AlgorithmConfig)
+    dataset: Any = field(default_factory=ProceduralConfig)
+    model: Any = field(default_factory=NeRFConfig)
+    algorithm: Any = field(default_factory=CADMMConfig)
     topology: TopologyConfig = field(default_factory=TopologyConfig)
     comm: CommConfig = field(default_factory=CommConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     fault: FaultConfig = field(default_factory=FaultConfig)
 
     def __post_init__(self) -> None:
+        if self.agents is None:
+            self.agents = DEFAULT_AGENTS
         if self.agents < 1:
             raise ValueError(f"agents={self.agents} must be >= 1")
+        if getattr(self.algorithm, "rho", 0.0) is None:  # C-ADMM's ρ of the field's kind
+            self.algorithm.rho = type(self.model).RHO
         if self.fault.any and self.fault.rank >= self.num_agents:
             raise ValueError(
                 f"fault.rank={self.fault.rank} is not an agent of this run "
@@ -118,10 +134,10 @@ class Config:
                 "comm.overlap=true needs an algorithm that can use one-round-old weights "
                 "(cadmm or dsgd); DSGT's gradient tracking needs this round's values"
             )
-        if self.train.mode == "online" and self.model.kind != "sdf":
+        if self.train.mode == "online" and self.task != "mapping":
             raise ValueError(
-                "train.mode=online streams RGB-D frames for model=sdf; "
-                f"model.kind={self.model.kind} trains offline"
+                "train.mode=online streams RGB-D frames for RGB-D mapping (model=sdf); "
+                f"model={self.model.name} trains offline"
             )
         views = self.dataset.num_views
         if views is not None and views < self.num_agents:
@@ -135,33 +151,111 @@ class Config:
         """Agents that actually run: one for centralized training."""
         return 1 if self.algorithm.name == "centralized" else self.agents
 
+    @property
+    def task(self) -> str:
+        """The task that trains this run's field (``tasks.TASKS`` key): the field kind's."""
+        return type(self.model).TASK
+
+
+GROUPS = ("dataset", "model", "algorithm", "topology", "comm", "train", "fault")
+"""The config groups: each a mapping of settings with its schema."""
+
+KINDED = {"dataset": "name", "model": "kind", "algorithm": "name"}
+"""The groups that hold one of several kinds -> the key that names the kind."""
+
+
+def schemas(group: str) -> dict[str, type]:
+    """Kind -> schema of one of the ``KINDED`` groups, from that kind's registry."""
+    if group == "dataset":
+        return {name: kind.config for name, kind in DATASETS.items()}
+    if group == "model":
+        return {name: kind.config for name, kind in FIELDS.items()}
+    return {name: cls.Config for name, cls in ALGORITHMS.items()}
+
 
 def register() -> None:
-    """Make the schema known to Hydra as ``base_config`` (used by ``conf/config.yaml``)."""
-    ConfigStore.instance().store(name="base_config", node=Config)
+    """Make the schemas known to Hydra: ``base_config`` (used by ``conf/config.yaml``, with the
+    kinded groups left for their presets to fill) and ``<group>/schema_<kind>`` (the first
+    default of every preset in ``conf/<group>/``)."""
+    store = ConfigStore.instance()
+    base = OmegaConf.structured(Config)
+    for group in KINDED:
+        base[group] = MISSING
+    store.store(name="base_config", node=base)
+    for group, key in KINDED.items():
+        for kind, schema in schemas(group).items():
+            store.store(group=group, name=f"schema_{kind}", node=_schema_node(schema, key, kind))
+
+
+def _schema_node(schema: type, key: str, kind: str) -> DictConfig:
+    """The structured node of ``schema`` with its kind's name (schemas that several kinds
+    share, such as centralized and independent training's, differ only there)."""
+    node = OmegaConf.structured(schema)
+    node[key] = kind
+    return node
 
 
 def to_config(cfg: DictConfig | dict[str, Any]) -> Config:
-    """Build the validated dataclasses.
+    """Build the validated dataclasses, each kinded group with its kind's schema.
 
     Raises:
-        ValueError: one line naming the field, for an unknown key, a value of the wrong type
-            or a value out of range.
+        ValueError: one line naming the field, for an unknown kind, a key that is not a
+            setting of its kind, a value of the wrong type or a value out of range.
     """
+    composed = {}  # the schema Hydra composed each kinded group with
+    if isinstance(cfg, DictConfig):
+        nodes = {g: cfg.get(g) for g in KINDED}
+        composed = {g: OmegaConf.get_type(n) for g, n in nodes.items() if isinstance(n, DictConfig)}
+        cfg = OmegaConf.to_container(cfg, resolve=True)
+    for group in GROUPS:
+        if group in cfg and not isinstance(cfg[group], dict | None):
+            raise ValueError(f"{group}: expected a mapping of settings, got {cfg[group]!r}")
     try:
-        if isinstance(cfg, dict):
-            cfg = OmegaConf.merge(OmegaConf.structured(Config), cfg)
-        return OmegaConf.to_object(cfg)
+        typed = OmegaConf.structured(Config)
+        for group, key in KINDED.items():
+            sub = cfg.get(group) or {}
+            kinds = schemas(group)
+            kind = sub.get(key, typed[group][key])
+            if kind not in kinds:
+                raise ValueError(
+                    f"{group}.{key}={kind!r} is unknown; valid: {', '.join(sorted(kinds))}"
+                )
+            if composed.get(group, kinds[kind]) is not kinds[kind]:
+                raise ValueError(
+                    f"{group}.{key}={kind!r} does not match the preset's schema "
+                    f"({composed[group].__name__}): choose it with {group}=<preset>"
+                )
+            typed[group] = _schema_node(kinds[kind], key, kind)
+        return OmegaConf.to_object(OmegaConf.merge(typed, cfg))
     except OmegaConfBaseException as e:
-        raise ValueError(_one_line(e)) from None
+        raise ValueError(one_line(e)) from None
 
 
-def _one_line(e: OmegaConfBaseException) -> str:
-    """OmegaConf's first message line, with the full key it names."""
-    first = str(e).splitlines()[0].strip() if str(e) else type(e).__name__
-    key = getattr(e, "full_key", None)
-    if not key:  # a merge error names the schema, not the key: find the group it belongs to
-        fields = Config.__dataclass_fields__.items()
-        schemas = {getattr(f.type, "__name__", str(f.type)): name for name, f in fields}
-        key = next((g for schema, g in schemas.items() if f"subclass of {schema}." in first), None)
+def one_line(e: BaseException) -> str:
+    """One line for a config error (OmegaConf's, or Hydra's about an override), naming the full
+    key; a key that is not a setting of its group's kind also names the kind and its settings."""
+    cause = e
+    while not isinstance(cause, OmegaConfBaseException) and (cause.__cause__ or cause.__context__):
+        cause = cause.__cause__ or cause.__context__
+    key = getattr(cause, "full_key", None) or ""
+    if isinstance(cause, ConfigKeyError | ConfigAttributeError) and key:
+        return _foreign_key(key, getattr(cause, "object_type", None), cause.parent_node)
+    text = str(cause) if isinstance(cause, OmegaConfBaseException) else str(e)
+    first = text.splitlines()[0].strip() if text else type(e).__name__
     return f"{key}: {first}" if key and key not in first else first
+
+
+def _foreign_key(full_key: str, schema: type | None, parent: Any) -> str:
+    """``algorithm.rho: not a setting of dsgd (its settings: lr, lr_final, mixing, ...)``."""
+    group = full_key.rpartition(".")[0]
+    if schema is None or not dataclasses.is_dataclass(schema):
+        return f"{full_key}: not a setting"
+    name_key = KINDED.get(group)
+    names = ", ".join(sorted(f.name for f in dataclasses.fields(schema) if f.name != name_key))
+    what = group or "the run"
+    if name_key is not None:
+        known = isinstance(parent, DictConfig)
+        what = (parent.get(name_key) if known else None) or schema.__name__
+        if group == "model" and known and parent.get("name") not in (None, what):
+            what = f"{what} (model={parent.get('name')})"
+    return f"{full_key}: not a setting of {what} (its settings: {names})"

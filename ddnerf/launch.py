@@ -11,6 +11,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -90,6 +91,12 @@ def agent_process(
             level=logging.INFO, format="[%(asctime)s][agent %(process)d] %(message)s"
         )
         os.environ.setdefault("OMP_NUM_THREADS", "1")
+        # tqdm's default lock is a multiprocessing semaphore; a child that leaves with os._exit
+        # (below) never unlinks it, and Python's resource tracker warns about it in the user's
+        # terminal at the end. One process's bar needs only a thread lock.
+        from tqdm import tqdm
+
+        tqdm.set_lock(threading.RLock())
     info = dist.init_group(
         rank, world_size, store, timeout_s=timeout_s, local_world_size=world_size
     )

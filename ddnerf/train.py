@@ -23,7 +23,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from ddnerf.comm import dist
-from ddnerf.config import register, to_config
+from ddnerf.config import DEFAULT_AGENTS, one_line, register, to_config
 
 log = logging.getLogger("ddnerf")
 CONF_DIR = str(Path(__file__).resolve().parent.parent / "conf")
@@ -41,11 +41,22 @@ def fail(message: str, is_main: bool = True) -> None:
     raise SystemExit(2)
 
 
+def team_size(algorithm: str, torchrun: bool, world_size: str | None) -> int:
+    """The team size when ``agents`` is not given: torchrun's WORLD_SIZE under torchrun (a
+    centralised run's one process trains for the default team, whose trajectories it holds),
+    else ``DEFAULT_AGENTS``."""
+    if torchrun and algorithm != "centralized" and world_size:
+        return int(world_size)
+    return DEFAULT_AGENTS
+
+
 @hydra.main(config_path=CONF_DIR, config_name="config", version_base="1.3")
 def _hydra_main(raw: DictConfig) -> None:
     sys.stderr = sys.__stderr__  # ranks > 0 kept quiet while Hydra composed the config
     torchrun = dist.launched_by_torchrun()
     is_main = not torchrun or _env_rank() == 0
+    if raw.agents is None:
+        raw.agents = team_size(raw.algorithm.name, torchrun, os.environ.get("WORLD_SIZE"))
     try:
         cfg = to_config(raw)
     except ValueError as e:
@@ -94,11 +105,42 @@ def _check_group_choices(argv: list[str]) -> None:
                 fail(f"{group}={choice} is unknown; valid: {', '.join(valid)}", _env_rank() == 0)
 
 
+def _check_overrides(argv: list[str]) -> None:
+    """Composes the config of every job the command line asks for (each job of a multirun)
+    before Hydra starts any, so that a key that is not a setting of its kind, or a value of the
+    wrong type, gets one line and exit code 2 instead of Hydra's report."""
+    from hydra import compose, initialize_config_dir
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    multirun = any(a in ("-m", "--multirun") for a in argv)
+    overrides = [a for a in argv if not a.startswith("-") and not _hydra_setting(a)]
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        jobs = [overrides]
+        if multirun:
+            parser = OverridesParser.create(config_loader=GlobalHydra.instance().config_loader())
+            try:
+                jobs = BasicSweeper.split_arguments(parser.parse_overrides(overrides), None)[0]
+            except Exception as e:  # a malformed override: Hydra's own message, in one line
+                fail(one_line(e), _env_rank() == 0)
+        for job in jobs:
+            try:
+                to_config(compose("config", overrides=job))
+            except Exception as e:
+                fail(one_line(e), _env_rank() == 0)
+
+
+def _hydra_setting(arg: str) -> bool:
+    """Whether a command-line override sets Hydra itself (``hydra.run.dir=``, ...)."""
+    return arg.lstrip("+~").startswith(("hydra.", "hydra/"))
+
+
 def _refuse_finished(run_dir: Path, is_main: bool) -> None:
     """A run folder that holds a finished run (results.json) is never written into again."""
     if (run_dir / "results.json").exists():
         fail(f"{run_dir} already holds a finished run (results.json); pick another "
-             "hydra.run.dir", is_main)  # fmt: skip
+             "hydra.run.dir", is_main)
 
 
 def _check_run_dir_is_free(argv: list[str]) -> None:
@@ -130,6 +172,7 @@ def _agree_on_run_dir() -> None:
 def main() -> None:
     register()
     _check_group_choices(sys.argv[1:])
+    _check_overrides(sys.argv[1:])
     _check_run_dir_is_free(sys.argv[1:])
     _agree_on_run_dir()
     _hydra_main()

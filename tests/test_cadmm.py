@@ -9,12 +9,12 @@ import torch
 from gloo import run_group
 from quadratic import problem
 
-from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.algorithms import AlgorithmConfig, CADMMConfig
 from ddnerf.algorithms.cadmm import dual_update, penalty_grad, penalty_value
 from ddnerf.comm.exchange import GlooExchange, LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
-ALGO = AlgorithmConfig(
+ALGO = CADMMConfig(
     name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
 )
 ROUNDS = 400
@@ -78,7 +78,7 @@ def test_adam_rebuilt_every_round_reaches_it() -> None:
     # (a persistent Adam carries momentum across dual updates and stalls ~0.1 away here)
     n = 4
     _, _, optimum = problem(n)
-    cfg = AlgorithmConfig(
+    cfg = CADMMConfig(
         name="cadmm", primal_steps=5, rho=0.5, optimizer="adam", lr=0.05, lr_final=1e-4
     )
     assert cfg.reset_optimizer

@@ -10,12 +10,11 @@ import torch
 from quadratic import make_agent, trajectory
 
 from ddnerf import checkpoint
-from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.algorithms import CADMMConfig, DSGDConfig, DSGTConfig
 from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import TopologyConfig, build_graph
-from ddnerf.models import build_model
-from ddnerf.models.config import ModelConfig
+from ddnerf.models import NeRFConfig, build_model
 
 
 def state(round: int = 3) -> dict:
@@ -110,7 +109,7 @@ def test_stopped_marker(tmp_path):
 
 
 def test_load_model_gives_back_the_trained_field(tmp_path):
-    cfg = ModelConfig(name="tiny")
+    cfg = NeRFConfig(name="tiny")
     torch.manual_seed(0)
     model = build_model(cfg)
     flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
@@ -148,9 +147,9 @@ def _run(cfg, stop_at: int | None, restore: dict | None, start: int):
 @pytest.mark.parametrize(
     "cfg",
     [
-        AlgorithmConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01),
-        AlgorithmConfig(name="dsgd", lr=0.05, lr_final=0.01, reset_optimizer=False),
-        AlgorithmConfig(name="dsgt", lr=0.05, lr_final=0.01, reset_optimizer=False),
+        CADMMConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01),
+        DSGDConfig(name="dsgd", lr=0.05, lr_final=0.01, reset_optimizer=False),
+        DSGTConfig(name="dsgt", lr=0.05, lr_final=0.01, reset_optimizer=False),
     ],
     ids=["cadmm", "dsgd", "dsgt"],
 )
@@ -179,7 +178,7 @@ def clone_via_disk(s: dict) -> dict:
 def test_trajectory_helper_still_matches_round_by_round():
     """The quadratic helper drives the same rounds as the restart test (a guard on _run)."""
     sched = CommSchedule(build_graph(TopologyConfig(name="ring"), 3), CommConfig(drop_prob=0.3))
-    cfg = AlgorithmConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01)
+    cfg = CADMMConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01)
     hub = LoopbackHub(sched.potential)
     traj = hub.run(lambda ex: trajectory(make_agent(ex.rank, 3, ex, cfg, ROUNDS, sched), ROUNDS))
     straight = _run(cfg, None, None, 0)

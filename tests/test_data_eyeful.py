@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ddnerf.data import DatasetConfig, DatasetError, load_dataset
+from ddnerf.data import DatasetError, EyefulConfig, load_dataset
 from ddnerf.data.eyeful import load_eyeful
 from ddnerf.data.rays import view_rays
 
@@ -178,7 +178,7 @@ def test_fisheye_is_undistorted_like_cv2_fisheye_and_warns_about_tangential(tmp_
 
 def test_registry_entry_reads_through_load_dataset(tmp_path):
     root = _make_scene(tmp_path / "scene")
-    cfg = DatasetConfig(
+    cfg = EyefulConfig(
         name="eyeful", root=str(root), images="images-jpeg-2k", test_views=None, near=0.1, far=8.0
     )
     train, test = load_dataset(cfg, tmp_path / "cache")

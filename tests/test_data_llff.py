@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from ddnerf.data import DatasetConfig, DatasetError, load_dataset
+from ddnerf.data import DatasetError, LLFFConfig, load_dataset
 from ddnerf.data.llff import load_llff
 from ddnerf.data.rays import camera_rays, ndc_rays, view_rays
 
@@ -108,7 +108,7 @@ def test_other_factors_are_shrunk_from_a_folder_that_divides_them(tmp_path) -> N
 
 def test_dataset_config_reads_llff_with_sparse_views(tmp_path) -> None:
     root = make_llff(tmp_path / "s")
-    cfg = DatasetConfig(name="llff", root=str(root), downscale=2, num_views=3, test_views=None)
+    cfg = LLFFConfig(name="llff", root=str(root), downscale=2, num_views=3, test_views=None)
     train, test = load_dataset(cfg, tmp_path / "cache")
     assert len(train) == 3 and test.names == ["img000", "img008"]
     assert set(train.names).isdisjoint(test.names)

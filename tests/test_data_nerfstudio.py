@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ddnerf.data import DatasetConfig, DatasetError, load_dataset
+from ddnerf.data import DatasetError, NerfstudioConfig, load_dataset
 from ddnerf.data.nerfstudio import load_nerfstudio
 from ddnerf.data.rays import view_rays
 
@@ -228,7 +228,7 @@ def test_zero_coefficients_or_pinhole_leave_images_unchanged(tmp_path, meta):
 
 def test_registry_entry_reads_through_load_dataset(tmp_path):
     root = _make_scene(tmp_path / "scene")
-    cfg = DatasetConfig(
+    cfg = NerfstudioConfig(
         name="nerfstudio", root=str(root), hold_every=3, test_views=None, near=0.5, far=5.0
     )
     train, test = load_dataset(cfg, tmp_path / "cache")

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ddnerf.data import PARTITIONS, DatasetConfig, load_dataset, partition_views, select_views
+from ddnerf.data import PARTITIONS, BlenderConfig, load_dataset, partition_views, select_views
 from ddnerf.data.partition import hold_out
 
 
@@ -139,7 +139,7 @@ LEGO = LEGO / "nerf_synthetic" / "lego"
 @pytest.mark.skipif(not LEGO.is_dir(), reason="real lego scene not available")
 @pytest.mark.parametrize("count", [4, 12])
 def test_sparse_lego_views_are_spread_and_split_without_overlap(count):
-    train, _ = load_dataset(DatasetConfig(name="blender", root=str(LEGO), downscale=4), "unused")
+    train, _ = load_dataset(BlenderConfig(name="blender", root=str(LEGO), downscale=4), "unused")
     chosen = select_views(train.poses, count)
     np.testing.assert_array_equal(chosen, select_views(train.poses, count))
     # cameras sit on a sphere of radius ~4: K spread views are at least a chord apart that the

@@ -10,7 +10,7 @@ import pytest
 import torch
 import trimesh
 
-from ddnerf.data import DatasetConfig, DatasetError, camera_rays, load_dataset, procedural
+from ddnerf.data import DatasetError, ProceduralConfig, camera_rays, load_dataset, procedural
 from ddnerf.data import generate_procedural as generate
 from ddnerf.data.cameras import TEST_ELEVATION_DEG
 
@@ -159,14 +159,14 @@ def test_invalid_parameters_are_rejected(tmp_path):
 
 
 def test_load_dataset_procedural_train_test_and_sparse_views(tmp_path):
-    cfg = DatasetConfig(resolution=16, train_views=7, test_views=3, num_views=4)
+    cfg = ProceduralConfig(resolution=16, train_views=7, test_views=3, num_views=4)
     train, test = load_dataset(cfg, tmp_path)
     assert len(train) == 4 and len(test) == 3
     assert test.names == ["r_0", "r_1", "r_2"]
     assert train.images.shape == (4, 16, 16, 3) and train.depths.shape == (4, 16, 16)
     assert train.focal == pytest.approx(0.5 * 16 / math.tan(0.5 * 0.6911112070083618))
     assert [p.name.startswith("procedural_s0_") for p in tmp_path.iterdir()] == [True]
-    full, _ = load_dataset(DatasetConfig(resolution=16, train_views=7, test_views=3), tmp_path)
+    full, _ = load_dataset(ProceduralConfig(resolution=16, train_views=7, test_views=3), tmp_path)
     assert len(full) == 7 and len(list(tmp_path.iterdir())) == 1
 
 

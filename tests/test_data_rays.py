@@ -8,7 +8,15 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
-from ddnerf.data import DatasetConfig, RayBatcher, Views, camera_rays, evenly_spaced
+from ddnerf.config import to_config
+from ddnerf.data import (
+    BlenderConfig,
+    ProceduralConfig,
+    RayBatcher,
+    Views,
+    camera_rays,
+    evenly_spaced,
+)
 
 
 def test_identity_pose_centre_and_corner_rays():
@@ -91,14 +99,14 @@ def test_evenly_spaced_matches_lego_test_views():
 )
 def test_config_rejects_bad_values_naming_the_field(overrides, field):
     with pytest.raises(ValueError, match=field):
-        DatasetConfig(**overrides)
+        to_config({"dataset": overrides})
 
 
 def test_config_works_as_a_hydra_structured_config():
-    base = OmegaConf.structured(DatasetConfig)
+    base = OmegaConf.structured(BlenderConfig)
     merged = OmegaConf.merge(base, {"name": "blender", "root": "scenes/lego", "num_views": 4})
     cfg = OmegaConf.to_object(merged)
-    assert isinstance(cfg, DatasetConfig) and cfg.num_views == 4 and cfg.root == "scenes/lego"
+    assert isinstance(cfg, BlenderConfig) and cfg.num_views == 4 and cfg.root == "scenes/lego"
     with pytest.raises(ValueError, match="partition"):
-        OmegaConf.to_object(OmegaConf.merge(base, {"partition": "nope"}))
-    assert DatasetConfig().near == 2.0 and math.isclose(DatasetConfig().far, 6.0)
+        OmegaConf.to_object(OmegaConf.merge(base, {"root": "x", "partition": "nope"}))
+    assert ProceduralConfig().near == 2.0 and math.isclose(ProceduralConfig().far, 6.0)

@@ -12,16 +12,16 @@ import torch
 from gloo import run_group
 from quadratic import make_agent, problem, trajectory
 
-from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.algorithms import AlgorithmConfig, CADMMConfig, DSGDConfig, DSGTConfig
 from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule, Robots
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 SGD = {"optimizer": "sgd", "reset_optimizer": False}
-DSGT = AlgorithmConfig(name="dsgt", primal_steps=1, lr=0.05, lr_final=0.05, **SGD)
+DSGT = DSGTConfig(name="dsgt", primal_steps=1, lr=0.05, lr_final=0.05, **SGD)
 # DSGD with a constant step stalls O(α) away from Θ*; a decaying step closes the gap
-DSGD = AlgorithmConfig(name="dsgd", primal_steps=1, lr=0.1, lr_final=1e-4, **SGD)
-CADMM = AlgorithmConfig(
+DSGD = DSGDConfig(name="dsgd", primal_steps=1, lr=0.1, lr_final=1e-4, **SGD)
+CADMM = CADMMConfig(
     name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
 )
 CASES = {"dsgt": (DSGT, 400, 1e-4), "dsgd": (DSGD, 1000, 0.08), "cadmm": (CADMM, 400, 1e-4)}
@@ -58,7 +58,7 @@ def test_loopback_reaches_the_consensus_optimum(name, topology) -> None:
 def test_dsgd_with_a_constant_step_stalls_and_dsgt_does_not() -> None:
     # the reason gradient tracking exists: same constant α, same rounds
     _, _, optimum = problem(4)
-    const = AlgorithmConfig(name="dsgd", primal_steps=1, lr=0.05, lr_final=0.05, **SGD)
+    const = DSGDConfig(name="dsgd", primal_steps=1, lr=0.05, lr_final=0.05, **SGD)
     dsgd = loopback_run(4, const, 400, schedule(4))
     dsgt = loopback_run(4, DSGT, 400, schedule(4))
     assert worst_error([t[-1] for t in dsgd], optimum) > 0.05
@@ -67,8 +67,8 @@ def test_dsgd_with_a_constant_step_stalls_and_dsgt_does_not() -> None:
 
 def test_dsgt_with_several_steps_per_round_and_adam() -> None:
     _, _, optimum = problem(3)
-    cfg = AlgorithmConfig(name="dsgt", primal_steps=5, lr=0.05, lr_final=1e-4, optimizer="adam",
-                          reset_optimizer=False)  # fmt: skip
+    cfg = DSGTConfig(name="dsgt", primal_steps=5, lr=0.05, lr_final=1e-4, optimizer="adam",
+                          reset_optimizer=False)
     trajs = loopback_run(3, cfg, 400, schedule(3))
     assert worst_error([t[-1] for t in trajs], optimum) < 1e-3
 

@@ -7,15 +7,16 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from ddnerf.models import FastField, ModelConfig, build_model, density_layers
+from ddnerf.config import to_config
+from ddnerf.models import FastField, FastFieldConfig, build_model, density_layers
 from ddnerf.models.occupancy import OccupancyGrid
 from ddnerf.rendering import render_rays
 
-FAST = ModelConfig(
-    name="fast", kind="hashgrid", width=16, dir_freqs=2, n_coarse=32, n_fine=0, fine=False,
+FAST = FastFieldConfig(
+    name="fast", kind="hashgrid", width=16, dir_freqs=2, n_coarse=32,
     hash_levels=4, hash_log2_table=10, hash_base_res=4, hash_max_res=32, geo_features=7,
     bound=1.0, occ_resolution=8, occ_threshold=0.5, occ_every=4,
-)  # fmt: skip
+)
 
 
 def cell_field(grid: OccupancyGrid, table: torch.Tensor):
@@ -107,9 +108,10 @@ def test_skipping_changes_nothing_where_the_density_is_zero():
     dirs = torch.nn.functional.normalize(
         torch.randn(64, 3) * 0.2 + torch.tensor([0, 0, 1.0]), dim=-1
     )
-    with_grid = render_rays(origins, dirs, model, FAST, 1.0, 5.0, True, train=False)
+    rendering = {"field": model.coarse, "near": 1.0, "far": 5.0, "n_samples": FAST.n_coarse}
+    with_grid = render_rays(origins, dirs, **rendering, white_background=True)
     grid.density.fill_(float("inf"))  # everything occupied: every sample evaluated
-    without = render_rays(origins, dirs, model, FAST, 1.0, 5.0, True, train=False)
+    without = render_rays(origins, dirs, **rendering, white_background=True)
     torch.testing.assert_close(with_grid["rgb"], without["rgb"], atol=1e-6, rtol=0)
     torch.testing.assert_close(with_grid["depth"], without["depth"], atol=1e-5, rtol=0)
 
@@ -134,11 +136,11 @@ def test_density_layers_of_the_fast_field():
 
 
 def test_model_config_checks_the_hashgrid_fields():
-    with pytest.raises(ValueError, match="model.n_fine=0"):
-        ModelConfig(kind="hashgrid", n_fine=64, fine=False)
-    with pytest.raises(ValueError, match="model.kind='grid' is not one of"):
-        ModelConfig(kind="grid")
+    with pytest.raises(ValueError, match="model.n_fine: not a setting of hashgrid"):
+        to_config({"model": {"kind": "hashgrid", "n_fine": 64}})
+    with pytest.raises(ValueError, match="model.kind='grid' is unknown; valid: hashgrid, nerf"):
+        to_config({"model": {"kind": "grid"}})
     with pytest.raises(ValueError, match="model.hash_max_res"):
-        ModelConfig(kind="hashgrid", n_fine=0, fine=False, hash_base_res=64, hash_max_res=32)
+        FastFieldConfig(hash_base_res=64, hash_max_res=32)
     with pytest.raises(ValueError, match="model.occ_decay"):
-        ModelConfig(kind="hashgrid", n_fine=0, fine=False, occ_decay=0.0)
+        FastFieldConfig(occ_decay=0.0)

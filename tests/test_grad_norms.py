@@ -11,7 +11,7 @@ from ddnerf.algorithms.base import Algorithm, layer_norms
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.topology import Graph
-from ddnerf.models import ModelConfig, build_model, density_layers
+from ddnerf.models import NeRFConfig, build_model, density_layers
 
 
 def test_layer_norms_cover_each_span() -> None:
@@ -21,7 +21,7 @@ def test_layer_norms_cover_each_span() -> None:
 
 
 def test_density_layers_are_the_trunks_of_both_fields() -> None:
-    model = build_model(ModelConfig(depth=3, width=8, n_coarse=4, n_fine=4, fine=True))
+    model = build_model(NeRFConfig(depth=3, width=8, n_coarse=4, n_fine=4, fine=True))
     layers = density_layers(model)
     assert list(layers) == ["coarse.0", "coarse.1", "coarse.2", "fine.0", "fine.1", "fine.2"]
     assert layers["fine.1"][0] is model.fine.trunk[1].weight
@@ -36,7 +36,7 @@ class PlusOne(Algorithm):
 
 def _setup(cls):
     torch.manual_seed(0)
-    model = build_model(ModelConfig(depth=2, width=8, n_coarse=4, n_fine=0, fine=False))
+    model = build_model(NeRFConfig(depth=2, width=8, n_coarse=4, n_fine=0, fine=False))
     points = torch.randn(16, 3)
 
     def loss_fn() -> torch.Tensor:

@@ -23,7 +23,7 @@ TINY_SDF = [
     "train.log_every=1", "model.hash_levels=2", "model.hash_log2_table=8",
     "model.hash_max_res=16", "model.width=8", "model.n_coarse=8", "model.n_surface=4",
     "model.eval_samples=48", "model.mesh_voxel=0.12", "train.progress=false",
-]  # fmt: skip
+]
 # the room at test size: 2 trajectories of 8 frames at 16 x 12
 TINY_ROOM = ["dataset=room", "agents=2", "dataset.resolution=16", "dataset.frames=8"]
 TINY_ROOM += ["dataset.trajectories=2", *TINY_SDF]
@@ -101,7 +101,7 @@ def wall_views(xs: list[float]) -> Views:
         images=np.zeros((len(xs), 16, 16, 3), np.float32), poses=poses, focal=8.0, height=16,
         width=16, near=0.1, far=5.0, names=[f"v{i}" for i in range(len(xs))],
         depths=np.ones((len(xs), 16, 16), np.float32),
-    )  # fmt: skip
+    )
 
 
 def patch(x0: float, x1: float) -> trimesh.Trimesh:

@@ -358,7 +358,7 @@ def two_cameras() -> Views:
         images=np.zeros((2, H, W, 3), np.float32),
         poses=np.stack([np.eye(4, dtype=np.float32), turn]),
         focal=F, height=H, width=W, near=0.1, far=5.0, names=["a", "b"], depths=depths,
-    )  # fmt: skip
+    )
 
 
 def test_visibility_on_a_wall(two_cameras):

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from ddnerf.models import ModelConfig, NeRFField, PositionalEncoding, build_model
+from ddnerf.models import NeRFConfig, NeRFField, PositionalEncoding, build_model
 
 PAPER = dict(depth=8, width=256, skips=[4], pos_freqs=10, dir_freqs=4, use_viewdirs=True)
 
@@ -13,7 +13,7 @@ def n_params(module: torch.nn.Module) -> int:
 
 
 def test_config_defaults_are_valid() -> None:
-    cfg = ModelConfig()
+    cfg = NeRFConfig()
     assert cfg.skips == [] and cfg.fine and cfg.n_fine > 0
 
 
@@ -38,11 +38,11 @@ def test_config_defaults_are_valid() -> None:
 )
 def test_config_rejects_bad_values(overrides: dict, field: str) -> None:
     with pytest.raises(ValueError, match=field):
-        ModelConfig(**overrides)
+        NeRFConfig(**overrides)
 
 
 def test_config_allows_hierarchical_pass_without_fine_network() -> None:
-    cfg = ModelConfig(fine=False, n_fine=32)
+    cfg = NeRFConfig(fine=False, n_fine=32)
     assert build_model(cfg).fine is None
 
 
@@ -107,7 +107,7 @@ def test_field_without_viewdirs_ignores_directions() -> None:
 
 
 def test_build_model_is_deterministic_under_seed() -> None:
-    cfg = ModelConfig(name="tiny", depth=2, width=16, pos_freqs=3, dir_freqs=2)
+    cfg = NeRFConfig(name="tiny", depth=2, width=16, pos_freqs=3, dir_freqs=2)
     torch.manual_seed(3)
     a = build_model(cfg)
     torch.manual_seed(3)
@@ -144,7 +144,7 @@ def test_paper_architecture_parameter_count() -> None:
 
 
 def test_paper_model_has_two_networks() -> None:
-    cfg = ModelConfig(name="nerf", depth=8, width=256, skips=[4], n_coarse=64, n_fine=128)
+    cfg = NeRFConfig(name="nerf", depth=8, width=256, skips=[4], n_coarse=64, n_fine=128)
     model = build_model(cfg)
     assert n_params(model) == 2 * 595_844
 

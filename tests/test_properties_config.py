@@ -88,13 +88,22 @@ CHOICES = {
     "topology.name": set(TOPOLOGIES) | set(DYNAMIC_TOPOLOGIES),
 }
 IDENTIFIERS = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,11}", fullmatch=True)
+KIND = {
+    "dataset.hold_every": {"name": "room"},  # not a setting of the default procedural scene
+    "algorithm.mixing": {"name": "dsgd"},  # not a setting of the default C-ADMM
+}
+"""Fields of a kind other than the default one: the kind their tests choose beside them."""
 
 
 def nested(dotted: str, value: object) -> dict:
-    """``{"a": {"b": value}}`` for ``"a.b"``: the overrides ``to_config`` takes."""
+    """``{"a": {"b": value}}`` for ``"a.b"``: the overrides ``to_config`` takes (with the kind
+    the field belongs to, for ``KIND``'s fields)."""
     out: object = value
     for key in reversed(dotted.split(".")):
         out = {key: out}
+    if dotted in KIND:
+        group = dotted.split(".")[0]
+        out[group].update(KIND[dotted])
     return out
 
 
@@ -191,7 +200,7 @@ def test_unknown_keys_are_rejected_naming_the_key(group: str, key: str, value: i
     if key in known:
         return
     dotted = f"{group}.{key}" if group else key
-    assert_rejected(nested(dotted, value), dotted if group else f"'{key}'")
+    assert_rejected(nested(dotted, value), dotted if group else f"{key}:")
 
 
 def not_parsed_by(parse) -> st.SearchStrategy[str]:
@@ -255,7 +264,8 @@ def valid_overrides(draw: st.DrawFn) -> dict[str, object]:
     """A few in-range values at once, keeping the cross-field rules (near < far, views >= agents,
     skips within the trunk)."""
     flat: dict[str, object] = {}
-    for dotted in draw(st.sets(st.sampled_from(sorted(INT_MINIMUM)), max_size=6)):
+    ints = sorted(set(INT_MINIMUM) - set(KIND))  # the default kinds' fields, drawn together
+    for dotted in draw(st.sets(st.sampled_from(ints), max_size=6)):
         low = INT_MINIMUM[dotted]
         flat[dotted] = draw(st.integers(low, low + 1000))
     for dotted in draw(st.sets(st.sampled_from(sorted(FLOAT_RANGE)), max_size=6)):
@@ -270,7 +280,8 @@ def valid_overrides(draw: st.DrawFn) -> dict[str, object]:
     if flat.get("model.depth", 0) >= 2 and draw(st.booleans()):
         flat["model.skips"] = draw(st.lists(st.integers(0, flat["model.depth"] - 2), unique=True))
     for dotted in CHOICES:
-        if dotted not in ("dataset.name", "topology.name") and draw(st.booleans()):
+        kinds = ("dataset.name", "algorithm.name", "topology.name")  # each has its own settings
+        if dotted not in (*kinds, *KIND) and draw(st.booleans()):
             flat[dotted] = draw(st.sampled_from(sorted(CHOICES[dotted])))
     return flat
 
@@ -284,6 +295,15 @@ def merged(flat: dict[str, object]) -> dict:
             node = node.setdefault(parent, {})
         node[key] = value
     return out
+
+
+@pytest.mark.parametrize("group", ["dataset", "algorithm"])
+def test_every_kind_is_accepted_with_its_own_settings(group: str) -> None:
+    for kind in sorted(CHOICES[f"{group}.name"]):
+        settings = {"name": kind, "root": "x"} if group == "dataset" else {"name": kind}
+        assert getattr(to_config({group: settings}), group).name == kind
+    for mixing in sorted(MIXING_WEIGHTS):
+        assert to_config(nested("algorithm.mixing", mixing)).algorithm.mixing == mixing
 
 
 @fast(40)

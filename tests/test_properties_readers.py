@@ -27,7 +27,7 @@ from test_data_blender import _make_scene as make_blender
 from test_data_eyeful import _make_scene as make_eyeful
 from test_data_llff import make_llff
 from test_data_nerfstudio import _make_scene as make_nerfstudio
-from test_train import TINY, run
+from test_train import TINY_RUN, run
 
 from ddnerf.data.blender import load_blender
 from ddnerf.data.eyeful import load_eyeful
@@ -405,7 +405,7 @@ def test_trainer_reports_bad_input_in_one_line_and_writes_no_results(tmp_path, c
     shutil.copy(scene / "transforms_train.json", scene / "transforms_test.json")
     if damage is not None:
         damage(scene)
-    args = [*TINY, "agents=1", "train.rounds=2", "dataset=blender", f"dataset.root={scene}"]
+    args = [*TINY_RUN, "agents=1", "train.rounds=2", "dataset=blender", f"dataset.root={scene}"]
     proc = run([*args, *overrides], tmp_path / "run")
     assert proc.returncode != 0, proc.stderr[-3000:]
     errors = [line for line in proc.stderr.splitlines() if "ddnerf: error:" in line]

@@ -155,7 +155,7 @@ def test_two_nodes_on_one_machine(tmp_path):
             text=True,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
-        )  # fmt: skip
+        )
         for node in (0, 1)
     ]
     outs = [p.communicate(timeout=300) for p in procs]

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import Tensor, nn
 
-from ddnerf.models import ModelConfig, NeRF, build_model
+from ddnerf.models import NeRF, NeRFConfig, build_model
 from ddnerf.rendering import (
     accumulation,
     alphas,
@@ -139,21 +139,23 @@ def test_sample_pdf_is_detached_and_reproducible() -> None:
 
 def test_stratified_midpoints_when_not_perturbed() -> None:
     # near 2, far 6, 8 strata of width 0.5: midpoints 2.25, 2.75, ..., 5.75.
-    t = stratified_samples(2.0, 6.0, 3, 8, perturb=False)
+    t = stratified_samples(2.0, 6.0, 8, n_rays=3, perturb=False)
     close(t, (2.25 + 0.5 * torch.arange(8)).expand(3, 8))
 
 
 def test_stratified_one_sample_per_stratum_when_perturbed() -> None:
     gen = torch.Generator().manual_seed(5)
-    t = stratified_samples(2.0, 6.0, 50, 8, perturb=True, generator=gen)
+    t = stratified_samples(2.0, 6.0, 8, n_rays=50, perturb=True, generator=gen)
     assert t.shape == (50, 8)
     assert bool(((t >= 2.0) & (t <= 6.0)).all())
     assert bool((t[:, 1:] >= t[:, :-1]).all())
     stratum = torch.floor((t - 2.0) / 0.5).long()
     assert torch.equal(stratum, torch.arange(8).expand(50, 8))
     # Jitter actually moves samples off the midpoints, and the generator makes it repeatable.
-    assert float((t - stratified_samples(2.0, 6.0, 50, 8, False)).abs().mean()) > 0.05
-    again = stratified_samples(2.0, 6.0, 50, 8, True, torch.Generator().manual_seed(5))
+    assert float((t - stratified_samples(2.0, 6.0, 8, n_rays=50)).abs().mean()) > 0.05
+    again = stratified_samples(
+        2.0, 6.0, 8, n_rays=50, perturb=True, generator=torch.Generator().manual_seed(5)
+    )
     assert torch.equal(t, again)
 
 
@@ -166,7 +168,7 @@ def test_points_along_rays() -> None:
 def test_importance_samples_surround_the_heavy_coarse_sample() -> None:
     # Coarse t = 2.25, 2.75, ..., 5.75; all weight on t_3 = 3.75 -> fine samples lie in the
     # bin between the neighbouring midpoints, [3.5, 4.0].
-    t = stratified_samples(2.0, 6.0, 2, 8, perturb=False)
+    t = stratified_samples(2.0, 6.0, 8, n_rays=2, perturb=False)
     weights = torch.zeros(2, 8)
     weights[:, 3] = 1.0
     for deterministic in (True, False):
@@ -201,9 +203,9 @@ def slab_rays(n: int = 3) -> tuple[Tensor, Tensor]:
 
 
 def test_render_rays_slab_closed_form_coarse_only() -> None:
-    cfg = ModelConfig(n_coarse=64, n_fine=0, fine=False)
     o, d = slab_rays()
-    out = render_rays(o, d, NeRF(SlabField(**SLAB)), cfg, 2.0, 6.0, False, train=False)
+    slab = {"field": SlabField(**SLAB), "near": 2.0, "far": 6.0, "n_samples": 64}
+    out = render_rays(o, d, **slab)
     assert set(out) == {"rgb", "depth", "acc"}
     close(out["acc"], [ACC_SLAB] * 3, atol=1e-5)
     close(out["rgb"], torch.tensor(SLAB["colour"]).expand(3, 3) * ACC_SLAB, atol=1e-5)
@@ -211,14 +213,16 @@ def test_render_rays_slab_closed_form_coarse_only() -> None:
     q = 0.7 / 32
     depth = sum(math.exp(-k * q) * (1 - math.exp(-q)) * (3 + (k + 0.5) / 16) for k in range(32))
     close(out["depth"], [depth] * 3, atol=1e-4)
-    white = render_rays(o, d, NeRF(SlabField(**SLAB)), cfg, 2.0, 6.0, True, train=False)
+    white = render_rays(o, d, **slab, white_background=True)
     close(white["rgb"], out["rgb"] + (1.0 - ACC_SLAB), atol=1e-5)
 
 
 def test_render_rays_hierarchical_pass_with_reused_coarse_field() -> None:
-    cfg = ModelConfig(n_coarse=64, n_fine=64, fine=False)
     o, d = slab_rays()
-    out = render_rays(o, d, NeRF(SlabField(**SLAB)), cfg, 2.0, 6.0, True, train=False)
+    out = render_rays(
+        o, d, field=SlabField(**SLAB), near=2.0, far=6.0, n_samples=64, n_importance=64,
+        white_background=True,
+    )
     assert set(out) == {"rgb", "depth", "acc", "rgb_coarse"}
     coarse_rgb = torch.tensor(SLAB["colour"]) * ACC_SLAB + (1.0 - ACC_SLAB)
     close(out["rgb_coarse"], coarse_rgb.expand(3, 3), atol=1e-5)
@@ -229,17 +233,24 @@ def test_render_rays_hierarchical_pass_with_reused_coarse_field() -> None:
 
 def test_render_rays_constant_density_is_opaque() -> None:
     # σ > 0 at the last sample, whose δ = 1e10, so every ray ends fully opaque: acc = 1, Ĉ = c.
-    cfg = ModelConfig(n_coarse=16, n_fine=0, fine=False)
     field = SlabField(sigma=0.3, lo=-100.0, hi=100.0, colour=(0.1, 0.5, 0.9))
     o, d = slab_rays(2)
-    out = render_rays(o, d, NeRF(field), cfg, 2.0, 6.0, True, train=False)
+    out = render_rays(o, d, field=field, near=2.0, far=6.0, n_samples=16, white_background=True)
     close(out["acc"], [1.0, 1.0])
     close(out["rgb"], torch.tensor([[0.1, 0.5, 0.9]] * 2))
 
 
-def tiny_cfg(**overrides) -> ModelConfig:
+def tiny_cfg(**overrides) -> NeRFConfig:
     base = dict(depth=2, width=16, pos_freqs=3, dir_freqs=2, n_coarse=8, n_fine=8, chunk=7)
-    return ModelConfig(**{**base, **overrides})
+    return NeRFConfig(**{**base, **overrides})
+
+
+def passes(model: NeRF, cfg: NeRFConfig, near: float, far: float) -> dict:
+    """``render_rays``' fields and sample counts of a coarse + fine NeRF."""
+    return {
+        "field": model.coarse, "fine_field": model.fine, "near": near, "far": far,
+        "n_samples": cfg.n_coarse, "n_importance": cfg.n_fine,
+    }
 
 
 def test_render_rays_train_randomness_comes_from_generator() -> None:
@@ -250,7 +261,9 @@ def test_render_rays_train_randomness_comes_from_generator() -> None:
 
     def run(seed: int, train: bool) -> Tensor:
         gen = torch.Generator().manual_seed(seed)
-        return render_rays(o, d, model, cfg, 2.0, 6.0, False, train, gen)["rgb"]
+        noise = cfg.raw_noise_std if train else 0.0
+        rendering = passes(model, cfg, 2.0, 6.0) | {"perturb": train, "noise_std": noise}
+        return render_rays(o, d, **rendering, generator=gen)["rgb"]
 
     assert torch.equal(run(1, True), run(1, True))
     assert not torch.allclose(run(1, True), run(2, True))
@@ -262,7 +275,9 @@ def test_render_rays_gradients_reach_both_networks() -> None:
     cfg = tiny_cfg()
     model = build_model(cfg)
     o, d = torch.zeros(6, 3), torch.randn(6, 3)
-    out = render_rays(o, d, model, cfg, 0.5, 2.0, True, True, torch.Generator().manual_seed(0))
+    gen = torch.Generator().manual_seed(0)
+    rendering = passes(model, cfg, 0.5, 2.0) | {"perturb": True, "white_background": True}
+    out = render_rays(o, d, **rendering, generator=gen)
     (out["rgb"].sum() + out["rgb_coarse"].sum()).backward()
     assert model.fine is not None
     assert float(model.coarse.rgb_head.weight.grad.abs().sum()) > 0
@@ -274,10 +289,9 @@ def test_render_image_matches_render_rays_in_chunks() -> None:
     cfg = tiny_cfg(chunk=7)  # 20 rays -> chunks of 7, 7, 6
     model = build_model(cfg)
     origins, dirs = torch.randn(4, 5, 3), torch.randn(4, 5, 3)
-    image = render_image(origins, dirs, model, cfg, 2.0, 6.0, True)
-    flat = render_rays(
-        origins.reshape(-1, 3), dirs.reshape(-1, 3), model, cfg, 2.0, 6.0, True, False
-    )
+    rendering = passes(model, cfg, 2.0, 6.0) | {"white_background": True}
+    image = render_image(origins, dirs, chunk=cfg.chunk, **rendering)
+    flat = render_rays(origins.reshape(-1, 3), dirs.reshape(-1, 3), **rendering)
     assert image["rgb"].shape == (4, 5, 3) and image["depth"].shape == (4, 5)
     assert set(image) == {"rgb", "depth", "acc", "rgb_coarse"}
     assert not image["rgb"].requires_grad

@@ -12,7 +12,7 @@ import torch
 from omegaconf import OmegaConf
 
 from ddnerf.config import to_config
-from ddnerf.data import DatasetConfig, DatasetError, camera_rays, load_dataset, load_replica
+from ddnerf.data import DatasetError, ReplicaConfig, camera_rays, load_dataset, load_replica
 
 W, H, N = 16, 12, 6
 CAMERA = {"w": W, "h": H, "fx": 10.0, "fy": 11.0, "cx": 7.25, "cy": 5.5, "scale": 6553.5}
@@ -83,7 +83,7 @@ def test_depth_scale_colour_names_bytes_and_intrinsics(tmp_path):
     assert train.focal == 10.0 and (train.height, train.width) == (H, W)
     assert (train.near, train.far) == (0.1, 9.0)
     size = lambda i: sum((tmp_path / "results" / f"{s}{i:06d}.{e}").stat().st_size  # noqa: E731
-                         for s, e in (("frame", "jpg"), ("depth", "png")))  # fmt: skip
+                         for s, e in (("frame", "jpg"), ("depth", "png")))
     assert train.file_bytes.tolist() == [size(i) for i in range(1, 6)]
     over, _ = load_replica(tmp_path, depth_scale=1000.0)
     np.testing.assert_array_equal(over.depths[0], (depth_units(1) / 1000.0).astype(np.float32))
@@ -297,6 +297,7 @@ def test_all_zero_depth_frame_is_skipped_with_a_warning(tmp_path, caplog):
 
 def test_replica_config_yaml_and_depth_scale_validation(tmp_path):
     yaml = OmegaConf.to_container(OmegaConf.load("conf/dataset/replica.yaml"))
+    yaml.pop("defaults")  # the preset's schema: the name says which
     with pytest.raises(ValueError, match="dataset.root"):
         to_config({"dataset": yaml})
     cfg = to_config(
@@ -308,4 +309,4 @@ def test_replica_config_yaml_and_depth_scale_validation(tmp_path):
     np.testing.assert_array_equal(train.depths[0], (depth_units(1) / 1000.0).astype(np.float32))
     for bad in (0.0, -1.0, math.inf, math.nan):
         with pytest.raises(ValueError, match="dataset.depth_scale"):
-            DatasetConfig(name="replica", root=str(tmp_path), depth_scale=bad)
+            ReplicaConfig(root=str(tmp_path), depth_scale=bad)

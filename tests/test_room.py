@@ -11,8 +11,8 @@ from omegaconf import OmegaConf
 
 from ddnerf.config import to_config
 from ddnerf.data import (
-    DatasetConfig,
     DatasetError,
+    RoomConfig,
     camera_rays,
     generate_room,
     load_dataset,
@@ -135,6 +135,7 @@ def test_left_end_wall_behind_the_partition_is_seen_by_trajectory_0_only(views):
 
 def test_load_dataset_room_gives_each_agent_its_trajectory(tmp_path):
     yaml = OmegaConf.to_container(OmegaConf.load("conf/dataset/room.yaml"))
+    yaml.pop("defaults")  # the preset's schema: the name says which
     cfg = to_config({"dataset": yaml | {"resolution": 16, "frames": 4, "hold_every": 2}}).dataset
     assert (cfg.name, cfg.partition, cfg.near, cfg.far) == ("room", "contiguous", 0.05, 8.0)
     prepare_scene(cfg, tmp_path)
@@ -144,7 +145,7 @@ def test_load_dataset_room_gives_each_agent_its_trajectory(tmp_path):
     for a, idx in enumerate(partition_views(train.poses, 3, "contiguous")):
         frames = [int(train.names[i][5:]) for i in idx]
         assert all(4 * a <= f < 4 * a + 4 for f in frames), (a, frames)
-    other, _ = load_dataset(DatasetConfig(**cfg.__dict__ | {"scene_seed": 1}), tmp_path)
+    other, _ = load_dataset(RoomConfig(**cfg.__dict__ | {"scene_seed": 1}), tmp_path)
     assert len(list(tmp_path.iterdir())) == 2 and not np.array_equal(other.images, train.images)
 
 
@@ -159,4 +160,4 @@ def test_load_dataset_room_gives_each_agent_its_trajectory(tmp_path):
 )
 def test_room_config_validation_names_the_field(bad, field):
     with pytest.raises(ValueError, match=field):
-        DatasetConfig(**{"name": "room"} | bad)
+        RoomConfig(**bad)

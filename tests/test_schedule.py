@@ -66,7 +66,7 @@ def test_trajectory_goes_there_and_back_linearly() -> None:
     path = np.array([[0.0, 0, 0], [2.0, 0, 0], [2.0, 2.0, 0]])  # two segments
     # period 8: s = k/8, u = 1 − |2s − 1|, path parameter 2u
     expected = {0: [0, 0, 0], 1: [1, 0, 0], 2: [2, 0, 0], 3: [2, 1, 0], 4: [2, 2, 0],
-                5: [2, 1, 0], 6: [2, 0, 0], 7: [1, 0, 0], 8: [0, 0, 0]}  # fmt: skip
+                5: [2, 1, 0], 6: [2, 0, 0], 7: [1, 0, 0], 8: [0, 0, 0]}
     for k, pos in expected.items():
         np.testing.assert_allclose(trajectory_position(path, k, 8), pos, atol=1e-12)
     np.testing.assert_allclose(trajectory_position(path[:1], 5, 8), [0, 0, 0])

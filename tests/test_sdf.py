@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
+from ddnerf.config import to_config
 from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.data.views import Views
-from ddnerf.models import build_model
-from ddnerf.models.config import ModelConfig
+from ddnerf.models import SDFConfig, build_model
 from ddnerf.models.sdf import one_blob
 from ddnerf.rendering.sdf import (
     depth_guided_samples,
@@ -92,14 +92,14 @@ def test_losses_vanish_for_the_true_field():
     assert float(wrong["color"]) == pytest.approx(0.25, rel=1e-4)
 
 
-def tiny_cfg(**kw) -> ModelConfig:
+def tiny_cfg(**kw) -> SDFConfig:
     base = dict(
-        name="sdf", kind="sdf", width=16, n_coarse=16, n_fine=0, fine=False, hash_levels=4,
+        name="sdf", kind="sdf", width=16, n_coarse=16, hash_levels=4,
         hash_log2_table=10, hash_base_res=4, hash_max_res=32, geo_features=7, blob_bins=8,
         truncation=TAU, n_surface=8, eval_samples=128, chunk=1024,
-    )  # fmt: skip
+    )
     base.update(kw)
-    return ModelConfig(**base)
+    return SDFConfig(**base)
 
 
 def test_field_learns_a_plane_from_depth():
@@ -136,8 +136,8 @@ def test_sdf_config_is_checked():
         tiny_cfg(truncation=0.0)
     with pytest.raises(ValueError, match="model.w_free"):
         tiny_cfg(w_free=float("inf"))
-    with pytest.raises(ValueError, match="model.n_fine=0"):
-        tiny_cfg(n_fine=8)
+    with pytest.raises(ValueError, match="model.n_fine: not a setting of sdf"):
+        to_config({"model": {"kind": "sdf", "n_fine": 8}})
 
 
 def test_stream_online_and_offline():
@@ -165,7 +165,7 @@ def test_batcher_draws_only_measured_pixels_of_the_given_frames():
         poses=np.tile(np.eye(4, dtype=np.float32), (n, 1, 1)),
         focal=5.0, height=h, width=w, near=0.1, far=5.0, names=[f"f{i}" for i in range(n)],
         depths=depths,
-    )  # fmt: skip
+    )
     batcher = RGBDBatcher(views, 400, torch.Generator().manual_seed(0))
     batch = batcher.next(np.array([3]), np.array([0, 1]), 0.25)
     assert (batch.depth[:100] == 4).all()

@@ -14,15 +14,16 @@ import pytest
 from ddnerf.comm.exchange import HEADER_BYTES
 
 REPO = Path(__file__).resolve().parents[1]
-TINY = [
+TINY_RUN = [
     "model=tiny",
-    "dataset.resolution=16",
-    "dataset.train_views=8",
     "dataset.test_views=2",
     "train.batch_rays=256",
     "train.log_every=5",
     "train.progress=false",
 ]
+"""A tiny field and budget, for any dataset."""
+TINY = [*TINY_RUN, "dataset.resolution=16", "dataset.train_views=8"]
+"""The same on a tiny procedural scene (its own settings: other datasets refuse them)."""
 # torchrun itself, with a free port (--standalone), two processes
 TORCHRUN_2 = [
     sys.executable,
@@ -52,7 +53,8 @@ def two_agent_runs(tmp_path_factory) -> dict[str, Path]:
     out = {}
     for algo in ("cadmm", "independent"):
         run_dir = tmp_path_factory.mktemp(algo)
-        args = TINY + ["agents=2", f"algorithm={algo}", "train.rounds=40", "algorithm.rho=0.05"]
+        args = TINY + ["agents=2", f"algorithm={algo}", "train.rounds=40"]
+        args += ["algorithm.rho=0.05"] if algo == "cadmm" else []  # ρ is C-ADMM's alone
         proc = run(args, run_dir)
         assert proc.returncode == 0, proc.stderr[-3000:]
         out[algo] = run_dir
@@ -138,7 +140,8 @@ def test_torchrun_world_size_must_match_agents(tmp_path) -> None:
     ],
 )
 def test_bad_input_is_one_clear_error(tmp_path, args, expected) -> None:
-    proc = run(TINY + ["agents=3", *args], tmp_path / "run")
+    base = TINY if "dataset=blender" not in args else TINY_RUN
+    proc = run(base + ["agents=3", *args], tmp_path / "run")
     assert proc.returncode != 0
     assert expected in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr, proc.stderr
@@ -183,7 +186,8 @@ def test_missing_image_named_once(tmp_path) -> None:
         (scene / f"transforms_{split}.json").write_text(
             json.dumps({"camera_angle_x": 0.69, "frames": [frame]})
         )
-    proc = run(TINY + ["agents=2", "dataset=blender", f"dataset.root={scene}"], tmp_path / "run")
+    args = TINY_RUN + ["agents=2", "dataset=blender", f"dataset.root={scene}"]
+    proc = run(args, tmp_path / "run")
     assert proc.returncode != 0
     assert proc.stderr.count("ddnerf: error:") == 1, proc.stderr
     assert "r_0" in proc.stderr

@@ -19,7 +19,7 @@ pytestmark = pytest.mark.slow
 FAST = [
     "+experiment=fast", "model.hash_levels=4", "model.hash_log2_table=10", "model.hash_max_res=32",
     "model.width=16", "model.n_coarse=24", "model.occ_resolution=16", "model.occ_every=4",
-]  # fmt: skip
+]
 BASE = [o for o in TINY if o != "model=tiny"] + FAST + ["agents=2", "train.rounds=8"]
 BASE += ["train.log_every=2", "comm.compress=int8", "train.checkpoint_every=3"]
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 from test_data_llff import make_llff
-from test_train import TINY, metrics, run
+from test_train import TINY_RUN, metrics, run
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +19,7 @@ def _llff(scene) -> list[str]:
 
 
 def test_sparse_views_split_without_overlap_and_log_gradients(tmp_path, scene) -> None:
-    args = TINY + _llff(scene) + ["agents=2", "dataset.num_views=4", "train.rounds=4"]
+    args = TINY_RUN + _llff(scene) + ["agents=2", "dataset.num_views=4", "train.rounds=4"]
     proc = run(args + ["train.log_every=2", "dataset.test_views=null"], tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
@@ -47,7 +47,7 @@ def test_sparse_views_split_without_overlap_and_log_gradients(tmp_path, scene) -
     ],
 )
 def test_bad_view_counts_are_one_clear_error(tmp_path, scene, extra, expected) -> None:
-    proc = run(TINY + _llff(scene) + extra + ["train.rounds=2"], tmp_path / "run")
+    proc = run(TINY_RUN + _llff(scene) + extra + ["train.rounds=2"], tmp_path / "run")
     assert proc.returncode != 0
     assert expected in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

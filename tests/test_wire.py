@@ -10,7 +10,7 @@ import quadratic
 import torch
 from gloo import run_group
 
-from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.algorithms import CADMMConfig, DSGDConfig
 from ddnerf.comm.codecs import wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub, link_delay
 from ddnerf.comm.schedule import CommConfig, CommSchedule
@@ -158,7 +158,7 @@ def test_overlap_hides_the_link_and_delivers_the_previous_round():
         assert last_finish < 0.5 * delay  # already there: the 0.6 s compute covered 0.42 s
 
 
-ALGO = AlgorithmConfig(
+ALGO = CADMMConfig(
     name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
 )
 
@@ -195,7 +195,7 @@ def test_cadmm_still_reaches_the_consensus_optimum(comm):
 def test_dsgd_with_overlap_mixes_the_weights_of_the_round_before():
     comm = CommConfig(overlap=True)
     tiny = 1e-30  # the steps do not move the weights: only the mixing does
-    cfg = AlgorithmConfig(name="dsgd", primal_steps=1, optimizer="sgd", lr=tiny, lr_final=tiny)
+    cfg = DSGDConfig(name="dsgd", primal_steps=1, optimizer="sgd", lr=tiny, lr_final=tiny)
 
     def agent(ex):
         schedule = CommSchedule(ex.graph, comm)

@@ -1,2 +1,5 @@
 # Consensus ADMM (paper Algorithm 1).
+defaults:
+  - schema_cadmm
+  - _self_
 name: cadmm

@@ -2,6 +2,9 @@
 # splits.json). images=null reads the smallest images-jpeg-* folder present; name one, e.g.
 # dataset.images=images-jpeg-2k, to choose. near/far are scene units, metres for Eyeful
 # (rooms a few metres across).
+defaults:
+  - schema_eyeful
+  - _self_
 name: eyeful
 root: ???
 images: null

@@ -1,2 +1,5 @@
+defaults:
+  - schema_procedural
+  - _self_
 name: procedural
 root: null

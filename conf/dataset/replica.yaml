@@ -3,6 +3,9 @@
 # The camera comes from cam_params.json in root or its parent, else the layout's default;
 # dataset.depth_scale overrides its PNG depth scale. Every hold_every-th frame is a test view;
 # the contiguous partition gives each agent one stretch of the trajectory. Metres.
+defaults:
+  - schema_replica
+  - _self_
 name: replica
 root: null
 partition: contiguous

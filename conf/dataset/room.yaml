@@ -2,6 +2,9 @@
 # RGB-D, generated into the cache (or dataset.root) in the NICE-SLAM Replica layout. resolution
 # is the image width (80x60). With frames a multiple of hold_every, the contiguous partition of
 # the training views gives agent a exactly trajectory a. Metres.
+defaults:
+  - schema_room
+  - _self_
 name: room
 root: null
 partition: contiguous

@@ -1,9 +1,8 @@
 # @package _global_
-# The fast field with the step sizes it trains well with (Adam 1e-2 -> 1e-3; C-ADMM rho 1e-4,
-# as the hash tables' gradients are small): python -m ddnerf.train +experiment=fast ...
+# The fast field with the step sizes it trains well with (Adam 1e-2 -> 1e-3; C-ADMM takes the
+# hash grid's own rho, 1e-4, as the tables' gradients are small): python -m ddnerf.train +experiment=fast ...
 defaults:
   - override /model: fast
 algorithm:
   lr: 0.01
   lr_final: 0.001
-  rho: 1.0e-4

@@ -26,5 +26,4 @@ train:
 algorithm:
   primal_steps: 20
   lr: 0.01
-  lr_final: 0.001
-  rho: 1.0e-2  # of 1e-4, 1e-3, 1e-2, 1e-1 (benchmarks/mapping.py's rho jobs)
+  lr_final: 0.001  # C-ADMM takes the SDF field's own rho, 1e-2 (models/sdf.py)

@@ -3,12 +3,12 @@
 # one-blob encoding, two 32-unit decoders; 32 uniform + 11 near-surface samples per ray.
 # Needs depth: dataset=room or dataset=replica. The scene box comes from the depth maps
 # unless model.bounds is set.
+defaults:
+  - schema_sdf
+  - _self_
 name: sdf
-kind: sdf
 width: 32
 n_coarse: 32
-n_fine: 0
-fine: false
 hash_levels: 16
 hash_features: 2
 hash_log2_table: 16

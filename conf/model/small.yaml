@@ -1,5 +1,8 @@
 # CPU default: 4x64 trunk, hierarchical sampling that reuses one network (half the bytes per
 # message of a separate fine network).
+defaults:
+  - schema_nerf
+  - _self_
 name: small
 depth: 4
 width: 64

@@ -1,4 +1,7 @@
 # For tests: a training step takes a few milliseconds.
+defaults:
+  - schema_nerf
+  - _self_
 name: tiny
 depth: 2
 width: 32

@@ -1,10 +1,10 @@
 """Decentralised optimisers. One file each; ``ALGORITHMS`` maps config names to classes."""
 
 from ddnerf.algorithms.base import OPTIMIZERS, Algorithm, RoundStats
-from ddnerf.algorithms.cadmm import CADMM
+from ddnerf.algorithms.cadmm import CADMM, CADMMConfig
 from ddnerf.algorithms.config import AlgorithmConfig
-from ddnerf.algorithms.dsgd import DSGD
-from ddnerf.algorithms.dsgt import DSGT
+from ddnerf.algorithms.dsgd import DSGD, DSGDConfig
+from ddnerf.algorithms.dsgt import DSGT, DSGTConfig
 from ddnerf.algorithms.local import LocalTraining
 
 ALGORITHMS: dict[str, type[Algorithm]] = {
@@ -21,8 +21,11 @@ __all__ = [
     "Algorithm",
     "AlgorithmConfig",
     "CADMM",
+    "CADMMConfig",
     "DSGD",
+    "DSGDConfig",
     "DSGT",
+    "DSGTConfig",
     "LocalTraining",
     "RoundStats",
 ]

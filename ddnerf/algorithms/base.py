@@ -127,6 +127,8 @@ class Algorithm:
             of the exchange's graph).
     """
 
+    Config: type[AlgorithmConfig] = AlgorithmConfig
+    """The schema of this algorithm's settings (the ``algorithm`` config group)."""
     communicates = True
     """False for algorithms that never talk (centralized, independent)."""
     state_fields: tuple[str, ...] = ()

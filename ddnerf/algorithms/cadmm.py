@@ -13,9 +13,36 @@ in closed form, so autograd only ever sees the data loss.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from ddnerf.algorithms.base import Algorithm
+from ddnerf.algorithms.config import AlgorithmConfig, check_positive
+
+
+@dataclass
+class CADMMConfig(AlgorithmConfig):
+    """C-ADMM's settings (``algorithm=cadmm``).
+
+    Attributes:
+        rho: ρ, the penalty and dual step. The data loss is the batch mean of
+            ``||Ĉ(r) − C(r)||²``, so ρ does not depend on the batch size; it does depend on the
+            loss scale and the parameter count, so null takes the field kind's own value
+            (``ModelConfig.RHO``: 1e-3 for the NeRF MLP, 1e-4 for the hash grid, 1e-2 for the
+            SDF map), resolved when the config is built.
+        rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
+    """
+
+    name: str = "cadmm"
+    rho: float | None = None
+    rho_growth: float = 1.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.rho is not None:
+            check_positive("rho", self.rho)
+        check_positive("rho_growth", self.rho_growth)
 
 
 def dual_update(
@@ -61,12 +88,15 @@ class CADMM(Algorithm):
     decoded at the other end; with ``comm.overlap``, they are those of round k − 1.
     """
 
+    Config = CADMMConfig
     state_fields = (
         "rho", "link_duals", "link_anchors", "dual", "degree", "anchors", "anchor_sq",
-    )  # fmt: skip
+    )
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
+        if self.cfg.rho is None:
+            raise ValueError("algorithm.rho is null: build the config with ddnerf.config")
         self.rho = self.cfg.rho
         self.link_duals: dict[int, torch.Tensor] = {}
         self.link_anchors: dict[int, torch.Tensor] = {}

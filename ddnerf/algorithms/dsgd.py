@@ -16,10 +16,37 @@ old values again would pull the agent back towards them every round.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
 from ddnerf.algorithms.base import Algorithm
+from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.comm.topology import MIXING_WEIGHTS, Graph
+
+
+@dataclass
+class DSGDConfig(AlgorithmConfig):
+    """DSGD's settings (``algorithm=dsgd``; DSGT's too).
+
+    Attributes:
+        mixing: the mixing weights, a key of ``comm.topology.MIXING_WEIGHTS``: ``metropolis``
+            (``W_ij = 1/(1 + max(deg_i, deg_j))``) or ``uniform`` (``W_ij = 1/(1 + max
+            degree)``: symmetric, and 1/(1 + deg) on regular graphs such as rings and complete
+            graphs).
+    """
+
+    name: str = "dsgd"
+    reset_optimizer: bool = False
+    mixing: str = "metropolis"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.mixing not in MIXING_WEIGHTS:
+            raise ValueError(
+                f"algorithm.mixing={self.mixing!r} is unknown; "
+                f"valid: {', '.join(sorted(MIXING_WEIGHTS))}"
+            )
 
 
 def mix(own: torch.Tensor, heard: dict[int, torch.Tensor], row: list[float], rank: int):
@@ -32,6 +59,8 @@ def mix(own: torch.Tensor, heard: dict[int, torch.Tensor], row: list[float], ran
 
 class DSGD(Algorithm):
     """Mix with the neighbours' weights once per round, then B local steps."""
+
+    Config = DSGDConfig
 
     def mixing_row(self, k: int, heard: dict[int, torch.Tensor]) -> list[float]:
         """Row ``rank`` of the mixing matrix of round k's graph, less the links whose message

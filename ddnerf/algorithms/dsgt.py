@@ -15,9 +15,18 @@ method, ``adam`` preconditions the tracked direction.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 
-from ddnerf.algorithms.dsgd import DSGD, mix
+from ddnerf.algorithms.dsgd import DSGD, DSGDConfig, mix
+
+
+@dataclass
+class DSGTConfig(DSGDConfig):
+    """DSGT's settings (``algorithm=dsgt``): DSGD's, whose mixing it shares."""
+
+    name: str = "dsgt"
 
 
 class DSGT(DSGD):
@@ -27,6 +36,7 @@ class DSGT(DSGD):
     next round turns it into the new x.
     """
 
+    Config = DSGTConfig
     state_fields = ("tracker", "last_grad")
 
     def __init__(self, *args, **kwargs) -> None:

@@ -107,7 +107,7 @@ def init_from_env(timeout_s: float = 600.0, use_cuda: bool = False) -> DistInfo:
             store = dist.TCPStore(
                 os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), is_master=False,
                 timeout=timeout,
-            )  # fmt: skip
+            )
         else:
             rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
             dist.init_process_group(
@@ -137,7 +137,7 @@ def _attempt_store(timeout: timedelta) -> dist.Store | None:
     store = dist.TCPStore(
         os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), is_master=False,
         timeout=timeout,
-    )  # fmt: skip
+    )
     return dist.PrefixStore(f"ddnerf/attempt-{attempt}", store)
 
 

@@ -49,7 +49,7 @@ FORMAT = 0x64646E01  # "ddn" and the wire-format version, 1
 DTYPES: tuple[torch.dtype, ...] = (
     torch.float32, torch.float64, torch.float16, torch.bfloat16,
     torch.int8, torch.uint8, torch.int32, torch.int64,
-)  # fmt: skip
+)
 """Payload dtypes a header can name, by code (the index)."""
 
 Outgoing = Callable[[int, int, torch.Tensor], torch.Tensor]
@@ -257,7 +257,7 @@ class Exchange(ABC):
             log.warning(
                 "agent %d: round %d: rejected the message from neighbour %d (%s); the link "
                 "counts as down this round", self.rank, round, j, problem,
-            )  # fmt: skip
+            )
         delay = link_delay(max(incoming, default=0), self.comm.bandwidth_mbps, self.comm.latency_ms)
         if arrived and delay > 0:  # the messages travel in parallel, one link per neighbour
             time.sleep(max(pending.posted_at + delay - time.perf_counter(), 0.0))

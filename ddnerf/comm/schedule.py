@@ -214,6 +214,23 @@ class CommSchedule:
         """Connected components of the round's graph (one component: connected)."""
         return components(self.n, self.graph(round).edges)
 
+    def connectivity_change(self, round: int) -> tuple[bool, str] | None:
+        """``(is_split, line)`` in the rounds where the graph falls apart or is whole again
+        (None otherwise): a run's log says so once, not every round."""
+        if not self.communicates(round):
+            return None
+        parts = self.components(round)
+        before = None if round == 0 else len(self.components(round - 1))
+        if len(parts) > 1 and before != len(parts):
+            groups = " ".join("{" + ", ".join(map(str, c)) + "}" for c in parts)
+            return True, (
+                f"round {round}: the communication graph is disconnected: {groups}; agents go "
+                "on with the neighbours they can reach"
+            )
+        if len(parts) == 1 and before not in (None, 1):
+            return False, f"round {round}: the communication graph is connected again"
+        return None
+
     def edges_used(self, rounds: int) -> list[list[int]]:
         """The graph's edges; for moving robots, every link that was up in some round."""
         if self.robots is None:

@@ -2,7 +2,19 @@
 
 from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig
-from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset, prepare_scene
+from ddnerf.data.load import (
+    DATASETS,
+    BlenderConfig,
+    EyefulConfig,
+    LLFFConfig,
+    NerfstudioConfig,
+    ProceduralConfig,
+    ReplicaConfig,
+    RoomConfig,
+    evenly_spaced,
+    load_dataset,
+    prepare_scene,
+)
 from ddnerf.data.partition import PARTITIONS, partition_views, select_views
 from ddnerf.data.procedural import generate_procedural
 from ddnerf.data.rays import RayBatcher, camera_rays
@@ -13,7 +25,14 @@ from ddnerf.data.views import DatasetError, Views
 __all__ = [
     "DATASETS",
     "PARTITIONS",
+    "BlenderConfig",
     "DatasetConfig",
+    "EyefulConfig",
+    "LLFFConfig",
+    "NerfstudioConfig",
+    "ProceduralConfig",
+    "ReplicaConfig",
+    "RoomConfig",
     "DatasetError",
     "RayBatcher",
     "Views",

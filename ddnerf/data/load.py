@@ -1,16 +1,24 @@
-"""Dataset registry and the entry point that turns a ``DatasetConfig`` into views."""
+"""The dataset readers' registry: each reader's settings (its schema), how it is read, and the
+entry point that turns a dataset config into views.
+
+A new reader is a module with a function returning (train, test) ``Views``, a schema here (a
+``DatasetConfig`` subclass with a docstring per field) and one ``DATASETS`` entry.
+"""
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import ClassVar
 
 import numpy as np
 
 from ddnerf.data.blender import load_blender
+from ddnerf.data.config import DatasetConfig, HoldOut, NearFar, check_int
 from ddnerf.data.eyeful import load_eyeful
 from ddnerf.data.llff import load_llff
 from ddnerf.data.nerfstudio import load_nerfstudio
@@ -20,11 +28,33 @@ from ddnerf.data.replica import load_replica
 from ddnerf.data.room import generate_room, room_params
 from ddnerf.data.views import Views
 
-if TYPE_CHECKING:
-    from ddnerf.data.config import DatasetConfig
+
+@dataclass
+class ProceduralConfig(DatasetConfig, NearFar):
+    """The built-in procedural scene (``dataset=procedural``), generated from a seed: the
+    default, so that a first run needs no download.
+
+    Attributes:
+        resolution: image side in pixels (>= 8); 64 keeps CPU runs fast.
+        train_views: number of training cameras (>= 1).
+        scene_seed: seed of the scene and of its training cameras.
+    """
+
+    GENERATED: ClassVar[bool] = True
+
+    name: str = "procedural"
+    resolution: int = 64
+    train_views: int = 36
+    scene_seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        check_int("resolution", self.resolution, 8)
+        check_int("train_views", self.train_views, 1)
 
 
-def procedural_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
+def procedural_root(cfg: ProceduralConfig, cache_dir: Path) -> Path:
     """Folder of the procedural scene: ``cfg.root`` or ``cache_dir/procedural_s<seed>_<hash>``.
 
     The hash covers every scene parameter, so different settings never share a folder.
@@ -43,12 +73,12 @@ def _hashed(cache_dir: Path, kind: str, seed: int, params: dict) -> Path:
     return cache_dir / f"{kind}_s{seed}_{digest}"
 
 
-def _procedural_tests(cfg: DatasetConfig) -> int:
+def _procedural_tests(cfg: ProceduralConfig) -> int:
     """Test cameras the procedural scene is generated with (8 when all are asked for)."""
     return cfg.test_views or 8
 
 
-def _generate_procedural(cfg: DatasetConfig, cache_dir: Path) -> Path:
+def _generate_procedural(cfg: ProceduralConfig, cache_dir: Path) -> Path:
     """Generate (or reuse) the procedural scene and return its Blender-layout folder."""
     return generate_procedural(
         procedural_root(cfg, cache_dir),
@@ -61,7 +91,7 @@ def _generate_procedural(cfg: DatasetConfig, cache_dir: Path) -> Path:
     )
 
 
-def room_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
+def room_root(cfg: RoomConfig, cache_dir: Path) -> Path:
     """Folder of the generated room: ``cfg.root`` or ``cache_dir/room_s<seed>_<hash>``.
 
     The hash covers every room parameter (``room.room_params``), so different settings never
@@ -73,7 +103,7 @@ def room_root(cfg: DatasetConfig, cache_dir: Path) -> Path:
     return _hashed(Path(cache_dir), "room", cfg.scene_seed, params)
 
 
-def _generate_room(cfg: DatasetConfig, cache_dir: Path) -> Path:
+def _generate_room(cfg: RoomConfig, cache_dir: Path) -> Path:
     """Generate (or reuse) the room and return its NICE-SLAM Replica-layout folder."""
     return generate_room(
         room_root(cfg, cache_dir),
@@ -84,68 +114,194 @@ def _generate_room(cfg: DatasetConfig, cache_dir: Path) -> Path:
     )
 
 
-def _read_room(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
-    # the room's PNGs are written with its own scale, so dataset.depth_scale does not apply
+@dataclass
+class ReplicaConfig(DatasetConfig, NearFar, HoldOut):
+    """An RGB-D sequence in NICE-SLAM's Replica or Apartment layout (``dataset=replica``,
+    ``data/replica.py``); "downscale" keeps the depth pixel nearest each block's centre.
+
+    Attributes:
+        depth_scale: PNG depth units per metre (> 0); null takes ``scale`` from
+            ``cam_params.json``, else the layout's default (Replica 6553.5, Apartment 1000).
+        gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping, e.g.
+            Replica's ``office0_mesh.ply``; null: no mesh metrics.
+    """
+
+    name: str = "replica"
+    depth_scale: float | None = None
+    gt_mesh: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        self.check_hold_out()
+        scale = self.depth_scale
+        if scale is not None and (isinstance(scale, bool) or not 0.0 < scale < math.inf):
+            raise ValueError(f"dataset.depth_scale={scale!r} must be null or a finite number > 0")
+
+
+def _read_replica(cfg: ReplicaConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_replica(cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale)
+
+
+@dataclass
+class RoomConfig(DatasetConfig, NearFar, HoldOut):
+    """The built-in three-zone room (``dataset=room``, ``data/room.py``), generated from a seed
+    in the Replica layout, with one trajectory per zone and its own ground-truth mesh.
+
+    Attributes:
+        resolution: image width (>= 16; height 0.75 x width).
+        frames: frames per trajectory (>= 2); 40 at 80x60 generates in seconds. A ``frames``
+            divisible by ``hold_every`` leaves every trajectory the same number of training
+            views, so a "contiguous" partition gives each agent exactly its trajectory.
+        trajectories: number of trajectories, 1..3, trajectory a exploring zone a (left,
+            middle, right); one per agent with the "contiguous" partition.
+        scene_seed: seed of the room's furniture, colours and trajectory phases.
+        gt_mesh: ground-truth mesh for the mesh metrics; null uses the room's own mesh.ply.
+    """
+
+    GENERATED: ClassVar[bool] = True
+
+    name: str = "room"
+    resolution: int = 80
+    frames: int = 40
+    trajectories: int = 3
+    scene_seed: int = 0
+    gt_mesh: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        self.check_hold_out()
+        check_int("resolution", self.resolution, 16)
+        check_int("frames", self.frames, 2)
+        check_int("trajectories", self.trajectories, 1)
+        if self.trajectories > 3:
+            raise ValueError(
+                f"dataset.trajectories={self.trajectories!r} must be 1, 2 or 3 (one per room zone)"
+            )
+
+
+def _read_room(cfg: RoomConfig, cache_dir: Path) -> tuple[Views, Views]:
+    # the room's PNGs are written with its own scale, so a depth scale does not apply
     folder = _generate_room(cfg, cache_dir)
     return load_replica(folder, cfg.downscale, cfg.hold_every, cfg.near, cfg.far)
 
 
-def _read_replica(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
-    return load_replica(cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale)
-
-
-def _blender_splits(folder: Path, cfg: DatasetConfig) -> tuple[Views, Views]:
+def _blender_splits(folder: Path, cfg: ProceduralConfig | BlenderConfig) -> tuple[Views, Views]:
     kw = {"downscale": cfg.downscale, "white_background": cfg.white_background}
     kw.update(near=cfg.near, far=cfg.far)
     return load_blender(folder, "train", **kw), load_blender(folder, "test", **kw)
 
 
-def _read_procedural(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+def _read_procedural(cfg: ProceduralConfig, cache_dir: Path) -> tuple[Views, Views]:
     return _blender_splits(_generate_procedural(cfg, cache_dir), cfg)
 
 
-def _read_blender(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+@dataclass
+class BlenderConfig(DatasetConfig, NearFar):
+    """A NeRF-synthetic (Blender) scene at ``root`` (``dataset=blender``, ``data/blender.py``)."""
+
+    name: str = "blender"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+
+
+def _read_blender(cfg: BlenderConfig, cache_dir: Path) -> tuple[Views, Views]:
     return _blender_splits(Path(cfg.root), cfg)
 
 
-def _read_llff(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+@dataclass
+class LLFFConfig(DatasetConfig, HoldOut):
+    """A forward-facing LLFF scene (``dataset=llff``, ``data/llff.py``); its ray bounds come
+    from ``poses_bounds.npy`` (or NDC's 0 and 1), and "downscale" is relative to full
+    resolution and picks ``images_{downscale}/``.
+
+    Attributes:
+        ndc: sample rays in normalised device coordinates (forward-facing scenes).
+    """
+
+    name: str = "llff"
+    ndc: bool = True
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_hold_out()
+
+
+def _read_llff(cfg: LLFFConfig, cache_dir: Path) -> tuple[Views, Views]:
     return load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)
 
 
-def _read_nerfstudio(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+@dataclass
+class NerfstudioConfig(DatasetConfig, NearFar, HoldOut):
+    """A nerfstudio / instant-ngp ``transforms.json`` capture (``dataset=nerfstudio``,
+    ``data/nerfstudio.py``); without split lists, every ``hold_every``-th image is a test view."""
+
+    name: str = "nerfstudio"
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        self.check_hold_out()
+
+
+def _read_nerfstudio(cfg: NerfstudioConfig, cache_dir: Path) -> tuple[Views, Views]:
     return load_nerfstudio(
         cfg.root, cfg.downscale, cfg.hold_every, cfg.white_background, cfg.near, cfg.far
     )
 
 
-def _read_eyeful(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
+@dataclass
+class EyefulConfig(DatasetConfig, NearFar):
+    """A VR-NeRF Eyeful Tower capture, ``cameras.json`` + ``splits.json`` (``dataset=eyeful``,
+    ``data/eyeful.py``).
+
+    Attributes:
+        images: image folder under root, e.g. "images-jpeg-2k"; null picks the smallest JPEG
+            folder present (see ``eyeful.IMAGE_FOLDERS``).
+    """
+
+    name: str = "eyeful"
+    images: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+
+
+def _read_eyeful(cfg: EyefulConfig, cache_dir: Path) -> tuple[Views, Views]:
     return load_eyeful(cfg.root, cfg.images, cfg.downscale, cfg.white_background, cfg.near, cfg.far)
 
 
-Reader = Callable[["DatasetConfig", Path], tuple[Views, Views]]
+@dataclass(frozen=True)
+class DatasetKind:
+    """One reader: its settings' schema, the function ``(cfg, cache_dir) -> (train split, whole
+    test split)``, and for generated scenes the function that writes the scene first (once, by
+    one process per machine) and returns its folder."""
 
-DATASETS: dict[str, Reader] = {
-    "procedural": _read_procedural,
-    "blender": _read_blender,
-    "llff": _read_llff,
-    "nerfstudio": _read_nerfstudio,
-    "eyeful": _read_eyeful,
-    "replica": _read_replica,
-    "room": _read_room,
+    config: type[DatasetConfig]
+    read: Callable[..., tuple[Views, Views]]
+    generate: Callable[..., Path] | None = None
+
+
+DATASETS: dict[str, DatasetKind] = {
+    "procedural": DatasetKind(ProceduralConfig, _read_procedural, _generate_procedural),
+    "blender": DatasetKind(BlenderConfig, _read_blender),
+    "llff": DatasetKind(LLFFConfig, _read_llff),
+    "nerfstudio": DatasetKind(NerfstudioConfig, _read_nerfstudio),
+    "eyeful": DatasetKind(EyefulConfig, _read_eyeful),
+    "replica": DatasetKind(ReplicaConfig, _read_replica),
+    "room": DatasetKind(RoomConfig, _read_room, _generate_room),
 }
-"""Dataset name -> reader ``(cfg, cache_dir) -> (train split, whole test split)``."""
-
-GENERATED: dict[str, Callable[[DatasetConfig, Path], Path]] = {
-    "procedural": _generate_procedural,
-    "room": _generate_room,
-}
-"""Datasets written to disk before they are read (once, by one process)."""
-
+"""Dataset name -> its reader; ``conf/dataset/*.yaml`` are presets of these."""
 
 def prepare_scene(cfg: DatasetConfig, cache_dir: Path) -> None:
     """Write a generated scene to ``cache_dir`` if the dataset is generated; else nothing."""
-    if cfg.name in GENERATED:
-        GENERATED[cfg.name](cfg, Path(cache_dir))
+    generate = DATASETS[cfg.name].generate
+    if generate is not None:
+        generate(cfg, Path(cache_dir))
 
 
 def evenly_spaced(n_total: int, count: int) -> np.ndarray:
@@ -171,7 +327,7 @@ def load_dataset(cfg: DatasetConfig, cache_dir: Path) -> tuple[Views, Views]:
         DatasetError: the scene on disk is missing or malformed.
         ValueError: more views requested than the split holds.
     """
-    train, test = DATASETS[cfg.name](cfg, Path(cache_dir))
+    train, test = DATASETS[cfg.name].read(cfg, Path(cache_dir))
     if cfg.num_views is not None:
         if cfg.num_views > len(train):
             raise ValueError(

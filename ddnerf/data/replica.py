@@ -71,13 +71,13 @@ REPLICA = Layout(
     "NICE-SLAM Replica", "results/frame*.jpg", "results/depth*.png", "frame", "depth",
     "traj.txt", {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
                  "scale": 6553.5},
-)  # fmt: skip
+)
 APARTMENT = Layout(
     # camera from NICE-SLAM's configs/Apartment/apartment.yaml (Azure Kinect, depth in mm)
     "NICE-SLAM Apartment", "color/*.jpg", "depth/*.png", "", "", "scene/trajectory.log",
     {"w": 1280, "h": 720, "fx": 607.4694213867188, "fy": 607.4534912109375,
      "cx": 636.9967041015625, "cy": 369.2689514160156, "scale": 1000.0},
-)  # fmt: skip
+)
 
 
 def detect_layout(root: Path) -> Layout:

@@ -213,7 +213,7 @@ def trajectory_poses(zone: int, frames: int, phase: float) -> np.ndarray:
     eye = np.stack(
         [(x0 + x1) / 2 + LOOP_RADIUS * np.cos(theta), LOOP_RADIUS * np.sin(theta),
          HEIGHT + BOB * np.sin(2.0 * theta)], -1
-    )  # fmt: skip
+    )
     p = math.radians(PITCH_DEG)
     look = np.stack([-np.cos(theta) * math.cos(p), -np.sin(theta) * math.cos(p)], -1)
     look = np.concatenate([look, np.full((frames, 1), -math.sin(p))], -1)

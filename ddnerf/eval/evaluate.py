@@ -6,17 +6,18 @@ score shows how much of the whole scene it knows, including the parts it never s
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 import numpy as np
+from torch import Tensor
 
 from ddnerf.data import Views
 from ddnerf.data.rays import view_rays
 from ddnerf.eval.metrics import lpips_metric, psnr, ssim
-from ddnerf.models import ModelConfig, NeRF
-from ddnerf.rendering import render_image
+from ddnerf.io import write_png
 
 
 @dataclass
@@ -29,31 +30,25 @@ class EvalResult:
     per_view_psnr: dict[str, float] = field(default_factory=dict)
 
 
-def render_views(model: NeRF, cfg: ModelConfig, views: Views, white_background: bool) -> np.ndarray:
+Renderer = Callable[[Tensor, Tensor, Tensor], Tensor]
+"""``(origins, dirs, viewdirs) -> rgb``: one view's colour [H, W, 3] from its rays [H, W, 3]."""
+
+
+def render_views(render: Renderer, views: Views) -> np.ndarray:
     """Renders every view of ``views``; returns float32 [N, H, W, 3] in [0, 1]."""
     out = []
-    model.eval()
     for n in range(len(views)):
         rays = view_rays(views, n)
-        img = render_image(
-            rays.origins, rays.dirs, model, cfg, views.near, views.far, white_background,
-            rays.viewdirs,
-        )["rgb"]  # fmt: skip
+        img = render(rays.origins, rays.dirs, rays.viewdirs)
         out.append(img.clamp(0, 1).numpy())
-    model.train()
     return np.stack(out).astype(np.float32)
 
 
 def evaluate(
-    model: NeRF,
-    cfg: ModelConfig,
-    views: Views,
-    white_background: bool,
-    save_dir: Path | None = None,
-    with_lpips: bool = True,
+    render: Renderer, views: Views, save_dir: Path | None = None, with_lpips: bool = True
 ) -> EvalResult:
-    """Scores ``model`` on ``views``; writes ``<save_dir>/<name>.png`` renders when given."""
-    preds = render_views(model, cfg, views, white_background)
+    """Scores the renders of ``views``; writes ``<save_dir>/<name>.png`` when given."""
+    preds = render_views(render, views)
     lpips_fn = lpips_metric()[0] if with_lpips else None
     per_view = {n: psnr(p, g) for n, p, g in zip(views.names, preds, views.images)}
     ssims = [ssim(p, g) for p, g in zip(preds, views.images)]
@@ -75,4 +70,4 @@ def save_images(folder: Path, names: list[str], images: np.ndarray) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     for name, img in zip(names, images):
         bgr = cv2.cvtColor((np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR)
-        cv2.imwrite(str(folder / f"{Path(name).name}.png"), bgr)
+        write_png(folder / f"{Path(name).name}.png", bgr)

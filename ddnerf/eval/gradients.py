@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from ddnerf.io import write_figure
+
 KINDS = {"grad_data": "data-loss gradient", "grad_objective": "full objective's gradient"}
 
 
@@ -66,6 +68,6 @@ def plot_gradients(
                 ax.set_ylabel(f"per-layer L2 norm (agent {agent})")
     axes[0][-1].legend(fontsize=7, title="density layer", loc="best")
     fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
+    write_figure(out_path, fig, dpi=110)
     plt.close(fig)
     return True

@@ -38,6 +38,7 @@ from ddnerf.eval.mesh_metrics import (
     visibility,
 )
 from ddnerf.eval.metrics import psnr, ssim
+from ddnerf.io import write_png
 from ddnerf.models.config import ModelConfig
 from ddnerf.rendering.sdf import surface_render
 
@@ -227,7 +228,7 @@ def save_overview(
     eye, target = overview_camera(bounds)
     image = render_mesh(mesh, eye, target, size=(480, 360))
     path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    write_png(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
 
 
 def overview_figure(mesh_dir: Path, agents: int, out_path: Path) -> None:

@@ -20,7 +20,8 @@ import torch
 import trimesh
 from torch import Tensor
 
-from ddnerf.eval.report import write_atomic
+from ddnerf.io import write_figure
+from ddnerf.io import write_mesh as write_ply
 
 log = logging.getLogger("ddnerf")
 
@@ -127,7 +128,7 @@ def extract_mesh(
     verts, faces, _, _ = marching_cubes(
         volume, level=0.0, spacing=tuple(spacing), gradient_direction="descent",
         allow_degenerate=False,
-    )  # fmt: skip
+    )
     verts = verts.astype(np.float64) + np.array([a[0] for a in axes])
     return trimesh.Trimesh(
         vertices=verts,
@@ -152,9 +153,8 @@ def vertex_colors(
 
 
 def write_mesh(mesh: trimesh.Trimesh, path: Path) -> None:
-    """Writes ``mesh`` as binary PLY with its vertex colours, atomically (``write_atomic``)."""
-    data = mesh.export(file_type="ply", encoding="binary")
-    write_atomic(Path(path), lambda f: f.write(data))
+    """Writes ``mesh`` as binary PLY with its vertex colours, atomically (``ddnerf.io``)."""
+    write_ply(path, mesh)
 
 
 def sample_surface(mesh: trimesh.Trimesh, count: int, seed: int) -> np.ndarray:
@@ -259,7 +259,7 @@ def render_mesh(
             xy[order], facecolors=np.clip(rgb[order], 0, 1), edgecolors="none", linewidths=0,
             antialiaseds=False,
         )
-    )  # fmt: skip
+    )
     canvas.draw()
     image = np.asarray(canvas.buffer_rgba())[..., :3].copy()
     if image.shape != (height, width, 3):
@@ -294,4 +294,4 @@ def save_figure(panels: list[tuple[str, np.ndarray]], path: Path, columns: int) 
             ax.imshow(panels[i][1])
             ax.set_title(panels[i][0], fontsize=10)
     fig.tight_layout()
-    write_atomic(Path(path), lambda f: fig.savefig(f, format="png"))
+    write_figure(path, fig)

@@ -66,7 +66,7 @@ def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray
             (depth > 0)
             & (uv[:, 0] >= 0) & (uv[:, 0] < views.width)
             & (uv[:, 1] >= 0) & (uv[:, 1] < views.height)
-        )  # fmt: skip
+        )
         idx = np.flatnonzero(inside)
         u = np.floor(uv[idx, 0]).astype(np.int64)
         v = np.floor(uv[idx, 1]).astype(np.int64)

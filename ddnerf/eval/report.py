@@ -4,50 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import numpy as np
 
-
-def write_atomic(path: Path, write: Callable[[BinaryIO], None]) -> None:
-    """Runs ``write`` on a temporary file in ``path``'s folder, fsyncs it and renames it to path.
-
-    The folder is created if needed; on any failure the temporary file is removed, so ``path``
-    is either untouched or complete.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        with tmp.open("wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes ``text`` (UTF-8) atomically (``write_atomic``): a crash never leaves half a file."""
-    write_atomic(Path(path), lambda f: f.write(text.encode()))
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """``obj`` as indented JSON, written atomically (``write_text_atomic``)."""
-    write_text_atomic(path, json.dumps(obj, indent=2, default=_jsonable) + "\n")
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, (np.floating, np.integer)):
-        return x.item()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"cannot write {type(x).__name__} to JSON")
+from ddnerf.io import jsonable, write_figure, write_png, write_text
 
 
 class MetricsLog:
@@ -63,14 +25,14 @@ class MetricsLog:
         self.path = path
         if keep_through is not None and path.exists():
             kept = [r for r in _readable_rows(path) if r.get("round", 0) <= keep_through]
-            write_text_atomic(path, "".join(json.dumps(r) + "\n" for r in kept))
+            write_text(path, "".join(json.dumps(r) + "\n" for r in kept))
             self._file = path.open("a", buffering=1)
         else:
             self._file = path.open("w", buffering=1)
 
     def write(self, rows: list[dict[str, Any]]) -> None:
         for row in rows:
-            self._file.write(json.dumps(_finite(row), default=_jsonable) + "\n")
+            self._file.write(json.dumps(_finite(row), default=jsonable) + "\n")
 
     def close(self) -> None:
         self._file.close()
@@ -151,7 +113,7 @@ def plot_curves(metrics_path: Path, out_path: Path) -> None:
     if cd and min(r["consensus_distance"] for r in cd) > 0:
         axes[1].set_yscale("log")
     fig.tight_layout()
-    fig.savefig(out_path, dpi=110)
+    write_figure(out_path, fig, dpi=110)
     plt.close(fig)
 
 
@@ -165,4 +127,4 @@ def render_grid(render_root: Path, agents: int, names: list[str], out_path: Path
         if any(t is None for t in tiles):
             return
         rows.append(np.concatenate(tiles, axis=1))
-    cv2.imwrite(str(out_path), np.concatenate(rows, axis=0))
+    write_png(out_path, np.concatenate(rows, axis=0))

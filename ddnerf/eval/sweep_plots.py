@@ -12,6 +12,7 @@ from typing import Any
 from ddnerf.eval.report import mean_of
 from ddnerf.eval.sweep import CENTRAL_SETTING, Run, comparison_groups
 from ddnerf.eval.sweep_tables import condition_groups, display_name
+from ddnerf.io import write_figure
 
 SILENT = ("centralized", "independent")  # no weights received: one marker each
 
@@ -109,7 +110,7 @@ def plot_setting(runs: Sequence[Run], central: Run | None, title: str, out_path:
         if ax.lines:
             ax.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(out_path, dpi=100)
+    write_figure(out_path, fig, dpi=100)
     plt.close(fig)
     return True
 
@@ -126,7 +127,7 @@ def plot_conditions(runs: Sequence[Run], title: str, out_path: Path) -> bool:
     ax_mb.set(xlabel="MB received per agent", ylabel="mean test PSNR (dB)")
     ax_round.legend(fontsize="small")
     fig.tight_layout()
-    fig.savefig(out_path, dpi=100)
+    write_figure(out_path, fig, dpi=100)
     plt.close(fig)
     return True
 

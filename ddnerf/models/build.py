@@ -3,19 +3,20 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
 
-from ddnerf.models.config import ModelConfig
-from ddnerf.models.fast import FastField
+from ddnerf.models.config import HashGridSettings, ModelConfig
+from ddnerf.models.fast import FastField, FastFieldConfig
 from ddnerf.models.hashgrid import HashGrid
-from ddnerf.models.nerf import NeRF, NeRFField
+from ddnerf.models.nerf import NeRF, NeRFConfig, NeRFField
 from ddnerf.models.occupancy import OccupancyGrid
-from ddnerf.models.sdf import SDFField
+from ddnerf.models.sdf import SDFConfig, SDFField
 
 
-def nerf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRFField:
+def nerf_field(cfg: NeRFConfig, bounds: Tensor | None = None) -> NeRFField:
     """One NeRFField with the sizes of `cfg`."""
     return NeRFField(
         depth=cfg.depth,
@@ -27,7 +28,7 @@ def nerf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRFField:
     )
 
 
-def hash_grid(cfg: ModelConfig) -> HashGrid:
+def hash_grid(cfg: HashGridSettings) -> HashGrid:
     """The hash-grid encoding with the ``hash_*`` sizes of `cfg`."""
     return HashGrid(
         levels=cfg.hash_levels,
@@ -38,7 +39,7 @@ def hash_grid(cfg: ModelConfig) -> HashGrid:
     )
 
 
-def fast_field(cfg: ModelConfig, bounds: Tensor | None = None) -> FastField:
+def fast_field(cfg: FastFieldConfig, bounds: Tensor | None = None) -> FastField:
     """A FastField with the hash grid and occupancy grid of `cfg` (its box is ``cfg.bound``)."""
     grid = hash_grid(cfg)
     occupancy = OccupancyGrid(
@@ -47,7 +48,7 @@ def fast_field(cfg: ModelConfig, bounds: Tensor | None = None) -> FastField:
     return FastField(grid, occupancy, cfg.width, cfg.geo_features, cfg.dir_freqs)
 
 
-def sdf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> SDFField:
+def sdf_field(cfg: SDFConfig, bounds: Tensor | None = None) -> SDFField:
     """An SDFField over ``cfg.bounds``, else over `bounds` [2, 3], else over the unit cube (a
     placeholder that a checkpoint's buffers replace)."""
     if cfg.bounds is not None:
@@ -59,18 +60,26 @@ def sdf_field(cfg: ModelConfig, bounds: Tensor | None = None) -> SDFField:
     )
 
 
-FIELDS: dict[str, Callable[[ModelConfig, Tensor | None], nn.Module]] = {
-    "nerf": nerf_field,
-    "hashgrid": fast_field,
-    "sdf": sdf_field,
+@dataclass(frozen=True)
+class FieldKind:
+    """One kind of field: its settings' schema and the function that builds one field of it
+    (with the scene box from the data, for the fields that take one)."""
+
+    config: type[ModelConfig]
+    build: Callable[..., nn.Module]
+
+
+FIELDS: dict[str, FieldKind] = {
+    "nerf": FieldKind(NeRFConfig, nerf_field),
+    "hashgrid": FieldKind(FastFieldConfig, fast_field),
+    "sdf": FieldKind(SDFConfig, sdf_field),
 }
-"""``model.kind`` -> the function that builds one field of that kind (and scene box, for the
-fields that take one from the data)."""
+"""``model.kind`` -> its schema and builder; ``conf/model/*.yaml`` are presets of these."""
 
 
 def build_field(cfg: ModelConfig, bounds: Tensor | None = None) -> nn.Module:
     """One field of ``cfg.kind`` with the sizes of `cfg`."""
-    return FIELDS[cfg.kind](cfg, bounds)
+    return FIELDS[cfg.kind].build(cfg, bounds)
 
 
 def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
@@ -86,7 +95,7 @@ def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
         `torch.manual_seed(s)` before this get identical Θ⁰.
     """
     coarse = build_field(cfg, bounds)
-    fine = build_field(cfg, bounds) if cfg.fine else None
+    fine = build_field(cfg, bounds) if getattr(cfg, "fine", False) else None
     return NeRF(coarse, fine)
 
 

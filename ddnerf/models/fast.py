@@ -11,15 +11,67 @@ space: the field is only evaluated where its own grid says there is density.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ddnerf.models.config import HashGridSettings, ModelConfig, RaySettings, check_min
 from ddnerf.models.encoding import PositionalEncoding
 from ddnerf.models.hashgrid import HashGrid
 from ddnerf.models.occupancy import OccupancyGrid
 
 MAX_LOG_DENSITY = 15.0  # σ = exp(h) is clipped at e^15: beyond that a sample is opaque anyway
+
+
+@dataclass
+class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
+    """The fast field (``model.kind=hashgrid``, preset ``fast``): one pass of ``n_coarse``
+    samples per ray, of which the occupancy grid skips those in empty space.
+
+    Attributes:
+        dir_freqs: octaves of the view-direction encoding.
+        bound: the scene lies in [−bound, bound]³ (world units; Blender scenes fit in 1.5, NDC
+            scenes in 1); density is 0 outside.
+        occ_resolution: occupancy grid cells per side over the scene box.
+        occ_threshold: density at or below which a cell is skipped (0.5: an opacity of 1.5 %
+            per sample at 0.03 spacing, lego's 128 samples over [2, 6]).
+        occ_decay: factor on the old estimate at each update, in (0, 1]. 0.8 empties a cell
+            that stopped holding density within a few updates (0.95, instant-ngp's, took 45
+            rounds of lego to start skipping at all, for 4 times the step time until then).
+        occ_every: training steps between occupancy updates.
+    """
+
+    KIND: ClassVar[str] = "hashgrid"
+    TASK: ClassVar[str] = "radiance"
+    RHO: ClassVar[float] = 1e-4
+
+    n_coarse: int = 128
+    dir_freqs: int = 4
+    bound: float = 1.5
+    occ_resolution: int = 64
+    occ_threshold: float = 0.5
+    occ_decay: float = 0.8
+    occ_every: int = 16
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_rays()
+        self.check_grid()
+        check_min("dir_freqs", self.dir_freqs, 0)
+        for name, low in (("occ_resolution", 1), ("occ_every", 1)):
+            check_min(name, getattr(self, name), low)
+        if not 0.0 < self.bound < math.inf:
+            raise ValueError(f"model.bound must be a finite number > 0, got {self.bound!r}")
+        if not 0.0 <= self.occ_threshold < math.inf:
+            raise ValueError(
+                f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
+            )
+        if not 0.0 < self.occ_decay <= 1.0:
+            raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
 
 
 class FastField(nn.Module):

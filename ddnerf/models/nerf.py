@@ -5,11 +5,73 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import ClassVar
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from ddnerf.models.config import ModelConfig, RaySettings, check_min, is_int
 from ddnerf.models.encoding import PositionalEncoding
+
+
+@dataclass
+class NeRFConfig(ModelConfig, RaySettings):
+    """The NeRF MLP on γ(x) (``model.kind=nerf``: presets ``tiny``, ``small``, ``nerf``).
+
+    Attributes:
+        depth: hidden layers of the density trunk (paper NeRF: 8).
+        width: hidden units per trunk layer (paper NeRF: 256); the view branch has width // 2.
+        skips: trunk layer indices after which γ(x) is concatenated again, each in
+            [0, depth - 2]. Paper NeRF: [4], i.e. the sixth layer sees 256 + 63 inputs.
+        pos_freqs: octaves E of the positional encoding of points (paper: 10).
+        dir_freqs: octaves E of the encoding of view directions (paper: 4).
+        use_viewdirs: colour depends on the view direction; if false, rgb comes from the trunk
+            alone.
+        fine: train a separate fine network for the hierarchical pass (needs n_fine > 0).
+        n_fine: extra importance samples per ray for the hierarchical pass; 0 disables that
+            pass (n_coarse must then be >= 3: the fine samples are drawn from the weights of
+            interior coarse samples).
+    """
+
+    KIND: ClassVar[str] = "nerf"
+    TASK: ClassVar[str] = "radiance"
+
+    depth: int = 4
+    width: int = 128
+    skips: list[int] = field(default_factory=list)
+    pos_freqs: int = 10
+    dir_freqs: int = 4
+    use_viewdirs: bool = True
+    fine: bool = True
+    n_fine: int = 64
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_rays()
+        check_min("depth", self.depth, 1)
+        check_min("width", self.width, 1)
+        for skip in self.skips:
+            if not is_int(skip) or not 0 <= skip <= self.depth - 2:
+                raise ValueError(
+                    f"model.skips entries must lie in [0, depth - 2 = {self.depth - 2}], "
+                    f"got skips={list(self.skips)!r}"
+                )
+        if len(set(self.skips)) != len(self.skips):
+            raise ValueError(f"model.skips has duplicates: {list(self.skips)!r}")
+        check_min("pos_freqs", self.pos_freqs, 0)
+        check_min("dir_freqs", self.dir_freqs, 0)
+        check_min("n_fine", self.n_fine, 0)
+        if self.n_fine > 0 and self.n_coarse < 3:
+            raise ValueError(
+                "model.n_coarse must be >= 3 when model.n_fine > 0 (the fine samples are drawn "
+                f"from the weights of interior coarse samples), got n_coarse={self.n_coarse!r}"
+            )
+        if self.fine and self.n_fine == 0:
+            raise ValueError(
+                "model.n_fine must be > 0 when model.fine=True (or set model.fine=False), got 0"
+            )
 
 
 class NeRFField(nn.Module):

@@ -11,10 +11,81 @@ hash tables hold most of the parameters, so they set the bytes of every message.
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 from torch import Tensor, nn
 
+from ddnerf.models.config import HashGridSettings, ModelConfig, check_min, check_positive
 from ddnerf.models.hashgrid import HashGrid
+
+
+@dataclass
+class SDFConfig(ModelConfig, HashGridSettings):
+    """The signed-distance + colour field of RGB-D mapping (``model.kind=sdf``, preset ``sdf``).
+
+    Attributes:
+        n_coarse: stratified samples per training ray over [near, D + τ].
+        blob_bins: one-blob bins per axis of the smooth position encoding.
+        truncation: the truncation distance τ, scene units (metres for RGB-D scenes): the band
+            around the measured surface where the SDF loss applies; ŝ is the distance in units
+            of τ.
+        n_surface: extra samples per training ray within ±τ of the measured depth.
+        eval_samples: evenly spaced samples over [near, far] when searching a ray's first zero
+            crossing (test-view depth and colour); the crossing is then interpolated linearly.
+        bounds: the scene box [x_min, y_min, z_min, x_max, y_max, z_max], scene units; null
+            takes it from the data (the points every training depth map sees, padded by 2 τ).
+        w_color: weight of the colour loss (Co-SLAM's).
+        w_depth: weight of the rendered-depth loss (Co-SLAM's).
+        w_sdf: weight of the SDF loss in the truncation band (ŝ in units of τ: Co-SLAM's 1000
+            on distances in metres with τ = 0.1).
+        w_free: weight of the free-space loss in front of the band (Co-SLAM's).
+        mesh_voxel: grid spacing of marching cubes for the final mesh, scene units.
+    """
+
+    KIND: ClassVar[str] = "sdf"
+    TASK: ClassVar[str] = "mapping"
+    RHO: ClassVar[float] = 1e-2  # of 1e-4..1e-1 on the procedural room (benchmarks/mapping.py)
+
+    width: int = 32
+    hash_levels: int = 16
+    hash_log2_table: int = 16
+    hash_max_res: int = 512
+    chunk: int = 4096
+    n_coarse: int = 32
+    blob_bins: int = 16
+    truncation: float = 0.1
+    n_surface: int = 11
+    eval_samples: int = 256
+    bounds: list[float] | None = None
+    w_color: float = 5.0
+    w_depth: float = 0.1
+    w_sdf: float = 10.0
+    w_free: float = 10.0
+    mesh_voxel: float = 0.03
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_grid()
+        for name, low in (("n_coarse", 2), ("blob_bins", 1), ("n_surface", 0)):
+            check_min(name, getattr(self, name), low)
+        check_min("eval_samples", self.eval_samples, 2)
+        for name in ("truncation", "mesh_voxel"):
+            check_positive(name, getattr(self, name))
+        for name in ("w_color", "w_depth", "w_sdf", "w_free"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or not 0.0 <= value < math.inf:
+                raise ValueError(f"model.{name} must be a finite number >= 0, got {value!r}")
+        if self.bounds is not None:
+            b = list(self.bounds)
+            ok = len(b) == 6 and all(isinstance(v, (int, float)) and math.isfinite(v) for v in b)
+            if not ok or not all(b[i] < b[i + 3] for i in range(3)):
+                raise ValueError(
+                    "model.bounds must be null or [x_min, y_min, z_min, x_max, y_max, z_max] "
+                    f"with finite values and each min < max, got {b!r}"
+                )
 
 
 def one_blob(u: Tensor, bins: int) -> Tensor:

@@ -11,8 +11,6 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from ddnerf.models.config import ModelConfig
-from ddnerf.models.nerf import NeRF
 from ddnerf.rendering.sampling import points_along_rays, sample_pdf, stratified_samples
 from ddnerf.rendering.volume import (
     accumulation,
@@ -102,32 +100,40 @@ def importance_samples(
 def render_rays(
     origins: Tensor,
     dirs: Tensor,
-    model: NeRF,
-    cfg: ModelConfig,
+    *,
+    field: Field,
     near: float,
     far: float,
-    white_background: bool,
-    train: bool,
+    n_samples: int,
+    fine_field: Field | None = None,
+    n_importance: int = 0,
+    perturb: bool = False,
+    noise_std: float = 0.0,
+    white_background: bool = False,
     generator: torch.Generator | None = None,
     viewdirs: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Render N rays o + t d, t in [near, far].
 
-    Coarse pass: stratified t (jittered when `train` and cfg.perturb), coarse field,
-    w_i = T_i α_i, Ĉ_c = Σ w_i c_i. If cfg.n_fine > 0, cfg.n_fine more depths are drawn from
-    the coarse weights, merged and sorted with the coarse ones, and the fine field (the
-    coarse field when model.fine is None) is composited at all of them.
+    Coarse pass: ``n_samples`` stratified t (jittered when ``perturb``), ``field``,
+    w_i = T_i α_i, Ĉ_c = Σ w_i c_i. If ``n_importance`` > 0, that many more depths are drawn
+    from the coarse weights, merged and sorted with the coarse ones, and ``fine_field`` (``field``
+    when None) is composited at all of them.
 
     Args:
         origins: ray origins o, [N, 3].
         dirs: ray directions d, [N, 3] (not necessarily unit length; t is in units of d).
-        model: coarse and fine fields.
-        cfg: sample counts and training-time perturbations.
+        field: ``(points, dirs) -> (rgb, σ)`` of the coarse pass.
         near: start of the ray segment.
         far: end of the ray segment.
+        n_samples: stratified samples per ray.
+        fine_field: the field of the hierarchical pass.
+        n_importance: importance samples per ray of the hierarchical pass; 0: no such pass.
+        perturb: jitter the stratified samples; false gives the strata's midpoints and
+            deterministic importance samples.
+        noise_std: std of the Gaussian noise on σ (training's regulariser; 0 = none).
         white_background: composite onto white, Ĉ + (1 − Σ w).
-        train: enable sample jitter and density noise (from cfg); off = deterministic.
-        generator: source of all randomness when `train`; on the device of `origins`.
+        generator: source of all randomness; on the device of `origins`.
         viewdirs: [N, 3] directions the field's colour branch sees; default `dirs` (NDC
             rays pass their world-space directions here).
 
@@ -135,22 +141,19 @@ def render_rays(
         "rgb" [N, 3], "depth" [N] and "acc" [N] of the final pass, plus "rgb_coarse" [N, 3]
         when the hierarchical pass ran.
     """
-    perturb = train and cfg.perturb
-    noise_std = cfg.raw_noise_std if train else 0.0
     t = stratified_samples(
-        near, far, origins.shape[0], cfg.n_coarse, perturb, generator, origins.device, origins.dtype
+        near, far, n_samples, n_rays=origins.shape[0], perturb=perturb, generator=generator,
+        device=origins.device, dtype=origins.dtype,
     )
-    coarse = _render_pass(
-        model.coarse, origins, dirs, t, noise_std, white_background, generator, viewdirs
-    )
-    if cfg.n_fine == 0:
+    coarse = _render_pass(field, origins, dirs, t, noise_std, white_background, generator, viewdirs)
+    if n_importance == 0:
         return {k: coarse[k] for k in ("rgb", "depth", "acc")}
-    t_fine = importance_samples(t, coarse["weights"], cfg.n_fine, not perturb, generator)
+    t_fine = importance_samples(t, coarse["weights"], n_importance, not perturb, generator)
     t_all, _ = torch.sort(torch.cat((t, t_fine), dim=-1), dim=-1)
     fine = _render_pass(
-        model.fine_or_coarse, origins, dirs, t_all, noise_std, white_background, generator,
+        fine_field or field, origins, dirs, t_all, noise_std, white_background, generator,
         viewdirs,
-    )  # fmt: skip
+    )
     return {
         "rgb": fine["rgb"],
         "depth": fine["depth"],
@@ -161,22 +164,16 @@ def render_rays(
 
 @torch.no_grad()
 def render_image(
-    origins: Tensor,
-    dirs: Tensor,
-    model: NeRF,
-    cfg: ModelConfig,
-    near: float,
-    far: float,
-    white_background: bool,
-    viewdirs: Tensor | None = None,
+    origins: Tensor, dirs: Tensor, *, chunk: int, viewdirs: Tensor | None = None, **rendering
 ) -> dict[str, Tensor]:
-    """Render an image deterministically (train=False), cfg.chunk rays at a time.
+    """Render an image, ``chunk`` rays at a time, with ``render_rays``.
 
     Args:
         origins: ray origins, [H, W, 3].
         dirs: ray directions, [H, W, 3].
-        model, cfg, near, far, white_background: as in `render_rays`.
+        chunk: rays per call of ``render_rays`` (bounds memory, not the result).
         viewdirs: [H, W, 3] directions for the colour branch; default `dirs`.
+        **rendering: the keyword arguments of ``render_rays`` (field, near, far, ...).
 
     Returns:
         The outputs of `render_rays`, each reshaped to [H, W, ...].
@@ -188,12 +185,11 @@ def render_image(
     flat_o, flat_d = origins.reshape(-1, 3), dirs.reshape(-1, 3)
     flat_v = flat_d if viewdirs is None else viewdirs.reshape(-1, 3)
     chunks: dict[str, list[Tensor]] = {}
-    for start in range(0, flat_o.shape[0], cfg.chunk):
-        stop = start + cfg.chunk
+    for start in range(0, flat_o.shape[0], chunk):
+        stop = start + chunk
         out = render_rays(
-            flat_o[start:stop], flat_d[start:stop], model, cfg, near, far, white_background,
-            False, viewdirs=flat_v[start:stop],
-        )  # fmt: skip
+            flat_o[start:stop], flat_d[start:stop], viewdirs=flat_v[start:stop], **rendering
+        )
         for key, value in out.items():
             chunks.setdefault(key, []).append(value)
     return {k: torch.cat(v).reshape(height, width, *v[0].shape[1:]) for k, v in chunks.items()}

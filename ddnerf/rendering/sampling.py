@@ -10,11 +10,12 @@ from torch import Tensor
 
 
 def stratified_samples(
-    near: float,
-    far: float,
-    n_rays: int,
+    near: float | Tensor,
+    far: float | Tensor,
     n_samples: int,
-    perturb: bool,
+    *,
+    n_rays: int | None = None,
+    perturb: bool = False,
     generator: torch.Generator | None = None,
     device: torch.device | str | None = None,
     dtype: torch.dtype | None = None,
@@ -26,19 +27,24 @@ def stratified_samples(
     Each row is sorted because each sample stays in its own stratum.
 
     Args:
-        near: t_n, start of the ray segment.
-        far: t_f, end of the ray segment (> near).
-        n_rays: N.
+        near: t_n, start of the ray segment: one number for every ray, or [N] one per ray.
+        far: t_f, end of the ray segment (> near), a number or [N].
         n_samples: S (>= 1).
+        n_rays: N, when near and far are numbers.
         perturb: draw uniformly in each stratum instead of taking its midpoint.
         generator: source of the jitter; must live on `device`.
-        device: device of the result.
-        dtype: dtype of the result (default: torch's default float dtype).
+        device: device of the result, when near and far are numbers (else theirs).
+        dtype: dtype of the result, when near and far are numbers (default: torch's default
+            float dtype; else theirs).
     """
-    if not far > near:
-        raise ValueError(f"far must exceed near, got near={near!r}, far={far!r}")
     if n_samples < 1:
         raise ValueError(f"n_samples must be >= 1, got {n_samples!r}")
+    per_ray = isinstance(near, Tensor)
+    if per_ray:
+        near, far = near[:, None], far[:, None]
+        n_rays, device, dtype = near.shape[0], near.device, near.dtype
+    elif not far > near:
+        raise ValueError(f"far must exceed near, got near={near!r}, far={far!r}")
     step = (far - near) / n_samples
     lower = near + step * torch.arange(n_samples, device=device, dtype=dtype)
     if perturb:

@@ -18,19 +18,10 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ddnerf.rendering.sampling import stratified_samples
+
 SHARPNESS = 0.1
 """β of ``sdf_weights``: the bell's width in units of τ (Co-SLAM's value)."""
-
-
-def stratified(lo: Tensor, hi: Tensor, count: int, generator: torch.Generator | None) -> Tensor:
-    """``count`` samples [B, count] in [lo, hi] per ray: one per equal stratum, jittered
-    uniformly within it (``generator``), or at the strata's centres when it is None."""
-    edges = torch.arange(count, dtype=lo.dtype, device=lo.device) / count
-    if generator is None:
-        frac = edges + 0.5 / count
-    else:
-        frac = edges + torch.rand(lo.shape[0], count, generator=generator) / count
-    return lo[:, None] + (hi - lo)[:, None] * frac
 
 
 def depth_guided_samples(
@@ -47,11 +38,11 @@ def depth_guided_samples(
     stratified in [D − τ, D + τ] (the band, where the SDF loss has the most to say).
     """
     lo = torch.full_like(depth, near)
-    uniform = stratified(
-        lo, torch.maximum(depth + truncation, lo + truncation), n_uniform, generator
-    )
-    band = stratified(
-        (depth - truncation).clamp(min=near), depth + truncation, n_surface, generator
+    hi = torch.maximum(depth + truncation, lo + truncation)
+    jitter = {"perturb": generator is not None, "generator": generator}  # else the midpoints
+    uniform = stratified_samples(lo, hi, n_uniform, **jitter)
+    band = stratified_samples(
+        (depth - truncation).clamp(min=near), depth + truncation, n_surface, **jitter
     )
     return torch.sort(torch.cat((uniform, band), dim=-1), dim=-1).values
 
@@ -165,7 +156,7 @@ def surface_render(
         hi = torch.full_like(lo, far)
         if bounds is not None:
             hi = torch.maximum(torch.minimum(hi, box_exit(o, d, bounds)), lo + 1e-6)
-        t = stratified(lo, hi, samples, None)
+        t = stratified_samples(lo, hi, samples)
         s, _ = field(o[:, None, :] + t[..., None] * d[:, None, :])
         i, found = first_crossing(s)
         s0, s1 = s.gather(1, i[:, None])[:, 0], s.gather(1, i[:, None] + 1)[:, 0]

@@ -1,0 +1,139 @@
+"""What one agent's run holds, and its state at the start of a round (a checkpoint's contents).
+
+``ddnerf.agent`` drives the round loop over an ``AgentRun``; ``snapshot`` and ``restore`` are the
+whole of what a resumed run needs to continue bit for bit: the algorithm's state, the field's
+buffers, the random generators, the byte ledger, the codecs' state and the progress counters.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import torch
+from omegaconf import OmegaConf
+
+from ddnerf import checkpoint
+from ddnerf.algorithms import Algorithm
+from ddnerf.algorithms.base import clone_state
+from ddnerf.comm import dist
+from ddnerf.comm.schedule import CommSchedule
+from ddnerf.config import Config
+from ddnerf.data import Views
+from ddnerf.faults import Faults
+from ddnerf.tasks import Task
+
+TIMES = ("compute_s", "comm_s", "wait_s")
+WINDOW = (*TIMES, "bytes_sent", "bytes_received")
+
+
+@dataclass
+class Setup:
+    """What an agent holds before its first round: its training views, the test views (the
+    same for every agent), the communication schedule, every agent's training view names, the
+    raw data's size (for the traffic table) and its task, prepared."""
+
+    train: Views
+    test: Views
+    schedule: CommSchedule
+    partition: list[list[str]]
+    raw: dict[str, Any]
+    task: Task
+
+
+@dataclass
+class Progress:
+    """What the round loop carries from round to round besides the algorithm's state.
+
+    Attributes:
+        window: compute, communication and waiting seconds and bytes since the last logged
+            round.
+        totals: compute, communication and waiting seconds of the whole run.
+        consensus: the consensus distance at the last logged round.
+        train_s: seconds of training in earlier attempts of this run (before a resume).
+        eval_s: seconds of those spent on test-view evaluations during training
+            (``train.eval_every``), which metrics.jsonl's ``train_s`` leaves out.
+        resumed_from: the rounds this run resumed from, in order.
+    """
+
+    window: dict[str, float] = field(default_factory=lambda: dict.fromkeys(WINDOW, 0))
+    totals: dict[str, float] = field(default_factory=lambda: dict.fromkeys(TIMES, 0.0))
+    consensus: float = float("nan")
+    train_s: float = 0.0
+    eval_s: float = 0.0
+    resumed_from: list[int] = field(default_factory=list)
+
+
+@dataclass
+class AgentRun:
+    """One agent's run: its config and place in the group, data, algorithm and bookkeeping."""
+
+    cfg: Config
+    info: dist.DistInfo
+    run_dir: Path
+    setup: Setup
+    algo: Algorithm
+    gen: torch.Generator  # the agent's ray sampling
+    faults: Faults
+    t_start: float
+    progress: Progress = field(default_factory=Progress)
+    last_good: dict[str, Any] | None = None  # the snapshot at the start of the current round
+
+    @cached_property
+    def config(self) -> dict[str, Any]:
+        """The resolved config as plain dicts (stored with every checkpoint)."""
+        return config_dict(self.cfg)
+
+    @cached_property
+    def identity(self) -> dict[str, Any]:
+        """What a checkpoint must match to be resumed by this run."""
+        return {
+            "agents": self.info.world_size,
+            "rank": self.info.rank,
+            "algorithm": self.cfg.algorithm.name,
+            "parameters": self.algo.flat.numel,
+            "model": self.config["model"],
+            "compress": self.cfg.comm.compress,
+        }
+
+    def elapsed(self) -> float:
+        """Seconds of training so far, over every attempt of this run."""
+        return self.progress.train_s + time.perf_counter() - self.t_start
+
+    def snapshot(self, k: int) -> dict[str, Any]:
+        """The checkpoint of this agent at the start of round k (copies, not views)."""
+        return {
+            "format": checkpoint.FORMAT,
+            "identity": self.identity,
+            "config": self.config,
+            "round": k,
+            # the tensors of the previous round's snapshot are reused: it is saved or dropped
+            # before the next one is taken
+            "algorithm": self.algo.state_dict(into=(self.last_good or {}).get("algorithm")),
+            "buffers": clone_state(  # e.g. the occupancy grid
+                dict(self.algo.model.named_buffers()), (self.last_good or {}).get("buffers")
+            ),
+            "rng": {"batches": self.gen.get_state(), "torch": torch.get_rng_state()},
+            "ledger": self.algo.exchange.ledger.state_dict(),
+            "codecs": self.algo.exchange.codec_state(),
+            "progress": {**asdict(self.progress), "train_s": self.elapsed()},
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Continues from a ``snapshot``."""
+        self.algo.load_state_dict(state["algorithm"])
+        checkpoint.load_buffers(self.algo.model, state.get("buffers", {}))
+        self.gen.set_state(state["rng"]["batches"])
+        torch.set_rng_state(state["rng"]["torch"])
+        self.algo.exchange.ledger.load_state_dict(state["ledger"])
+        self.algo.exchange.load_codec_state(state.get("codecs", {}))
+        self.progress = Progress(**state["progress"])
+        self.progress.resumed_from.append(int(state["round"]))
+        self.t_start = time.perf_counter()
+
+
+def config_dict(cfg: Config) -> dict[str, Any]:
+    return OmegaConf.to_container(OmegaConf.structured(cfg))

@@ -1,0 +1,164 @@
+"""RGB-D mapping: a signed-distance map of a room from streaming frames (field ``sdf``).
+
+Each agent's frames arrive along its trajectory (``train.mode=online``, ``data.stream``); its
+data loss is Co-SLAM's weighted sum of colour, depth, SDF and free-space losses on rays sampled
+around the measured depth (``rendering.sdf``). It is judged on held-out frames (depth L1, colour)
+and by its mesh against the ground truth, including the parts only the other robots saw
+(``eval.mapping``).
+
+The trajectories are the partition of the training frames into ``agents`` parts, whoever
+trains: the centralised server holds them all, each arriving at its robot's pace.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ddnerf.data import Views, partition_views
+from ddnerf.data.load import room_root
+from ddnerf.data.stream import FrameStream, RGBDBatcher
+from ddnerf.eval import mapping
+from ddnerf.eval.evaluate import save_images
+from ddnerf.eval.report import mean_of
+from ddnerf.faults import Faults
+from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
+from ddnerf.tasks.base import LossFn, Task
+
+log = logging.getLogger("ddnerf")
+
+MESH_KEYS = ("accuracy_cm", "completion_cm", "completion_ratio", "chamfer_l1_cm", "fscore")
+
+
+class MappingTask(Task):
+    """RGB-D mapping (``model=sdf``, e.g. ``+experiment=room``).
+
+    After ``prepare``: ``segments``, the [start, end) ranges of the agent's views that are its
+    trajectories (one; all of them for the centralised server); ``stream``, the frames held in
+    each round; ``cameras``, every agent's training views, and ``truth``, the ground-truth
+    surface culled to them (read before training, so that a bad mesh file stops the run before
+    it starts), both for the final evaluation only.
+    """
+
+    name = "mapping"
+
+    def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
+        cfg = self.cfg
+        if train.depths is None:
+            raise ValueError(f"model=sdf needs depth images; dataset={cfg.dataset.name} has none")
+        parts = partition_views(train.poses, cfg.agents, cfg.dataset.partition)
+        owner = np.zeros(len(train), dtype=np.int64)
+        for a, idx in enumerate(parts):
+            owner[idx] = a
+        mine = parts if cfg.algorithm.name == "centralized" else [parts[self.rank]]
+        ends = np.cumsum([len(p) for p in mine])
+        self.segments = [(int(e - len(p)), int(e)) for p, e in zip(mine, ends)]
+        t = cfg.train
+        self.stream = FrameStream(
+            self.segments, t.mode == "online", t.frames_per_round, t.keyframe_every
+        )
+        self.cameras, self.gt_mesh, self.truth = train, self._gt_mesh_path(data_dir), None
+        if self.gt_mesh is not None:
+            mesh = mapping.load_gt_mesh(self.gt_mesh)
+            self.truth = mapping.GroundTruth(mesh, train, owner, mapping.SAMPLES, cfg.seed)
+        if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
+            pad = 2 * cfg.model.truncation
+            self.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
+        need = self.stream.rounds_to_receive()
+        if self.rank == 0 and t.rounds < need:
+            log.warning(
+                "train.rounds=%d ends before the last frames arrive (round %d at "
+                "train.frames_per_round=%d): the rest are never trained on",
+                t.rounds, need, t.frames_per_round,
+            )
+        return train.subset(np.concatenate(mine))
+
+    def _gt_mesh_path(self, data_dir: Path) -> Path | None:
+        """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""
+        d = self.cfg.dataset
+        if getattr(d, "gt_mesh", None):
+            return Path(d.gt_mesh)
+        if d.name == "room":
+            return room_root(d, data_dir) / "mesh.ply"
+        return None
+
+    def loss_fn(self, model, views: Views, gen: torch.Generator, faults: Faults) -> LossFn:
+        """Each call draws ``train.batch_rays`` measured rays from the frames the stream holds
+        in its current round, samples them around the measured depth and returns the weighted
+        sum of the colour, depth, SDF and free-space losses."""
+        cfg, stream = self.cfg, self.stream
+        batcher = RGBDBatcher(views, cfg.train.batch_rays, gen)
+        m, field = cfg.model, model.coarse
+        weights = RGBDLossWeights(m.w_color, m.w_depth, m.w_sdf, m.w_free)
+
+        def loss() -> torch.Tensor:
+            if stream.online:
+                current, keys = stream.current
+                batch = batcher.next(current, keys, cfg.train.current_fraction)
+            else:
+                batch = batcher.uniform()
+            t = depth_guided_samples(
+                batch.depth, views.near, m.truncation, m.n_coarse, m.n_surface, gen
+            )
+            s, rgb = field(batch.origins[:, None, :] + t[..., None] * batch.dirs[:, None, :])
+            losses = rgbd_losses(s, rgb, t, batch.rgb, batch.depth, m.truncation)
+            return faults.loss(total_loss(losses, weights))
+
+        return loss
+
+    def start_round(self, k: int) -> None:
+        self.stream.start_round(k)
+
+    def round_row(self, k: int, model) -> dict[str, Any]:
+        return {"frames": self.stream.received(k)}
+
+    def quick_eval(self, model, test: Views) -> dict[str, float]:
+        depths, images = mapping.render_rgbd(model.coarse, self.cfg.model, test)
+        scores = mapping.view_scores(depths, images, test)
+        return {"psnr": scores["psnr"], "depth_l1_cm": scores["depth_l1_cm"]}
+
+    def evaluate(self, model, test: Views, run_dir: Path) -> dict[str, Any]:
+        """Held-out view scores, the mesh (PLY and picture) and its metrics."""
+        cfg, rank, field = self.cfg, self.rank, model.coarse
+        depths, images = mapping.render_rgbd(field, cfg.model, test)
+        scores = mapping.view_scores(depths, images, test)
+        save_images(run_dir / "renders" / f"agent_{rank}", test.names, images)
+        mesh_dir = run_dir / "meshes"
+        mesh = mapping.agent_mesh(field, cfg.model, mesh_dir / f"agent_{rank}.ply")
+        box = field.bounds.numpy()
+        mapping.save_overview(mesh, box, mesh_dir / f"agent_{rank}.png", self.cameras)
+        scores["lpips"] = None  # not defined for this task's renders: see results["mapping"]
+        scores["mesh"] = None
+        if self.truth is not None:
+            scores["mesh"] = self.truth.score(mesh, mapping.SAMPLES, cfg.seed + 1)
+            if rank == 0:
+                mapping.save_overview(self.truth.mesh, box, mesh_dir / "gt.png", self.cameras)
+        return scores
+
+    def summarize(self, run_dir: Path, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
+        """results.json's ``mapping``: the mode, the ground truth used, mean mesh metrics; and
+        ``meshes.png``, every agent's mesh beside the ground truth."""
+        cfg, gt_path = self.cfg, self.gt_mesh
+        meshes = [a["mesh"] for a in per_agent]
+        summary: dict[str, Any] = {
+            "mode": cfg.train.mode,
+            "frames_per_round": cfg.train.frames_per_round,
+            "keyframe_every": cfg.train.keyframe_every,
+            "threshold_cm": 100 * mapping.THRESHOLD,
+            "gt_mesh": None if gt_path is None else str(gt_path),
+            "mean": {k: mean_of([m[k] if m else None for m in meshes]) for k in MESH_KEYS},
+            "depth_l1_cm": mean_of([a["depth_l1_cm"] for a in per_agent]),
+            "segments": self.segments if cfg.algorithm.name == "centralized" else None,
+        }
+        if gt_path is None:
+            summary["mesh_metrics"] = "unavailable: no ground-truth mesh (set dataset.gt_mesh=PATH)"
+        mapping.overview_figure(run_dir / "meshes", len(per_agent), run_dir / "meshes.png")
+        return {"mapping": summary}
+
+    def report(self, results: dict[str, Any]) -> list[str]:
+        return [mapping.format_mapping(results)]
+

@@ -1,0 +1,104 @@
+"""Radiance fields from RGB images: the paper's task (fields ``nerf`` and ``hashgrid``).
+
+Each agent holds its share of the training views; its data loss is the mean squared colour error
+of a batch of rays, ``L_i = mean_r ||Ĉ(r) − C(r)||²`` (plus the coarse pass's, for a NeRF with
+a hierarchical pass); it is judged by PSNR, SSIM and LPIPS on the same held-out views as every
+other agent.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from ddnerf.data import RayBatcher, Views
+from ddnerf.eval.evaluate import evaluate
+from ddnerf.faults import Faults
+from ddnerf.models import NeRF
+from ddnerf.rendering import render_image, render_rays
+from ddnerf.tasks.base import LossFn, Task
+
+
+class RadianceTask(Task):
+    """Radiance fields from RGB views (``model=tiny|small|nerf|fast``)."""
+
+    name = "radiance"
+
+    def rendering(self, model: NeRF, views: Views, train: bool) -> dict[str, Any]:
+        """``render_rays``' keyword arguments for ``model`` over ``views``' ray segment: the
+        sample counts of the field's settings, jitter and density noise only in training."""
+        m = self.cfg.model
+        n_fine = getattr(m, "n_fine", 0)  # only the NeRF MLP has a hierarchical pass
+        return {
+            "field": model.coarse,
+            "fine_field": model.fine_or_coarse if n_fine else None,
+            "near": views.near,
+            "far": views.far,
+            "n_samples": m.n_coarse,
+            "n_importance": n_fine,
+            "perturb": train and m.perturb,
+            "noise_std": m.raw_noise_std if train else 0.0,
+            "white_background": self.cfg.dataset.white_background,
+        }
+
+    def loss_fn(self, model: NeRF, views: Views, gen: torch.Generator, faults: Faults) -> LossFn:
+        """Each call draws ``train.batch_rays`` rays (from ``gen``) and returns their mean
+        squared colour error (coarse + fine pass). Fields with a ``before_step`` hook (the
+        occupancy grid) get it first."""
+        batcher = RayBatcher(views, self.cfg.train.batch_rays, gen)
+        rendering = self.rendering(model, views, train=True) | {"generator": gen}
+        hooks = [f.before_step for f in (model.coarse, model.fine) if hasattr(f, "before_step")]
+
+        def loss() -> torch.Tensor:
+            for hook in hooks:
+                hook()
+            batch = batcher.next()
+            out = render_rays(batch.origins, batch.dirs, viewdirs=batch.viewdirs, **rendering)
+            value = (out["rgb"] - batch.rgb).square().mean()
+            if "rgb_coarse" in out:
+                value = value + (out["rgb_coarse"] - batch.rgb).square().mean()
+            return faults.loss(value)
+
+        return loss
+
+    def round_row(self, k: int, model: NeRF) -> dict[str, Any]:
+        occupancy = getattr(model.coarse, "occupancy", None)  # the hash-grid field's
+        return {} if occupancy is None else {"occupied": occupancy.fraction()}
+
+    def renderer(self, model: NeRF, views: Views):
+        """``(origins, dirs, viewdirs) -> rgb`` of whole views, deterministic."""
+        rendering = self.rendering(model, views, train=False)
+
+        def render(origins, dirs, viewdirs):
+            out = render_image(
+                origins, dirs, chunk=self.cfg.model.chunk, viewdirs=viewdirs, **rendering
+            )
+            return out["rgb"]
+
+        return render
+
+    def quick_eval(self, model: NeRF, test: Views) -> dict[str, float]:
+        with eval_mode(model):
+            return {"psnr": evaluate(self.renderer(model, test), test, with_lpips=False).psnr}
+
+    def evaluate(self, model: NeRF, test: Views, run_dir: Path) -> dict[str, Any]:
+        save_dir = run_dir / "renders" / f"agent_{self.rank}"
+        with eval_mode(model):
+            res = evaluate(self.renderer(model, test), test, save_dir=save_dir)
+        scores = {"psnr": res.psnr, "ssim": res.ssim, "lpips": res.lpips}
+        return scores | {"per_view_psnr": res.per_view_psnr}
+
+
+@contextmanager
+def eval_mode(model: nn.Module) -> Iterator[None]:
+    """``model.eval()`` inside the block, ``model.train()`` after it."""
+    model.eval()
+    try:
+        yield
+    finally:
+        model.train()

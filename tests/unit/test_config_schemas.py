@@ -1,0 +1,129 @@
+"""One schema per kind: a key that is not a setting of the chosen kind is refused in one line.
+
+Each dataset reader, field kind and algorithm has its own schema, found through its registry;
+``conf/<group>/*.yaml`` presets start from their kind's schema. These tests compose the real
+``conf/`` tree with Hydra's compose API (no processes) and build configs from dicts, as child
+processes and checkpoints do.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from ddnerf.algorithms import ALGORITHMS
+from ddnerf.config import KINDED, one_line, register, schemas, to_config
+from ddnerf.data import DATASETS
+from ddnerf.models import FIELDS
+from ddnerf.tasks import TASKS
+from ddnerf.train import CONF_DIR, team_size
+
+register()
+
+
+def composed(*overrides: str):
+    """The run's config as ``python -m ddnerf.train <overrides>`` composes and builds it."""
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        return to_config(compose("config", overrides=list(overrides)))
+
+
+def refusal(*overrides: str) -> str:
+    """The one line a bad command line gets."""
+    with pytest.raises(Exception) as info:
+        composed(*overrides)
+    line = one_line(info.value)
+    assert "\n" not in line
+    return line
+
+
+def test_a_foreign_key_on_the_command_line_is_refused_naming_the_kind_and_its_settings():
+    line = refusal("algorithm=dsgd", "algorithm.rho=0.5")
+    assert line.startswith("algorithm.rho: not a setting of dsgd (its settings: ")
+    assert "lr, lr_final, mixing" in line and "rho" not in line.split("(", 1)[1]
+    line = refusal("model=small", "model.w_depth=1")
+    assert line.startswith("model.w_depth: not a setting of nerf (model=small)")
+    assert "n_fine" in line and "w_depth" not in line.split("settings:", 1)[1]
+    assert refusal("algorithm=independent", "algorithm.mixing=uniform").startswith(
+        "algorithm.mixing: not a setting of independent"
+    )
+    assert refusal("dataset=llff", "dataset.root=x", "dataset.near=1").startswith(
+        "dataset.near: not a setting of llff"
+    )
+
+
+@pytest.mark.parametrize(
+    "settings, line",
+    [
+        ({"algorithm": {"name": "dsgd", "rho": 0.5}}, "algorithm.rho: not a setting of dsgd"),
+        ({"model": {"name": "small", "w_depth": 1}}, "model.w_depth: not a setting of nerf"),
+        ({"model": {"kind": "sdf", "skips": [1]}}, "model.skips: not a setting of sdf"),
+        ({"dataset": {"name": "blender", "root": "x", "frames": 3}}, "dataset.frames: not a"),
+        ({"model": {"kind": "grid"}}, "model.kind='grid' is unknown; valid: hashgrid, nerf, sdf"),
+        ({"algorithm": {"name": "adm"}}, "algorithm.name='adm' is unknown; valid: cadmm,"),
+    ],
+)
+def test_a_foreign_key_in_a_settings_dict_is_refused_in_one_line(settings, line):
+    with pytest.raises(ValueError) as info:
+        to_config(settings)
+    assert str(info.value).startswith(line) and "\n" not in str(info.value)
+
+
+def test_a_kind_changed_under_its_preset_is_refused():
+    line = refusal("+experiment=fast", "model.kind=sdf")
+    assert line.startswith("model.kind='sdf' does not match the preset's schema")
+
+
+def test_the_kinds_come_from_the_registries():
+    assert set(schemas("dataset")) == set(DATASETS)
+    assert set(schemas("model")) == set(FIELDS)
+    assert set(schemas("algorithm")) == set(ALGORITHMS)
+    for kind in FIELDS.values():  # every field kind is trained by a registered task
+        assert kind.config.TASK in TASKS
+
+
+def test_every_preset_composes_to_its_kinds_schema():
+    key = KINDED
+    for group in KINDED:
+        for preset in sorted(Path(CONF_DIR, group).glob("*.yaml")):
+            extra = [] if group != "dataset" else ["dataset.root=x"]
+            cfg = composed(f"{group}={preset.stem}", *extra)
+            node = getattr(cfg, group)
+            assert isinstance(node, schemas(group)[getattr(node, key[group])])
+
+
+def test_presets_keep_their_values():
+    fast = composed("+experiment=fast")
+    assert (fast.model.width, fast.model.n_coarse, fast.model.hash_log2_table) == (64, 128, 14)
+    assert (fast.algorithm.lr, fast.algorithm.rho) == (0.01, 1e-4)
+    room = composed("+experiment=room")
+    assert (room.model.hash_levels, room.model.chunk, room.algorithm.primal_steps) == (8, 4096, 20)
+    assert room.algorithm.rho == 1e-2 and room.dataset.frames == 80
+    small = composed()
+    assert (small.model.depth, small.model.width, small.model.n_fine) == (4, 64, 32)
+    assert small.algorithm.rho == 1e-3 and not small.model.fine
+    assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
+
+
+def test_rho_is_the_field_kinds_unless_given():
+    assert composed("model=tiny").algorithm.rho == FIELDS["nerf"].config.RHO
+    assert composed("model=fast").algorithm.rho == FIELDS["hashgrid"].config.RHO
+    assert composed("model=fast", "algorithm.rho=0.3").algorithm.rho == 0.3
+    assert not hasattr(composed("algorithm=dsgd").algorithm, "rho")
+
+
+def test_every_schema_field_has_a_docstring_entry():
+    for group in KINDED:
+        for schema in set(schemas(group).values()):
+            docs = "".join(c.__doc__ or "" for c in schema.__mro__)
+            for f in dataclasses.fields(schema):
+                assert f"{f.name}:" in docs, f"{schema.__name__}.{f.name} has no docstring"
+
+
+def test_team_size_is_torchruns_world_size_unless_given():
+    assert team_size("cadmm", True, "2") == 2
+    assert team_size("cadmm", False, "2") == 3  # without torchrun: the default
+    assert team_size("centralized", True, "1") == 3  # the server trains for the default team
+    assert composed().agents == 3 and composed("agents=5").agents == 5
