@@ -8,6 +8,10 @@ several communication conditions.
 
 ``ddnerf gradients RUN_DIR [RUN_DIR ...] --out PNG`` draws the per-layer gradient norms of the
 runs side by side (paper Fig. 6), e.g. a centralized run beside a multi-agent one.
+
+``ddnerf bag-info BAG [BAG ...]`` lists each rosbag's topics, message types, counts, rates and
+time span, and prints the ``dataset=rosbag`` overrides that would read the bags
+(``ddnerf.data.bag_info``).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from ddnerf.data.views import DatasetError
 from ddnerf.eval.gradients import plot_gradients
 from ddnerf.eval.sweep import Run, SweepError, collect_runs, comparison_groups, read_rows
 from ddnerf.eval.sweep_plots import plot_lines
@@ -123,8 +128,21 @@ def _gradients(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bag_info(args: argparse.Namespace) -> int:
+    from ddnerf.data import bag_info
+
+    summaries = [bag_info.describe_bag(path) for path in args.bags]
+    for summary in summaries:
+        print("\n".join(bag_info.summary_lines(summary)))
+    for note in bag_info.missing_note(summaries):
+        print(note)
+    print("suggested overrides:")
+    print(f"  {bag_info.overrides_line(summaries)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """``ddnerf`` with its subcommands ``report`` and ``gradients``."""
+    """``ddnerf`` with its subcommands ``report``, ``gradients`` and ``bag-info``."""
     parser = argparse.ArgumentParser(prog="ddnerf", description="Distributed NeRF tools.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     report = commands.add_parser(
@@ -148,6 +166,15 @@ def build_parser() -> argparse.ArgumentParser:
     grads.add_argument("--out", required=True, type=Path, metavar="PNG")
     grads.add_argument("--agent", type=int, default=0, help="whose norms (default 0)")
     grads.set_defaults(func=_gradients)
+    info = commands.add_parser(
+        "bag-info",
+        help="list a rosbag's topics and suggest the dataset=rosbag overrides",
+        description="Reads each bag (ROS 1 .bag, ROS 2 folder, .mcap or .db3) and lists its "
+        "topics, message types, counts, mean rates and time span; then prints the overrides "
+        "that would read the bags (one bag per agent).",
+    )
+    info.add_argument("bags", nargs="+", type=Path, metavar="BAG")
+    info.set_defaults(func=_bag_info)
     return parser
 
 
@@ -156,7 +183,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except SweepError as e:
+    except (SweepError, DatasetError) as e:
         print(f"ddnerf: error: {e}", file=sys.stderr)
         return 2
 

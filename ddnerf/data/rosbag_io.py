@@ -1,0 +1,159 @@
+"""Opening a bag with ``rosbags`` and collecting the messages the rosbag reader needs.
+
+Every failure of the library on a bad file (not a bag, truncated, a message that does not
+deserialise) becomes one ``DatasetError`` line naming the bag.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+from ddnerf.data.ros_messages import POSE_TYPES, TfTree, pose_message, stamp_ns
+from ddnerf.data.views import DatasetError
+
+if TYPE_CHECKING:
+    from rosbags.highlevel import AnyReader
+
+    from ddnerf.data.rosbag import RosbagSettings
+
+IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
+INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+TF_TOPICS = ("/tf", "/tf_static")
+
+
+def _import_reader() -> type:
+    try:
+        from rosbags.highlevel import AnyReader
+    except ImportError:  # pragma: no cover - rosbags is a required dependency
+        raise DatasetError(
+            "dataset=rosbag needs the package rosbags (pip install rosbags)"
+        ) from None
+    return AnyReader
+
+
+def bag_kind(path: Path) -> str:
+    """The storage: "ROS 1", "ROS 2 sqlite3", "ROS 2 MCAP", or "ROS 2" for a folder of neither."""
+    if path.suffix == ".bag":
+        return "ROS 1"
+    files = [path] if path.is_file() else list(path.iterdir())
+    for suffix, name in ((".mcap", "ROS 2 MCAP"), (".db3", "ROS 2 sqlite3")):
+        if any(f.suffix == suffix for f in files):
+            return name
+    return "ROS 2"
+
+
+@contextmanager
+def open_bag(path: Path) -> Iterator[AnyReader]:
+    """An open ``AnyReader`` of one bag; the library's errors become one DatasetError line."""
+    if not path.exists():
+        raise DatasetError(f"{path}: bag does not exist")
+    if path.is_dir() and not (path / "metadata.yaml").is_file():
+        raise DatasetError(f"{path}: folder has no metadata.yaml (not a ROS 2 bag)")
+    if path.is_file() and path.suffix not in (".bag", ".mcap", ".db3"):
+        raise DatasetError(f"{path}: not a bag (.bag, .mcap, .db3 or a ROS 2 bag folder)")
+    from rosbags.typesys import Stores, get_typestore
+
+    reader = _import_reader()([path], default_typestore=get_typestore(Stores.LATEST))
+    try:
+        reader.open()
+    except DatasetError:
+        raise
+    except Exception as err:  # the library raises many kinds on a corrupt file
+        raise DatasetError(
+            f"{path}: cannot be read as a {bag_kind(path)} bag ({_why(err)})"
+        ) from None
+    try:
+        yield reader
+    except DatasetError:
+        raise
+    except Exception as err:
+        raise DatasetError(f"{path}: is truncated or corrupt ({_why(err)})") from None
+    finally:
+        reader.close()
+
+
+def _why(err: Exception) -> str:
+    text = " ".join(str(err).split())[:200]
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+class BagMessages(NamedTuple):
+    """The messages of one bag the reader uses.
+
+    Attributes:
+        path: the bag.
+        colour: (stamp ns, message, type, raw bytes) per colour image; the stamp is the header's,
+            or the bag's receive time when the header's is 0.
+        depth: the same per depth image (empty without a depth topic).
+        info: the first CameraInfo, or None.
+        poses: (stamp ns, float64 [4, 4]) per pose message (pose topic only).
+        tf: /tf and /tf_static (tf poses only).
+    """
+
+    path: Path
+    colour: list
+    depth: list
+    info: object | None
+    poses: list
+    tf: TfTree
+
+
+def _require_topics(path: Path, reader: AnyReader, wanted: dict[str, tuple[str, ...]]) -> None:
+    """Each wanted topic is in the bag with one of its accepted types."""
+    topics = {c.topic: c.msgtype for c in reader.connections}
+    listed = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items())) or "none"
+    for topic, types in wanted.items():
+        if topic not in topics:
+            raise DatasetError(f"{path}: no topic {topic}; the bag has: {listed}")
+        if topics[topic] not in types:
+            short = ", ".join(t.replace("/msg/", "/") for t in types)
+            raise DatasetError(f"{path}: topic {topic} is {topics[topic]}, expected {short}")
+
+
+def _wanted(s: RosbagSettings) -> dict[str, tuple[str, ...]]:
+    wanted = {s.color_topic: IMAGE_TYPES, s.info_topic: (INFO_TYPE,)}
+    if s.depth_topic is not None:
+        wanted[s.depth_topic] = IMAGE_TYPES
+    if s.pose_topic is not None:
+        wanted[s.pose_topic] = POSE_TYPES
+    return wanted
+
+
+def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
+    """Read the topics of ``s`` from the bag, in the bag's time order.
+
+    Raises:
+        DatasetError: the bag cannot be read, a topic is missing or of the wrong type, or poses
+            come from tf and the bag has neither /tf nor /tf_static.
+    """
+    out = BagMessages(path, [], [], None, [], TfTree())
+    info = None
+    with open_bag(path) as reader:
+        wanted = _wanted(s)
+        _require_topics(path, reader, wanted)
+        topics = set(wanted)
+        if s.pose_topic is None:
+            present = {c.topic for c in reader.connections} & set(TF_TOPICS)
+            if not present:
+                _require_topics(path, reader, {"/tf": (TF_TYPE,)})
+            topics |= present
+        conns = [c for c in reader.connections if c.topic in topics]
+        for conn, bag_time, raw in reader.messages(connections=conns):
+            if conn.topic == s.info_topic:
+                if info is None:
+                    info = reader.deserialize(raw, conn.msgtype)
+                continue
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic in TF_TOPICS and s.pose_topic is None:
+                out.tf.add(msg, static=conn.topic == "/tf_static")
+            elif conn.topic == s.pose_topic:
+                out.poses.append(pose_message(msg, conn.msgtype))
+            else:
+                stamp = stamp_ns(msg.header) or int(bag_time)
+                item = (stamp, msg, conn.msgtype, len(raw))
+                (out.colour if conn.topic == s.color_topic else out.depth).append(item)
+    return out._replace(info=info)
