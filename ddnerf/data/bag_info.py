@@ -14,7 +14,8 @@ import os
 from pathlib import Path
 from typing import NamedTuple
 
-from ddnerf.data.ros_messages import COLOR_ENCODINGS, DEPTH_ENCODINGS, POSE_TYPES, TfTree
+from ddnerf.data.ros_messages import COLOR_ENCODINGS, DEPTH_ENCODINGS
+from ddnerf.data.ros_poses import POSE_TYPES, TfTree
 from ddnerf.data.rosbag_io import INFO_TYPE, TF_TOPICS, TF_TYPE, bag_kind, open_bag
 
 TF_SAMPLE = 200

@@ -6,10 +6,11 @@
 From each bag: colour images (``color_topic``), optionally aligned depth images
 (``depth_topic``, the colour camera's pixels), the first CameraInfo of ``info_topic``, and
 poses from ``pose_topic`` or from ``/tf`` + ``/tf_static`` (``T_world_camera``). Message
-decoding and the axis conventions are in ``ros_messages``.
+decoding is in ``ros_messages``, poses and the axis conventions in ``ros_poses``, the steps
+below for one bag in ``rosbag_frames``.
 
 Frames: every colour image, in the order of its header stamp (the time the picture was taken;
-the bag's receive time when the stamp is 0), gets the pose at its stamp (``ros_messages.Track``:
+the bag's receive time when the stamp is 0), gets the pose at its stamp (``ros_poses.Track``:
 interpolated between the samples around it, or the nearest, within ``max_dt``) and the depth
 image with the nearest stamp within ``max_dt``. Images without either are counted and skipped
 (a warning names the count and the first stamp; more than ``max_skipped`` of them is an
@@ -26,7 +27,6 @@ b (``bag_parts``). All bags' poses must be in one shared world frame.
 
 from __future__ import annotations
 
-import logging
 import math
 import re
 from dataclasses import dataclass, field
@@ -35,24 +35,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ddnerf.data.blender import area_downscale
-from ddnerf.data.lens import undistort
 from ddnerf.data.partition import hold_out
-from ddnerf.data.replica import check_pose, crop_to_multiple, downscale_nearest
-from ddnerf.data.ros_messages import (
-    BODY_TO_OPTICAL,
-    OPTICAL_TO_BLENDER,
-    Calibration,
-    Track,
-    decode_color,
-    decode_depth,
-    read_calibration,
-    undistort_depth,
-)
-from ddnerf.data.rosbag_io import BagMessages, read_messages
+from ddnerf.data.ros_poses import OPTICAL_TO_BLENDER
+from ddnerf.data.rosbag_frames import BagFrames, read_bag
 from ddnerf.data.views import DatasetError, Views
-
-log = logging.getLogger("ddnerf")
 
 POSE_AXES = ("optical", "body")
 
@@ -79,9 +65,13 @@ class RosbagSettings:
         pose_axes: the axes of the frame ``pose_topic`` gives the pose of: "optical" (x right,
             y down, z forward: a camera optical frame) or "body" (x forward, y left, z up: REP 103,
             e.g. a camera_link). Poses from tf are always of ``camera_frame``, read as optical.
+        pose_frame: the frame ``pose_topic`` gives the pose of when it is not the camera, e.g.
+            "base_link" of a robot's odometry; the camera's pose is then that pose times tf's
+            transform from ``pose_frame`` to ``camera_frame`` (the camera mount, usually on
+            /tf_static), and ``pose_axes`` does not apply. None: the pose is the camera's.
         world_frame: tf: the shared world frame, e.g. "map" (every robot's must be the same).
-        camera_frame: tf: the colour camera's optical frame, e.g. "camera_color_optical_frame"
-            (the colour images' ``header.frame_id``).
+        camera_frame: tf and ``pose_frame``: the colour camera's optical frame, e.g.
+            "camera_color_optical_frame" (the colour images' ``header.frame_id``).
         max_dt: seconds; an image takes a pose (and a depth image) only from messages stamped
             within this of its own stamp. 0.05 s is half a frame at 10 Hz.
         max_skipped: fraction in [0, 1] of colour images that may lack a pose or depth within
@@ -98,6 +88,7 @@ class RosbagSettings:
     depth_topic: str | None = None
     pose_topic: str | None = None
     pose_axes: str = "optical"
+    pose_frame: str | None = None
     world_frame: str | None = None
     camera_frame: str | None = None
     max_dt: float = 0.05
@@ -118,6 +109,11 @@ class RosbagSettings:
             raise ValueError(
                 "dataset.pose_topic is null, so poses come from /tf: set dataset.world_frame and "
                 f"dataset.camera_frame (got {self.world_frame!r}, {self.camera_frame!r})"
+            )
+        if self.pose_frame is not None and not (self.pose_topic and self.camera_frame):
+            raise ValueError(
+                f"dataset.pose_frame={self.pose_frame!r} needs dataset.pose_topic and "
+                f"dataset.camera_frame (got {self.pose_topic!r}, {self.camera_frame!r})"
             )
         if self.pose_topic is None and self.world_frame == self.camera_frame:
             raise ValueError(f"dataset.world_frame = dataset.camera_frame = {self.world_frame!r}")
@@ -146,19 +142,6 @@ def _integer(value: object) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-class BagFrames(NamedTuple):
-    """One bag's frames after matching and decoding, in stamp order: images float32 [N, H, W, 3],
-    depths float32 [N, H, W] or None, OpenCV camera-to-world float64 [N, 4, 4], intrinsics
-    (f_x, f_y, c_x, c_y) of the downscaled images, stamps int64 [N] ns, message bytes [N]."""
-
-    images: np.ndarray
-    depths: np.ndarray | None
-    poses: np.ndarray
-    camera: tuple[float, float, float, float]
-    stamps: np.ndarray
-    sizes: np.ndarray
-
-
 class BagScene(NamedTuple):
     """All bags' frames: (train, test) views, ``segments[b]`` = bag b's [start, end) range in
     train, and ``stamps`` float64 [N_train] seconds since each frame's bag's first frame (the
@@ -168,120 +151,6 @@ class BagScene(NamedTuple):
     test: Views
     segments: list[tuple[int, int]]
     stamps: np.ndarray
-
-
-def _match(
-    where: str, colour: list, depth: list | None, pose_at, max_dt_ns: int, max_skipped: float
-) -> tuple[list[tuple], list[np.ndarray], list]:
-    """(colour message, depth message or None) pairs and their poses, of the colour messages
-    with a pose (``pose_at(stamp)``) and, when depth is read, a depth image within max_dt."""
-    pairs, poses, skipped = [], [], []
-    d_stamps = np.array([s for s, *_ in depth or []], dtype=np.int64)
-    for item in colour:
-        stamp = item[0]
-        pose = pose_at(stamp)
-        match = None
-        if depth is not None and len(d_stamps):
-            j = int(np.argmin(np.abs(d_stamps - stamp)))
-            match = depth[j] if abs(int(d_stamps[j]) - stamp) <= max_dt_ns else None
-        if pose is None or (depth is not None and match is None):
-            skipped.append((stamp, pose is None))
-            continue
-        pairs.append((item, match))
-        poses.append(pose)
-    if skipped:
-        no_pose = sum(p for _, p in skipped)
-        first = skipped[0][0] / 1e9
-        text = (
-            f"{where}: {len(skipped)} of {len(colour)} colour images have no pose ({no_pose}) or "
-            f"no depth image ({len(skipped) - no_pose}) within max_dt={max_dt_ns / 1e9:g} s; the "
-            f"first at stamp {first:.9f} s"
-        )
-        if len(skipped) > max_skipped * len(colour) or not pairs:
-            raise DatasetError(f"{text}; more than max_skipped={max_skipped:g} of them")
-        log.warning("%s; skipped", text)
-    return pairs, poses, skipped
-
-
-def _pose_source(msgs: BagMessages, s: RosbagSettings):
-    """``stamp -> OpenCV camera-to-world or None`` of the bag's pose topic or tf."""
-    max_dt_ns = int(round(s.max_dt * 1e9))
-    if s.pose_topic is not None:
-        track = Track([t for t, _ in msgs.poses], [m for _, m in msgs.poses])
-        axes = BODY_TO_OPTICAL if s.pose_axes == "body" else np.eye(4)
-
-        def from_topic(t: int) -> np.ndarray | None:
-            pose = track.at(t, max_dt_ns)
-            return None if pose is None else pose @ axes
-
-        return from_topic
-    world, camera = s.world_frame.lstrip("/"), s.camera_frame.lstrip("/")
-    frames = msgs.tf.frames()
-    for name, frame in (("world_frame", world), ("camera_frame", camera)):
-        if frame not in frames:
-            raise DatasetError(
-                f"{msgs.path}: /tf and /tf_static have no frame dataset.{name}={frame!r}; "
-                f"frames: {', '.join(sorted(frames)) or 'none'}"
-            )
-    if not msgs.tf.connected(world, camera):
-        raise DatasetError(f"{msgs.path}: tf has no chain of frames from {world!r} to {camera!r}")
-    return lambda t: msgs.tf.lookup(world, camera, t, max_dt_ns)
-
-
-def _decode_frame(pair: tuple, calib: Calibration, factor: int, where: str) -> tuple:
-    """(image float32 [H/d, W/d, 3], depth float32 [H/d, W/d] or None, message bytes)."""
-    (_, msg, msgtype, nbytes), depth = pair
-    rgb = decode_color(msg, msgtype, f"{where} {msgtype.split('/')[-1]}")
-    z = None if depth is None else decode_depth(depth[1], depth[2], f"{where} depth")
-    w, h = calib.size
-    for what, shape in (("colour", rgb.shape[:2]), ("depth", None if z is None else z.shape)):
-        if shape is not None and shape != (h, w):
-            raise DatasetError(
-                f"{where}: {what} image is {shape[1]}x{shape[0]}, its CameraInfo says {w}x{h}"
-            )
-    image = undistort(rgb.astype(np.float32) / 255.0, calib.camera, calib.lens)
-    image = area_downscale(np.ascontiguousarray(crop_to_multiple(image, factor)), factor)
-    if z is not None:
-        z = downscale_nearest(undistort_depth(z, calib.camera, calib.lens), factor)
-    return image, z, nbytes + (0 if depth is None else depth[3])
-
-
-def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
-    """One bag's posed frames (module doc for the matching, decoding and downscaling).
-
-    Raises:
-        DatasetError: one line naming the bag (and topic): unreadable or truncated, a missing
-            topic (with the bag's topics), no CameraInfo, an unsupported encoding, images of
-            another size than the CameraInfo's, too many images without a pose or depth within
-            ``max_dt``, or a pose that is not rigid.
-    """
-    msgs = read_messages(Path(path), s)
-    where = f"{msgs.path}: {s.color_topic}"
-    if not msgs.colour:
-        raise DatasetError(f"{where}: no colour images on the topic")
-    if msgs.info is None:
-        raise DatasetError(f"{msgs.path}: {s.info_topic}: no CameraInfo message on the topic")
-    calib = read_calibration(msgs.info, f"{msgs.path}: {s.info_topic}")
-    if min(calib.size) < s.downscale:
-        raise DatasetError(f"{where}: downscale {s.downscale} exceeds the image size {calib.size}")
-    colour = sorted(msgs.colour, key=lambda m: m[0])
-    depth = None if s.depth_topic is None else msgs.depth
-    if depth is not None and not depth:
-        raise DatasetError(f"{msgs.path}: {s.depth_topic}: no depth images on the topic")
-    max_dt_ns = int(round(s.max_dt * 1e9))
-    pairs, poses, _ = _match(where, colour, depth, _pose_source(msgs, s), max_dt_ns, s.max_skipped)
-    for pose, (item, _) in zip(poses, pairs):
-        check_pose(pose, msgs.path, f"pose at stamp {item[0] / 1e9:.9f} s")
-    frames = [_decode_frame(p, calib, s.downscale, where) for p in pairs]
-    k = np.array(calib.camera) / s.downscale
-    return BagFrames(
-        images=np.stack([f[0] for f in frames]),
-        depths=None if depth is None else np.stack([f[1] for f in frames]),
-        poses=np.stack(poses),
-        camera=(float(k[0]), float(k[1]), float(k[2]), float(k[3])),
-        stamps=np.array([item[0] for item, _ in pairs], dtype=np.int64),
-        sizes=np.array([f[2] for f in frames], dtype=np.int64),
-    )
 
 
 def frame_names(bags: list[str], counts: list[int]) -> list[str]:
@@ -380,3 +249,16 @@ def bag_parts(segments: list[tuple[int, int]]) -> list[np.ndarray]:
         if end <= start:
             raise DatasetError(f"dataset.bags[{b}]: no training frame (all held out or skipped)")
     return [np.arange(a, b, dtype=np.int64) for a, b in segments]
+
+
+def arrivals(stamps: np.ndarray, round_s: float) -> np.ndarray:
+    """Round in which each frame arrives when a bag is replayed at its own pace, one round per
+    ``round_s`` seconds: ``k_n = ⌊t_n / round_s⌋`` with t_n the frame's ``BagScene.stamps``
+    (seconds since its bag's first frame).
+
+    Raises:
+        ValueError: ``round_s`` is not a finite number > 0.
+    """
+    if not (_number(round_s) and 0.0 < round_s < math.inf):
+        raise ValueError(f"round_s={round_s!r} must be a finite number > 0")
+    return np.floor(np.asarray(stamps, dtype=np.float64) / round_s + 1e-9).astype(np.int64)

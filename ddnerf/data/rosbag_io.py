@@ -11,7 +11,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
-from ddnerf.data.ros_messages import POSE_TYPES, TfTree, pose_message, stamp_ns
+from ddnerf.data.ros_messages import stamp_ns
+from ddnerf.data.ros_poses import POSE_TYPES, TfTree, pose_message
 from ddnerf.data.views import DatasetError
 
 if TYPE_CHECKING:
@@ -91,7 +92,7 @@ class BagMessages(NamedTuple):
         depth: the same per depth image (empty without a depth topic).
         info: the first CameraInfo, or None.
         poses: (stamp ns, float64 [4, 4]) per pose message (pose topic only).
-        tf: /tf and /tf_static (tf poses only).
+        tf: /tf and /tf_static (read for tf poses and ``pose_frame`` only).
     """
 
     path: Path
@@ -136,7 +137,7 @@ def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
         wanted = _wanted(s)
         _require_topics(path, reader, wanted)
         topics = set(wanted)
-        if s.pose_topic is None:
+        if s.pose_topic is None or s.pose_frame is not None:
             present = {c.topic for c in reader.connections} & set(TF_TOPICS)
             if not present:
                 _require_topics(path, reader, {"/tf": (TF_TYPE,)})
@@ -148,7 +149,7 @@ def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
                     info = reader.deserialize(raw, conn.msgtype)
                 continue
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic in TF_TOPICS and s.pose_topic is None:
+            if conn.topic in TF_TOPICS:
                 out.tf.add(msg, static=conn.topic == "/tf_static")
             elif conn.topic == s.pose_topic:
                 out.poses.append(pose_message(msg, conn.msgtype))

@@ -3,7 +3,8 @@
 A ``BagSpec`` says which of the room's frames go into one bag and how: storage (ROS 1, ROS 2
 sqlite3, ROS 2 MCAP), colour as raw Image or CompressedImage, depth as 32FC1 metres or 16UC1
 millimetres, poses as PoseStamped, Odometry or a tf chain ``map -> odom -> base_link ->
-camera_color_optical_frame`` (static, dynamic, static). Frame k of a bag is stamped
+camera_color_optical_frame`` (static, dynamic, static), or ("base") PoseStamped of base_link
+with the same static tf (the camera mount). Frame k of a bag is stamped
 ``T0 + k · PERIOD``.
 """
 
@@ -45,7 +46,7 @@ class BagSpec:
     storage: str = "ros1"  # "ros1", "sqlite3", "mcap"
     image: str = "rgb8"  # "rgb8", "bgr8", "mono8", "jpeg" (the room's own files), "png", "jpeg90"
     depth: str | None = "32FC1"  # "32FC1", "16UC1", None
-    pose: str = "pose"  # "pose" (PoseStamped), "odom" (Odometry), "tf"
+    pose: str = "pose"  # "pose" (PoseStamped), "odom" (Odometry), "tf", "base" (see module doc)
     info: bool = True
 
 
@@ -194,8 +195,9 @@ def depth_message(m: Messages, stamp: int, room: Path, i: int, kind: str, scale:
 
 
 def write_pose(w: BagWriter, spec: BagSpec, stamp: int, c2w: np.ndarray) -> None:
-    if spec.pose == "pose":
-        w.write(POSE, "geometry_msgs/msg/PoseStamped", stamp, w.msgs.pose_stamped(stamp, c2w))
+    if spec.pose in ("pose", "base"):
+        pose = c2w @ np.linalg.inv(BASE_T_CAMERA) if spec.pose == "base" else c2w
+        w.write(POSE, "geometry_msgs/msg/PoseStamped", stamp, w.msgs.pose_stamped(stamp, pose))
     elif spec.pose == "odom":
         w.write(POSE, "nav_msgs/msg/Odometry", stamp, w.msgs.odometry(stamp, c2w))
     else:
@@ -208,7 +210,7 @@ def write_room_bag(path: Path, room: Path, frames: range | list, spec: BagSpec) 
     """Frames ``frames`` of the room as one bag at ``path`` (module doc); returns ``path``."""
     w = BagWriter(path, spec.storage)
     cam, c2w = room_camera(room), room_trajectory(room)
-    if spec.pose == "tf":
+    if spec.pose in ("tf", "base"):
         for parent, child, t in (
             ("map", "odom", WORLD_T_ODOM),
             ("base_link", CAMERA_FRAME, BASE_T_CAMERA),

@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 from ddnerf.cli import main
 from ddnerf.data.replica import load_replica
 from ddnerf.data.room import generate_room
-from ddnerf.data.rosbag import RosbagSettings, bag_parts, check_agents, read_bags
+from ddnerf.data.rosbag import RosbagSettings, arrivals, bag_parts, check_agents, read_bags
 from ddnerf.data.views import DatasetError
 
 FRAMES, HOLD = 8, 4
@@ -91,6 +91,22 @@ def test_poses_from_tf_chain(room, replica, tmp_path, storage):
     want_train = replica[0].subset(range(6))  # trajectory 0's training frames
     assert np.abs(scene.train.poses - want_train.poses).max() <= 1e-6
     np.testing.assert_array_equal(scene.train.images, want_train.images)  # PNG: lossless
+
+
+def test_pose_of_the_robot_base_through_the_camera_mount(room, replica, tmp_path):
+    bag = write_room_bag(tmp_path / "b.bag", room, range(FRAMES), BagSpec(pose="base"))
+    s = settings([bag], pose_frame="base_link", camera_frame=CAMERA_FRAME)
+    got = read_bags(s).train
+    assert np.abs(got.poses - replica[0].poses[:6]).max() <= 1e-6
+    wrong = read_bags(settings([bag])).train  # the base's pose taken for the camera's
+    assert np.abs(wrong.poses - replica[0].poses[:6]).max() > 0.1
+
+
+def test_arrivals_follow_the_bag_rhythm():
+    stamps = np.array([0.0, 0.1, 0.2, 0.3, 0.5, 1.0])
+    np.testing.assert_array_equal(arrivals(stamps, 0.25), [0, 0, 0, 1, 2, 4])
+    with pytest.raises(ValueError, match="round_s=0"):
+        arrivals(stamps, 0)
 
 
 def test_reencoded_jpeg_mono_and_millimetre_depth(room, replica, tmp_path):
@@ -283,6 +299,7 @@ def test_agents_must_equal_the_number_of_bags():
         ({"hold_every": 1}, "dataset.hold_every=1"),
         ({"downscale": 0}, "dataset.downscale=0"),
         ({"pose_axes": "enu"}, "dataset.pose_axes='enu'"),
+        ({"pose_frame": "base_link"}, "dataset.pose_frame='base_link' needs"),
         ({"near": 2.0, "far": 1.0}, "dataset.near=2.0"),
         ({"color_topic": ""}, "dataset.color_topic=''"),
     ],

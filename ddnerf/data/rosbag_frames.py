@@ -1,0 +1,179 @@
+"""One bag's frames: each colour image matched with a pose and a depth image, decoded,
+undistorted and downscaled (the steps are described in ``rosbag``'s module doc).
+
+# Shapes: N frames, H image height, W image width.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+
+from ddnerf.data.blender import area_downscale
+from ddnerf.data.lens import undistort
+from ddnerf.data.replica import check_pose, crop_to_multiple, downscale_nearest
+from ddnerf.data.ros_messages import (
+    Calibration,
+    decode_color,
+    decode_depth,
+    read_calibration,
+    undistort_depth,
+)
+from ddnerf.data.ros_poses import BODY_TO_OPTICAL, Track
+from ddnerf.data.rosbag_io import BagMessages, read_messages
+from ddnerf.data.views import DatasetError
+
+if TYPE_CHECKING:
+    from ddnerf.data.rosbag import RosbagSettings
+
+log = logging.getLogger("ddnerf")
+
+
+class BagFrames(NamedTuple):
+    """One bag's frames after matching and decoding, in stamp order: images float32 [N, H, W, 3],
+    depths float32 [N, H, W] or None, OpenCV camera-to-world float64 [N, 4, 4], intrinsics
+    (f_x, f_y, c_x, c_y) of the downscaled images, stamps int64 [N] ns, message bytes [N]."""
+
+    images: np.ndarray
+    depths: np.ndarray | None
+    poses: np.ndarray
+    camera: tuple[float, float, float, float]
+    stamps: np.ndarray
+    sizes: np.ndarray
+
+
+def _match(
+    where: str, colour: list, depth: list | None, pose_at, max_dt_ns: int, max_skipped: float
+) -> tuple[list[tuple], list[np.ndarray], list]:
+    """(colour message, depth message or None) pairs and their poses, of the colour messages
+    with a pose (``pose_at(stamp)``) and, when depth is read, a depth image within max_dt."""
+    pairs, poses, skipped = [], [], []
+    d_stamps = np.array([s for s, *_ in depth or []], dtype=np.int64)
+    for item in colour:
+        stamp = item[0]
+        pose = pose_at(stamp)
+        match = None
+        if depth is not None and len(d_stamps):
+            j = int(np.argmin(np.abs(d_stamps - stamp)))
+            match = depth[j] if abs(int(d_stamps[j]) - stamp) <= max_dt_ns else None
+        if pose is None or (depth is not None and match is None):
+            skipped.append((stamp, pose is None))
+            continue
+        pairs.append((item, match))
+        poses.append(pose)
+    if skipped:
+        no_pose = sum(p for _, p in skipped)
+        first = skipped[0][0] / 1e9
+        text = (
+            f"{where}: {len(skipped)} of {len(colour)} colour images have no pose ({no_pose}) or "
+            f"no depth image ({len(skipped) - no_pose}) within max_dt={max_dt_ns / 1e9:g} s; the "
+            f"first at stamp {first:.9f} s"
+        )
+        if len(skipped) > max_skipped * len(colour) or not pairs:
+            raise DatasetError(f"{text}; more than max_skipped={max_skipped:g} of them")
+        log.warning("%s; skipped", text)
+    return pairs, poses, skipped
+
+
+def _check_frames(msgs: BagMessages, names: dict[str, str]) -> None:
+    """Each ``dataset.<setting>`` frame is one tf knows."""
+    frames = msgs.tf.frames()
+    for name, frame in names.items():
+        if frame not in frames:
+            raise DatasetError(
+                f"{msgs.path}: /tf and /tf_static have no frame dataset.{name}={frame!r}; "
+                f"frames: {', '.join(sorted(frames)) or 'none'}"
+            )
+    a, b = names.values()
+    if not msgs.tf.connected(a, b):
+        raise DatasetError(f"{msgs.path}: tf has no chain of frames from {a!r} to {b!r}")
+
+
+def pose_source(msgs: BagMessages, s: RosbagSettings) -> Callable[[int], np.ndarray | None]:
+    """``stamp -> OpenCV camera-to-world or None`` (``RosbagSettings`` for the three ways):
+    the pose topic's ``T_w_p(t)`` (times ``R_bo`` for body axes), or ``T_w_p(t) T_p_c(t)`` with
+    ``T_p_c`` from tf when ``pose_frame`` is set, or tf's ``T_w_c(t)``."""
+    max_dt_ns = int(round(s.max_dt * 1e9))
+    camera = None if s.camera_frame is None else s.camera_frame.lstrip("/")
+    if s.pose_topic is None:
+        world = s.world_frame.lstrip("/")
+        _check_frames(msgs, {"world_frame": world, "camera_frame": camera})
+        return lambda t: msgs.tf.lookup(world, camera, t, max_dt_ns)
+    track = Track([t for t, _ in msgs.poses], [m for _, m in msgs.poses])
+    if s.pose_frame is not None:
+        body = s.pose_frame.lstrip("/")
+        _check_frames(msgs, {"pose_frame": body, "camera_frame": camera})
+
+        def through_tf(t: int) -> np.ndarray | None:
+            pose, mount = track.at(t, max_dt_ns), msgs.tf.lookup(body, camera, t, max_dt_ns)
+            return None if pose is None or mount is None else pose @ mount
+
+        return through_tf
+    axes = BODY_TO_OPTICAL if s.pose_axes == "body" else np.eye(4)
+
+    def from_topic(t: int) -> np.ndarray | None:
+        pose = track.at(t, max_dt_ns)
+        return None if pose is None else pose @ axes
+
+    return from_topic
+
+
+def _decode_frame(pair: tuple, calib: Calibration, factor: int, where: str) -> tuple:
+    """(image float32 [H/d, W/d, 3], depth float32 [H/d, W/d] or None, message bytes)."""
+    (_, msg, msgtype, nbytes), depth = pair
+    rgb = decode_color(msg, msgtype, f"{where} {msgtype.split('/')[-1]}")
+    z = None if depth is None else decode_depth(depth[1], depth[2], f"{where} depth")
+    w, h = calib.size
+    for what, shape in (("colour", rgb.shape[:2]), ("depth", None if z is None else z.shape)):
+        if shape is not None and shape != (h, w):
+            raise DatasetError(
+                f"{where}: {what} image is {shape[1]}x{shape[0]}, its CameraInfo says {w}x{h} "
+                "(depth must be aligned to the colour camera, e.g. aligned_depth_to_color)"
+            )
+    image = undistort(rgb.astype(np.float32) / 255.0, calib.camera, calib.lens)
+    image = area_downscale(np.ascontiguousarray(crop_to_multiple(image, factor)), factor)
+    if z is not None:
+        z = downscale_nearest(undistort_depth(z, calib.camera, calib.lens), factor)
+    return image, z, nbytes + (0 if depth is None else depth[3])
+
+
+def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
+    """One bag's posed frames (module doc for the matching, decoding and downscaling).
+
+    Raises:
+        DatasetError: one line naming the bag (and topic): unreadable or truncated, a missing
+            topic (with the bag's topics), no CameraInfo, an unsupported encoding, images of
+            another size than the CameraInfo's, too many images without a pose or depth within
+            ``max_dt``, or a pose that is not rigid.
+    """
+    msgs = read_messages(Path(path), s)
+    where = f"{msgs.path}: {s.color_topic}"
+    if not msgs.colour:
+        raise DatasetError(f"{where}: no colour images on the topic")
+    if msgs.info is None:
+        raise DatasetError(f"{msgs.path}: {s.info_topic}: no CameraInfo message on the topic")
+    calib = read_calibration(msgs.info, f"{msgs.path}: {s.info_topic}")
+    if min(calib.size) < s.downscale:
+        raise DatasetError(f"{where}: downscale {s.downscale} exceeds the image size {calib.size}")
+    colour = sorted(msgs.colour, key=lambda m: m[0])
+    depth = None if s.depth_topic is None else msgs.depth
+    if depth is not None and not depth:
+        raise DatasetError(f"{msgs.path}: {s.depth_topic}: no depth images on the topic")
+    max_dt_ns = int(round(s.max_dt * 1e9))
+    pairs, poses, _ = _match(where, colour, depth, pose_source(msgs, s), max_dt_ns, s.max_skipped)
+    for pose, (item, _) in zip(poses, pairs):
+        check_pose(pose, msgs.path, f"pose at stamp {item[0] / 1e9:.9f} s")
+    frames = [_decode_frame(p, calib, s.downscale, where) for p in pairs]
+    k = np.array(calib.camera) / s.downscale
+    return BagFrames(
+        images=np.stack([f[0] for f in frames]),
+        depths=None if depth is None else np.stack([f[1] for f in frames]),
+        poses=np.stack(poses),
+        camera=(float(k[0]), float(k[1]), float(k[2]), float(k[3])),
+        stamps=np.array([item[0] for item, _ in pairs], dtype=np.int64),
+        sizes=np.array([f[2] for f in frames], dtype=np.int64),
+    )
