@@ -12,6 +12,10 @@ runs side by side (paper Fig. 6), e.g. a centralized run beside a multi-agent on
 ``ddnerf bag-info BAG [BAG ...]`` lists each rosbag's topics, message types, counts, rates and
 time span, and prints the ``dataset=rosbag`` overrides that would read the bags
 (``ddnerf.data.bag_info``).
+
+``ddnerf room-bags OUT_DIR`` generates the room (``dataset=room``'s scene) into ``OUT_DIR/room``
+and writes one rosbag per trajectory into ``OUT_DIR/bags`` (ROS 1, ROS 2 sqlite3, ROS 2 MCAP;
+``ddnerf.data.room_bags``): bags to try ``dataset=rosbag`` on without a robot.
 """
 
 from __future__ import annotations
@@ -141,8 +145,28 @@ def _bag_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _room_bags(args: argparse.Namespace) -> int:
+    from ddnerf.data.room import generate_room
+    from ddnerf.data.room_bags import write_room_bags
+
+    try:
+        room = generate_room(args.out / "room", args.seed, args.width, args.frames)
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+    bags = write_room_bags(room, args.out / "bags")
+    print(f"{len(bags)} bags -> {args.out / 'bags'}; the ground truth mesh: {room / 'mesh.ply'}")
+    print("read them with:")
+    print(
+        f"  dataset=rosbag dataset.bags=[{','.join(map(str, bags))}] agents={len(bags)} "
+        "model=sdf dataset.color_topic=/camera/color/image_raw dataset.depth_topic=/camera/depth "
+        "dataset.info_topic=/camera/camera_info dataset.pose_topic=/pose "
+        f"dataset.gt_mesh={room / 'mesh.ply'}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """``ddnerf`` with its subcommands ``report``, ``gradients`` and ``bag-info``."""
+    """``ddnerf`` with its subcommands ``report``, ``gradients``, ``bag-info``, ``room-bags``."""
     parser = argparse.ArgumentParser(prog="ddnerf", description="Distributed NeRF tools.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     report = commands.add_parser(
@@ -175,6 +199,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     info.add_argument("bags", nargs="+", type=Path, metavar="BAG")
     info.set_defaults(func=_bag_info)
+    room = commands.add_parser(
+        "room-bags",
+        help="write the generated room as one rosbag per robot (to try dataset=rosbag)",
+        description="Generates the three-zone room into OUT_DIR/room and writes its "
+        "trajectories as OUT_DIR/bags/robot0.bag (ROS 1), robot1/ (ROS 2 sqlite3) and "
+        "robot2/ (ROS 2 MCAP).",
+    )
+    room.add_argument("out", type=Path, metavar="OUT_DIR")
+    room.add_argument("--seed", type=int, default=0, help="room seed (default 0)")
+    room.add_argument("--width", type=int, default=80, help="image width (default 80)")
+    room.add_argument("--frames", type=int, default=40, help="frames per robot (default 40)")
+    room.set_defaults(func=_room_bags)
     return parser
 
 

@@ -9,7 +9,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from bags import (
+from scipy.spatial.transform import Rotation
+
+from ddnerf.cli import main
+from ddnerf.data.replica import load_replica
+from ddnerf.data.room import generate_room
+from ddnerf.data.room_bags import (
     CAMERA_FRAME,
     COLOR,
     DEPTH,
@@ -21,11 +26,6 @@ from bags import (
     BagWriter,
     write_room_bag,
 )
-from scipy.spatial.transform import Rotation
-
-from ddnerf.cli import main
-from ddnerf.data.replica import load_replica
-from ddnerf.data.room import generate_room
 from ddnerf.data.rosbag import RosbagSettings, arrivals, bag_parts, check_agents, read_bags
 from ddnerf.data.views import DatasetError
 
@@ -81,6 +81,23 @@ def test_three_bags_of_three_storages_equal_the_replica_reader(room, replica, tm
     assert scene.test.names[1] == "robot0_000004"
     np.testing.assert_allclose(scene.stamps[:6], [0.1, 0.2, 0.3, 0.5, 0.6, 0.7])
     assert (scene.train.file_bytes > 24 * 18 * 4).all()  # colour + float32 depth messages
+
+
+def test_room_bags_command_writes_one_bag_per_robot(tmp_path, capsys):
+    assert main(["room-bags", str(tmp_path / "out"), "--width", "16", "--frames", "4"]) == 0
+    bags = sorted((tmp_path / "out" / "bags").iterdir())
+    assert [b.name for b in bags] == ["bags.json", "robot0.bag", "robot1", "robot2"]
+    assert any(f.suffix == ".db3" for f in bags[2].iterdir())
+    assert any(f.suffix == ".mcap" for f in bags[3].iterdir())
+    scene = read_bags(settings(bags[1:], hold_every=2))
+    want = load_replica(tmp_path / "out" / "room", hold_every=2)
+    assert np.abs(scene.train.poses - want[0].poses).max() <= 1e-6
+    np.testing.assert_array_equal(scene.test.images, want[1].images)
+    assert scene.segments == [(0, 2), (2, 4), (4, 6)]
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert "dataset=rosbag dataset.bags=[" in line and "agents=3" in line
+    assert main(["room-bags", str(tmp_path / "out"), "--width", "16", "--frames", "4"]) == 0
+    assert main(["room-bags", str(tmp_path / "out"), "--width", "16", "--frames", "1"]) == 2
 
 
 @pytest.mark.parametrize("storage", ["ros1", "sqlite3", "mcap"])

@@ -1,11 +1,20 @@
-"""Writing real rosbags with the ``rosbags`` library's own writers, from a generated room.
+"""The generated room as robots' rosbags, written with the ``rosbags`` library's own writers:
+data to try ``dataset=rosbag`` without a robot, and to test the reader against ``replica``.
 
-A ``BagSpec`` says which of the room's frames go into one bag and how: storage (ROS 1, ROS 2
-sqlite3, ROS 2 MCAP), colour as raw Image or CompressedImage, depth as 32FC1 metres or 16UC1
-millimetres, poses as PoseStamped, Odometry or a tf chain ``map -> odom -> base_link ->
-camera_color_optical_frame`` (static, dynamic, static), or ("base") PoseStamped of base_link
-with the same static tf (the camera mount). Frame k of a bag is stamped
-``T0 + k · PERIOD``.
+# Shapes: F frames of a bag.
+
+``write_room_bags`` writes one bag per trajectory of a room (``room.generate_room``):
+``robot0.bag`` (ROS 1), ``robot1/`` (ROS 2 sqlite3), ``robot2/`` (ROS 2 MCAP), then again in
+that order for more trajectories, with raw rgb8 colour, 32FC1 depth in metres, a CameraInfo
+and a PoseStamped of the camera's optical frame per frame, and ``bags.json`` listing them.
+
+``write_room_bag`` writes frames of the room into one bag as a ``BagSpec`` says: storage,
+colour as raw Image (rgb8, bgr8, mono8) or CompressedImage ("jpeg": the room's own files,
+"png", "jpeg90": re-encoded at quality 90), depth as 32FC1 metres or 16UC1 millimetres, poses
+as PoseStamped or Odometry of the camera, as a tf chain ``map -> odom -> base_link ->
+camera_color_optical_frame`` (static, dynamic, static), or ("base") as a PoseStamped of
+base_link with the same static tf for the camera mount. Frame k of a bag is stamped
+``T0 + k · PERIOD``; the messages' bag time is their stamp.
 """
 
 from __future__ import annotations
@@ -21,6 +30,9 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
+
+from ddnerf.data.procedural import publish_generated
+from ddnerf.data.room import read_room_scene
 
 T0 = 1_700_000_000 * 10**9
 PERIOD = 100_000_000
@@ -39,14 +51,25 @@ BASE_T_CAMERA = np.array(
 )
 
 
+STORAGES = ("ros1", "sqlite3", "mcap")
+
+
 @dataclass
 class BagSpec:
-    """How to write one bag (module doc)."""
+    """How to write one bag (module doc).
 
-    storage: str = "ros1"  # "ros1", "sqlite3", "mcap"
-    image: str = "rgb8"  # "rgb8", "bgr8", "mono8", "jpeg" (the room's own files), "png", "jpeg90"
-    depth: str | None = "32FC1"  # "32FC1", "16UC1", None
-    pose: str = "pose"  # "pose" (PoseStamped), "odom" (Odometry), "tf", "base" (see module doc)
+    Attributes:
+        storage: "ros1", "sqlite3" or "mcap".
+        image: "rgb8", "bgr8", "mono8", "jpeg", "png" or "jpeg90".
+        depth: "32FC1", "16UC1" or None (no depth topic).
+        pose: "pose" (PoseStamped), "odom" (Odometry), "tf" or "base".
+        info: write a CameraInfo with every frame (False: the topic exists but stays empty).
+    """
+
+    storage: str = "ros1"
+    image: str = "rgb8"
+    depth: str | None = "32FC1"
+    pose: str = "pose"
     info: bool = True
 
 
@@ -61,7 +84,8 @@ def typestore(storage: str):
 
 
 class Messages:
-    """Constructors of the messages of one typestore."""
+    """Constructors of the messages of one typestore (ROS 1 headers carry a ``seq``; ROS 1 and 2
+    name CameraInfo's matrices ``K``/``k`` ...)."""
 
     def __init__(self, store, storage: str) -> None:
         self.store, self.ros1, self.t = store, storage == "ros1", store.types
@@ -135,7 +159,8 @@ class Messages:
 
 
 class BagWriter:
-    """A bag of one storage, open for ``write(topic, type, stamp, message)``."""
+    """A new bag of one storage at ``path``, open for ``write(topic, type, stamp, message)``;
+    ``close()`` finishes it."""
 
     def __init__(self, path: Path, storage: str) -> None:
         self.store = typestore(storage)
@@ -163,6 +188,7 @@ class BagWriter:
 
 
 def room_camera(room: Path) -> dict:
+    """The room's ``cam_params.json`` camera (w, h, fx, fy, cx, cy, scale)."""
     return json.loads((room / "cam_params.json").read_text())["camera"]
 
 
@@ -187,6 +213,7 @@ def colour_message(m: Messages, stamp: int, room: Path, i: int, image: str):
 
 
 def depth_message(m: Messages, stamp: int, room: Path, i: int, kind: str, scale: float):
+    """Frame i's depth PNG as a 32FC1 (metres) or 16UC1 (millimetres) Image."""
     units = cv2.imread(str(room / "results" / f"depth{i:06d}.png"), cv2.IMREAD_UNCHANGED)
     metres = units.astype(np.float64) / scale
     if kind == "32FC1":
@@ -195,6 +222,7 @@ def depth_message(m: Messages, stamp: int, room: Path, i: int, kind: str, scale:
 
 
 def write_pose(w: BagWriter, spec: BagSpec, stamp: int, c2w: np.ndarray) -> None:
+    """The pose of OpenCV camera-to-world ``c2w`` in the form ``spec.pose`` asks for."""
     if spec.pose in ("pose", "base"):
         pose = c2w @ np.linalg.inv(BASE_T_CAMERA) if spec.pose == "base" else c2w
         w.write(POSE, "geometry_msgs/msg/PoseStamped", stamp, w.msgs.pose_stamped(stamp, pose))
@@ -229,3 +257,40 @@ def write_room_bag(path: Path, room: Path, frames: range | list, spec: BagSpec) 
             w.write(DEPTH, "sensor_msgs/msg/Image", stamp, depth)
     w.close()
     return path
+
+
+def _write_bags(folder: Path, params: dict) -> None:
+    room = Path(params["room"])
+    ranges = read_room_scene(room)["trajectories"]
+    names = []
+    for a, (start, end) in enumerate(ranges):
+        storage = STORAGES[a % len(STORAGES)]
+        name = f"robot{a}.bag" if storage == "ros1" else f"robot{a}"
+        write_room_bag(folder / name, room, range(start, end), BagSpec(storage))
+        names.append(name)
+    manifest = {"format_version": 1, "params": params, "bags": names}
+    (folder / "bags.json").write_text(json.dumps(manifest, indent=1))
+
+
+def _has_bags(out: Path, params: dict) -> bool:
+    try:
+        manifest = json.loads((out / "bags.json").read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("params") == params
+
+
+def write_room_bags(room: str | Path, out: str | Path) -> list[Path]:
+    """One bag per trajectory of the generated room at ``room`` into the folder ``out`` (module
+    doc); written into a temporary sibling and renamed when complete, reused if already there.
+
+    Returns:
+        The bags in trajectory order: ``dataset.bags`` for one agent per trajectory.
+
+    Raises:
+        DatasetError: ``room`` is not a generated room, or ``out`` holds something else.
+    """
+    params = {"room": str(Path(room).resolve())}
+    out = publish_generated(Path(out), params, _has_bags, _write_bags, "the room's bags")
+    names = json.loads((out / "bags.json").read_text())["bags"]
+    return [out / n for n in names]
