@@ -26,11 +26,18 @@ BODY_TO_OPTICAL = np.array(
 
 def rigid(translation: object, rotation: object) -> np.ndarray:
     """float64 [4, 4] from a Vector3/Point ``(x, y, z)`` and a quaternion ``(x, y, z, w)``
-    (normalised first)."""
+    (normalised first).
+
+    Raises:
+        ValueError: the quaternion is zero or not finite, or the translation is not finite.
+    """
     q = np.array([rotation.x, rotation.y, rotation.z, rotation.w], dtype=np.float64)
+    p = np.array([translation.x, translation.y, translation.z], dtype=np.float64)
+    if not (np.isfinite(q).all() and np.isfinite(p).all() and np.linalg.norm(q) > 1e-12):
+        raise ValueError(f"pose with translation {p.tolist()} and quaternion {q.tolist()}")
     out = np.eye(4)
     out[:3, :3] = Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
-    out[:3, 3] = [translation.x, translation.y, translation.z]
+    out[:3, 3] = p
     return out
 
 

@@ -105,6 +105,13 @@ class RosbagSettings:
         for name in ("color_topic", "info_topic"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be a topic name")
+        topics = [self.color_topic, self.info_topic, self.depth_topic, self.pose_topic]
+        if len({t for t in topics if t}) < sum(bool(t) for t in topics):
+            raise ValueError(
+                f"dataset.color_topic, info_topic, depth_topic and pose_topic must differ; got "
+                f"{self.color_topic!r}, {self.info_topic!r}, {self.depth_topic!r}, "
+                f"{self.pose_topic!r}"
+            )
         if self.pose_topic is None and not (self.world_frame and self.camera_frame):
             raise ValueError(
                 "dataset.pose_topic is null, so poses come from /tf: set dataset.world_frame and "

@@ -124,6 +124,23 @@ def _wanted(s: RosbagSettings) -> dict[str, tuple[str, ...]]:
     return wanted
 
 
+def _add_pose(out: BagMessages, topic: str, msgtype: str, msg: object) -> None:
+    """A pose message into ``out.poses``, or a TFMessage into ``out.tf``.
+
+    Raises:
+        DatasetError: naming the bag, topic and stamp, for a zero or non-finite quaternion or a
+            non-finite translation.
+    """
+    try:
+        if topic in TF_TOPICS:
+            out.tf.add(msg, static=topic == "/tf_static")
+        else:
+            out.poses.append(pose_message(msg, msgtype))
+    except ValueError as err:
+        stamp = stamp_ns(msg.transforms[0].header if topic in TF_TOPICS else msg.header)
+        raise DatasetError(f"{out.path}: {topic}: at stamp {stamp / 1e9:.9f} s: {err}") from None
+
+
 def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
     """Read the topics of ``s`` from the bag, in the bag's time order.
 
@@ -149,10 +166,8 @@ def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
                     info = reader.deserialize(raw, conn.msgtype)
                 continue
             msg = reader.deserialize(raw, conn.msgtype)
-            if conn.topic in TF_TOPICS:
-                out.tf.add(msg, static=conn.topic == "/tf_static")
-            elif conn.topic == s.pose_topic:
-                out.poses.append(pose_message(msg, conn.msgtype))
+            if conn.topic in TF_TOPICS or conn.topic == s.pose_topic:
+                _add_pose(out, conn.topic, conn.msgtype, msg)
             else:
                 stamp = stamp_ns(msg.header) or int(bag_time)
                 item = (stamp, msg, conn.msgtype, len(raw))

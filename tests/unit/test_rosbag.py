@@ -155,12 +155,17 @@ def test_downscale_matches_the_replica_reader(room, tmp_path):
     np.testing.assert_array_equal(got.intrinsics, want.intrinsics)
 
 
+def room_camera_16() -> dict:
+    """A 16x12 pinhole camera."""
+    return {"w": 16, "h": 12, "fx": 10.0, "fy": 10.0, "cx": 7.5, "cy": 5.5}
+
+
 def _synthetic_bag(
     path: Path, image_stamps, pose_stamps, poses, storage="ros1", encoding="rgb8", **info
 ):
     """A bag of 16x12 grey images at ``image_stamps``, PoseStamped ``poses`` at ``pose_stamps``."""
     w = BagWriter(path, storage)
-    cam = {"w": 16, "h": 12, "fx": 10.0, "fy": 10.0, "cx": 7.5, "cy": 5.5}
+    cam = room_camera_16()
     w.connect(INFO, "sensor_msgs/msg/CameraInfo")
     w.write(INFO, "sensor_msgs/msg/CameraInfo", T0, w.msgs.info(T0, cam, **info))
     for t, c2w in zip(pose_stamps, poses):
@@ -319,6 +324,7 @@ def test_agents_must_equal_the_number_of_bags():
         ({"pose_frame": "base_link"}, "dataset.pose_frame='base_link' needs"),
         ({"near": 2.0, "far": 1.0}, "dataset.near=2.0"),
         ({"color_topic": ""}, "dataset.color_topic=''"),
+        ({"info_topic": "/cam", "depth_topic": "/cam"}, "pose_topic must differ"),
     ],
 )
 def test_settings_name_the_bad_field(kw, field):
@@ -326,6 +332,25 @@ def test_settings_name_the_bad_field(kw, field):
     base.update(kw)
     with pytest.raises(ValueError, match=field.replace(".", r"\.").replace("(", r"\(")):
         RosbagSettings(**base)
+
+
+def test_zero_quaternion_names_the_topic_and_stamp(tmp_path):
+    w = BagWriter(tmp_path / "q.bag", "ros1")
+    w.write(INFO, "sensor_msgs/msg/CameraInfo", T0, w.msgs.info(T0, room_camera_16()))
+    msg = w.msgs.pose_stamped(T0, np.eye(4))
+    msg.pose.orientation.w = 0.0
+    w.write(POSE, "geometry_msgs/msg/PoseStamped", T0, msg)
+    w.write(
+        COLOR,
+        "sensor_msgs/msg/Image",
+        T0,
+        w.msgs.image(T0, np.zeros((12, 16, 3), np.uint8), "rgb8"),
+    )
+    w.close()
+    with pytest.raises(DatasetError) as err:
+        read_bags(settings([tmp_path / "q.bag"], depth_topic=None))
+    assert _one_line(err).startswith(f"{tmp_path / 'q.bag'}: {POSE}: at stamp {T0 / 1e9:.9f} s: ")
+    assert "quaternion [0.0, 0.0, 0.0, 0.0]" in str(err.value)
 
 
 def test_tf_frame_missing_lists_the_frames(room, tmp_path):
