@@ -169,28 +169,33 @@ def frame_names(bags: list[str], counts: list[int]) -> list[str]:
     return [f"{stem}_{i:06d}" for stem, n in zip(stems, counts) for i in range(n)]
 
 
+def _gather(bags: list[BagFrames], idx: np.ndarray, key: str) -> np.ndarray:
+    """Rows ``idx`` (ascending, into the bags' frames one after another) of each bag's ``key``,
+    copied once: no array of every frame of every bag is built."""
+    starts = np.cumsum([0, *[len(b.stamps) for b in bags]])
+    parts = [
+        getattr(b, key)[idx[(idx >= a) & (idx < e)] - a]
+        for b, a, e in zip(bags, starts[:-1], starts[1:])
+    ]
+    return np.concatenate(parts)
+
+
 def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSettings) -> Views:
     """Frames ``idx`` of the concatenated bags as Views with Blender poses."""
-    cat = {
-        key: np.concatenate([getattr(b, key) for b in bags])[idx]
-        for key in ("images", "poses", "sizes")
-    }
-    k = np.concatenate([np.tile(np.float32(b.camera), (len(b.stamps), 1)) for b in bags])[idx]
-    depths = None
-    if bags[0].depths is not None:
-        depths = np.concatenate([b.depths for b in bags])[idx]
+    cameras = [b._replace(camera=np.tile(np.float32(b.camera), (len(b.stamps), 1))) for b in bags]
+    k = _gather(cameras, idx, "camera")
     height, width = bags[0].images.shape[1:3]
     return Views(
-        images=cat["images"],
-        poses=(cat["poses"] @ OPTICAL_TO_BLENDER).astype(np.float32),
+        images=_gather(bags, idx, "images"),
+        poses=(_gather(bags, idx, "poses") @ OPTICAL_TO_BLENDER).astype(np.float32),
         focal=float(k[0, 0]) if len(k) else float(bags[0].camera[0]),
         height=height,
         width=width,
         near=float(s.near),
         far=float(s.far),
         names=[names[i] for i in idx],
-        depths=depths,
-        file_bytes=cat["sizes"],
+        depths=None if bags[0].depths is None else _gather(bags, idx, "depths"),
+        file_bytes=_gather(bags, idx, "sizes"),
         intrinsics=k,
     )
 
