@@ -14,10 +14,11 @@ the bag's receive time when the stamp is 0), gets the pose at its stamp (``ros_p
 interpolated between the samples around it, or the nearest, within ``max_dt``) and the depth
 image with the nearest stamp within ``max_dt``. Images without either are counted and skipped
 (a warning names the count and the first stamp; more than ``max_skipped`` of them is an
-error). Each image is undistorted into the pinhole camera of its CameraInfo
-(``lens.undistort``; depth by nearest neighbour), then shrunk by d as in ``replica``: cropped to
-a multiple of d, colour averaged over d x d blocks, depth of the pixel nearest each block's
-centre, intrinsics ``(f_x, f_y, c_x + ½, c_y + ½) / d``.
+error), and so, as in ``replica``, are frames whose depth image is all zero. Each image is
+undistorted into the pinhole camera of its CameraInfo (``lens.undistort``; depth by nearest
+neighbour), then shrunk by d as in ``replica``: cropped to a multiple of d, colour averaged over
+d x d blocks, depth of the pixel nearest each block's centre, intrinsics
+``(f_x, f_y, c_x + ½, c_y + ½) / d``.
 
 Several bags: bag b's frames follow bag b − 1's. Frames 0, k, 2k, ... of that whole sequence
 (k = ``hold_every``) are the test split, as ``replica`` does for one sequence, and
@@ -160,13 +161,14 @@ class BagScene(NamedTuple):
     stamps: np.ndarray
 
 
-def frame_names(bags: list[str], counts: list[int]) -> list[str]:
-    """``<bag stem>_<frame index>`` per frame, file-name safe; bags whose stems collide are told
-    apart by their position, ``<b>_<stem>_<i>``."""
+def frame_names(bags: list[str], indices: list[np.ndarray]) -> list[str]:
+    """``<bag stem>_<image index>`` per frame (the index among the bag's colour images in stamp
+    order), file-name safe; bags whose stems collide are told apart by their position,
+    ``<b>_<stem>_<i>``."""
     stems = [re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(b.rstrip("/")).stem) or "bag" for b in bags]
     if len(set(stems)) < len(stems):
         stems = [f"{b}_{stem}" for b, stem in enumerate(stems)]
-    return [f"{stem}_{i:06d}" for stem, n in zip(stems, counts) for i in range(n)]
+    return [f"{stem}_{i:06d}" for stem, idx in zip(stems, indices) for i in idx]
 
 
 def _gather(bags: list[BagFrames], idx: np.ndarray, key: str) -> np.ndarray:
@@ -221,7 +223,7 @@ def read_bags(s: RosbagSettings) -> BagScene:
             f"{s.bags[0]}: {sum(counts)} frame(s) leave no training view with "
             f"hold_every={s.hold_every}"
         )
-    names = frame_names(s.bags, counts)
+    names = frame_names(s.bags, [b.index for b in bags])
     starts = np.cumsum([0, *counts])
     segments = [
         (int(np.searchsorted(train, a)), int(np.searchsorted(train, b)))

@@ -36,7 +36,8 @@ log = logging.getLogger("ddnerf")
 class BagFrames(NamedTuple):
     """One bag's frames after matching and decoding, in stamp order: images float32 [N, H, W, 3],
     depths float32 [N, H, W] or None, OpenCV camera-to-world float64 [N, 4, 4], intrinsics
-    (f_x, f_y, c_x, c_y) of the downscaled images, stamps int64 [N] ns, message bytes [N]."""
+    (f_x, f_y, c_x, c_y) of the downscaled images, stamps int64 [N] ns, message bytes [N], and
+    each frame's position among the bag's colour images in stamp order (skipped ones count)."""
 
     images: np.ndarray
     depths: np.ndarray | None
@@ -44,6 +45,7 @@ class BagFrames(NamedTuple):
     camera: tuple[float, float, float, float]
     stamps: np.ndarray
     sizes: np.ndarray
+    index: np.ndarray
 
 
 def _match(
@@ -148,7 +150,8 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
         DatasetError: one line naming the bag (and topic): unreadable or truncated, a missing
             topic (with the bag's topics), no CameraInfo, an unsupported encoding, images of
             another size than the CameraInfo's, too many images without a pose or depth within
-            ``max_dt``, or a pose that is not rigid.
+            ``max_dt``, a pose that is not rigid, or every depth image all zero (frames whose
+            depth is all zero are skipped with a warning, as in ``replica``).
     """
     msgs = read_messages(Path(path), s)
     where = f"{msgs.path}: {s.color_topic}"
@@ -168,7 +171,15 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
     for pose, (item, _) in zip(poses, pairs):
         check_pose(pose, msgs.path, f"pose at stamp {item[0] / 1e9:.9f} s")
     frames = [_decode_frame(p, calib, s.downscale, where) for p in pairs]
+    keep = [i for i, f in enumerate(frames) if f[1] is None or f[1].any()]
+    if len(keep) < len(frames):  # as the Replica reader does
+        log.warning("%s: %d depth image(s) all zero (no measurement); frames skipped",
+                    f"{msgs.path}: {s.depth_topic}", len(frames) - len(keep))  # fmt: skip
+        if not keep:
+            raise DatasetError(f"{msgs.path}: {s.depth_topic}: every depth image is all zero")
+        frames, poses, pairs = ([x[i] for i in keep] for x in (frames, poses, pairs))
     k = np.array(calib.camera) / s.downscale
+    position = {id(item): i for i, item in enumerate(colour)}
     return BagFrames(
         images=np.stack([f[0] for f in frames]),
         depths=None if depth is None else np.stack([f[1] for f in frames]),
@@ -176,4 +187,5 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
         camera=(float(k[0]), float(k[1]), float(k[2]), float(k[3])),
         stamps=np.array([item[0] for item, _ in pairs], dtype=np.int64),
         sizes=np.array([f[2] for f in frames], dtype=np.int64),
+        index=np.array([position[id(item)] for item, _ in pairs], dtype=np.int64),
     )

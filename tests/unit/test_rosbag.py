@@ -203,6 +203,26 @@ def test_pose_interpolated_between_samples_and_skips_beyond_max_dt(tmp_path, cap
     assert f"{(T0 + 300_000_000) / 1e9:.9f}" in caplog.text
 
 
+def test_all_zero_depth_frames_are_skipped(tmp_path, caplog):
+    w = BagWriter(tmp_path / "z.bag", "ros1")
+    w.write(INFO, "sensor_msgs/msg/CameraInfo", T0, w.msgs.info(T0, room_camera_16()))
+    for k in range(3):
+        t = T0 + k * PERIOD
+        depth = np.full((12, 16), 0.0 if k == 1 else 2.0, dtype=np.float32)
+        w.write(POSE, "geometry_msgs/msg/PoseStamped", t, w.msgs.pose_stamped(t, np.eye(4)))
+        w.write(
+            COLOR,
+            "sensor_msgs/msg/Image",
+            t,
+            w.msgs.image(t, np.zeros((12, 16, 3), np.uint8), "rgb8"),
+        )
+        w.write(DEPTH, "sensor_msgs/msg/Image", t, w.msgs.image(t, depth, "32FC1"))
+    w.close()
+    scene = read_bags(settings([tmp_path / "z.bag"], hold_every=2))
+    assert scene.train.names + scene.test.names == ["z_000002", "z_000000"]  # image 1 skipped
+    assert (scene.train.depths == 2.0).all() and "1 depth image(s) all zero" in caplog.text
+
+
 def test_body_axes_pose_is_turned_into_the_optical_frame(tmp_path):
     bag = _synthetic_bag(tmp_path / "b.bag", [T0, T0 + PERIOD], [T0, T0 + PERIOD], [np.eye(4)] * 2)
     s = settings([bag], depth_topic=None, pose_axes="body", hold_every=2)
