@@ -1,6 +1,7 @@
 """What is in a bag, and the ``dataset=rosbag`` overrides that would read it (``ddnerf bag-info``).
 
-Per topic: its type, message count, mean rate over the bag's time span (count / span) and, from
+Per topic: its type, message count, mean rate over the bag's time span ((count − 1) / span, the
+rate of a topic that runs from the bag's first message to its last) and, from
 its first message, the image encoding and size, the compressed format, or the frame id. The
 suggestion picks the colour topic (an Image with a colour encoding or a CompressedImage,
 preferring names with "color" or "rgb"), the depth topic (an Image in 16UC1 or 32FC1), the
@@ -77,7 +78,7 @@ def describe_bag(path: str | Path) -> BagSummary:
                     tf.add(msg, static=name == "/tf_static")
                 if name not in TF_TOPICS or (name == "/tf" and n + 1 >= TF_SAMPLE):
                     break
-            rate = info.msgcount / span if span > 0 else 0.0
+            rate = (info.msgcount - 1) / span if span > 0 and info.msgcount > 1 else 0.0
             note = "" if first is None else _note(first, info.msgtype or "")
             topics.append(Topic(name, info.msgtype or "?", info.msgcount, rate, note, first))
     return BagSummary(path, bag_kind(path), start, end, topics, tf)

@@ -4,6 +4,7 @@ compared with what the Replica reader gives for the same frames; every kind of b
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import cv2
@@ -389,7 +390,7 @@ def test_bag_info_lists_topics_and_suggests_overrides(room, tmp_path, capsys):
     out = capsys.readouterr().out
     assert f"{bags[0]}: ROS 1, 16 messages, 0.300 s" in out
     assert f"{bags[1]}: ROS 2 sqlite3, 18 messages" in out
-    assert f"{COLOR}  sensor_msgs/msg/Image" in out and "rgb8 24x18, frame camera_color" in out
+    assert re.search(rf"{COLOR} +sensor_msgs/msg/Image +4 +10\.00 +rgb8 24x18, frame camera_c", out)
     line = out.strip().splitlines()[-1].split()
     assert line[:3] == ["dataset=rosbag", f"dataset.bags=[{bags[0]},{bags[1]}]", "agents=2"]
     assert f"dataset.color_topic={COLOR}" in line and f"dataset.depth_topic={DEPTH}" in line
