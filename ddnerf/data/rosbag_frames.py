@@ -24,7 +24,7 @@ from ddnerf.data.ros_messages import (
     undistort_depth,
 )
 from ddnerf.data.ros_poses import BODY_TO_OPTICAL, Track
-from ddnerf.data.rosbag_io import BagMessages, read_messages
+from ddnerf.data.rosbag_io import BagMessages, Ref, read_messages, read_selected
 from ddnerf.data.views import DatasetError
 
 if TYPE_CHECKING:
@@ -49,14 +49,19 @@ class BagFrames(NamedTuple):
 
 
 def _match(
-    where: str, colour: list, depth: list | None, pose_at, max_dt_ns: int, max_skipped: float
-) -> tuple[list[tuple], list[np.ndarray], list]:
-    """(colour message, depth message or None) pairs and their poses, of the colour messages
-    with a pose (``pose_at(stamp)``) and, when depth is read, a depth image within max_dt."""
+    where: str,
+    colour: list[Ref],
+    depth: list[Ref] | None,
+    pose_at: Callable[[int], np.ndarray | None],
+    max_dt_ns: int,
+    max_skipped: float,
+) -> tuple[list[tuple[Ref, Ref | None]], list[np.ndarray], list]:
+    """(colour image, depth image or None) pairs and their poses, of the colour images with a
+    pose (``pose_at(stamp)``) and, when depth is read, a depth image within max_dt."""
     pairs, poses, skipped = [], [], []
-    d_stamps = np.array([s for s, *_ in depth or []], dtype=np.int64)
+    d_stamps = np.array([r.stamp for r in depth or []], dtype=np.int64)
     for item in colour:
-        stamp = item[0]
+        stamp = item.stamp
         pose = pose_at(stamp)
         match = None
         if depth is not None and len(d_stamps):
@@ -124,27 +129,53 @@ def pose_source(msgs: BagMessages, s: RosbagSettings) -> Callable[[int], np.ndar
     return from_topic
 
 
-def _decode_frame(pair: tuple, calib: Calibration, factor: int, where: str) -> tuple:
-    """(image float32 [H/d, W/d, 3], depth float32 [H/d, W/d] or None, message bytes)."""
-    (_, msg, msgtype, nbytes), depth = pair
-    rgb = decode_color(msg, msgtype, f"{where} {msgtype.split('/')[-1]}")
-    z = None if depth is None else decode_depth(depth[1], depth[2], f"{where} depth")
-    w, h = calib.size
-    for what, shape in (("colour", rgb.shape[:2]), ("depth", None if z is None else z.shape)):
-        if shape is not None and shape != (h, w):
+class _Pixels:
+    """The second pass's handler (``rosbag_io.read_selected``): decodes, checks, undistorts and
+    downscales each selected message into its frames' slots of ``images`` and ``depths``."""
+
+    def __init__(self, n: int, calib: Calibration, s: RosbagSettings, where: str) -> None:
+        w, h = calib.size
+        d = s.downscale
+        self.images = np.zeros((n, h // d, w // d, 3), dtype=np.float32)
+        self.depths = None if s.depth_topic is None else np.zeros(self.images.shape[:3], np.float32)
+        self.filled = np.zeros((2, n), dtype=bool)
+        self.calib, self.factor, self.where, self.colour_topic = calib, d, where, s.color_topic
+
+    def _check(self, what: str, shape: tuple[int, ...]) -> None:
+        w, h = self.calib.size
+        if shape != (h, w):
             raise DatasetError(
-                f"{where}: {what} image is {shape[1]}x{shape[0]}, its CameraInfo says {w}x{h} "
-                "(depth must be aligned to the colour camera, e.g. aligned_depth_to_color)"
+                f"{self.where}: {what} image is {shape[1]}x{shape[0]}, its CameraInfo says "
+                f"{w}x{h} (depth must be aligned to the colour camera, e.g. aligned_depth_to_color)"
             )
-    image = undistort(rgb.astype(np.float32) / 255.0, calib.camera, calib.lens)
-    image = area_downscale(np.ascontiguousarray(crop_to_multiple(image, factor)), factor)
-    if z is not None:
-        z = downscale_nearest(undistort_depth(z, calib.camera, calib.lens), factor)
-    return image, z, nbytes + (0 if depth is None else depth[3])
+
+    def __call__(self, topic: str, slots: list[int], msg: object, msgtype: str) -> None:
+        camera, lens, d = self.calib.camera, self.calib.lens, self.factor
+        if topic == self.colour_topic:
+            rgb = decode_color(msg, msgtype, f"{self.where} {msgtype.split('/')[-1]}")
+            self._check("colour", rgb.shape[:2])
+            image = undistort(rgb.astype(np.float32) / 255.0, camera, lens)
+            self.images[slots] = area_downscale(np.ascontiguousarray(crop_to_multiple(image, d)), d)
+            self.filled[0, slots] = True
+        else:
+            z = decode_depth(msg, msgtype, f"{self.where} depth")
+            self._check("depth", z.shape)
+            self.depths[slots] = downscale_nearest(undistort_depth(z, camera, lens), d)
+            self.filled[1, slots] = True
+
+
+def _slots(refs: list[Ref | None]) -> dict[int, list[int]]:
+    """``ordinal -> frames`` it fills (one depth image may be the nearest of two frames)."""
+    out: dict[int, list[int]] = {}
+    for slot, ref in enumerate(refs):
+        if ref is not None:
+            out.setdefault(ref.ordinal, []).append(slot)
+    return out
 
 
 def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
-    """One bag's posed frames (module doc for the matching, decoding and downscaling).
+    """One bag's posed frames (module doc for the matching, decoding and downscaling), read in
+    two passes: stamps, poses and calibration first, then only the pixels of the frames kept.
 
     Raises:
         DatasetError: one line naming the bag (and topic): unreadable or truncated, a missing
@@ -162,30 +193,38 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
     calib = read_calibration(msgs.info, f"{msgs.path}: {s.info_topic}")
     if min(calib.size) < s.downscale:
         raise DatasetError(f"{where}: downscale {s.downscale} exceeds the image size {calib.size}")
-    colour = sorted(msgs.colour, key=lambda m: m[0])
+    colour = sorted(msgs.colour, key=lambda r: r.stamp)
     depth = None if s.depth_topic is None else msgs.depth
     if depth is not None and not depth:
         raise DatasetError(f"{msgs.path}: {s.depth_topic}: no depth images on the topic")
     max_dt_ns = int(round(s.max_dt * 1e9))
     pairs, poses, _ = _match(where, colour, depth, pose_source(msgs, s), max_dt_ns, s.max_skipped)
-    for pose, (item, _) in zip(poses, pairs):
-        check_pose(pose, msgs.path, f"pose at stamp {item[0] / 1e9:.9f} s")
-    frames = [_decode_frame(p, calib, s.downscale, where) for p in pairs]
-    keep = [i for i, f in enumerate(frames) if f[1] is None or f[1].any()]
-    if len(keep) < len(frames):  # as the Replica reader does
-        log.warning("%s: %d depth image(s) all zero (no measurement); frames skipped",
-                    f"{msgs.path}: {s.depth_topic}", len(frames) - len(keep))  # fmt: skip
-        if not keep:
+    for pose, (ref, _) in zip(poses, pairs):
+        check_pose(pose, msgs.path, f"pose at stamp {ref.stamp / 1e9:.9f} s")
+    pixels = _Pixels(len(pairs), calib, s, where)
+    wanted = {s.color_topic: _slots([c for c, _ in pairs])}
+    if s.depth_topic is not None:
+        wanted[s.depth_topic] = _slots([d for _, d in pairs])
+    read_selected(msgs.path, wanted, pixels)
+    if not pixels.filled[0].all() or (depth is not None and not pixels.filled[1].all()):
+        raise DatasetError(f"{msgs.path}: the bag changed while it was read")
+    keep = np.ones(len(pairs), dtype=bool)
+    if pixels.depths is not None:
+        keep = pixels.depths.reshape(len(pairs), -1).any(axis=1)
+        if not keep.any():
             raise DatasetError(f"{msgs.path}: {s.depth_topic}: every depth image is all zero")
-        frames, poses, pairs = ([x[i] for i in keep] for x in (frames, poses, pairs))
+        if not keep.all():  # as the Replica reader does
+            log.warning("%s: %d depth image(s) all zero (no measurement); frames skipped",
+                        f"{msgs.path}: {s.depth_topic}", int((~keep).sum()))  # fmt: skip
+    keep = slice(None) if keep.all() else keep  # a view, not a copy, when every frame stays
     k = np.array(calib.camera) / s.downscale
-    position = {id(item): i for i, item in enumerate(colour)}
+    position = {id(ref): i for i, ref in enumerate(colour)}
     return BagFrames(
-        images=np.stack([f[0] for f in frames]),
-        depths=None if depth is None else np.stack([f[1] for f in frames]),
-        poses=np.stack(poses),
+        images=pixels.images[keep],
+        depths=None if pixels.depths is None else pixels.depths[keep],
+        poses=np.stack(poses)[keep],
         camera=(float(k[0]), float(k[1]), float(k[2]), float(k[3])),
-        stamps=np.array([item[0] for item, _ in pairs], dtype=np.int64),
-        sizes=np.array([f[2] for f in frames], dtype=np.int64),
-        index=np.array([position[id(item)] for item, _ in pairs], dtype=np.int64),
+        stamps=np.array([c.stamp for c, _ in pairs], dtype=np.int64)[keep],
+        sizes=np.array([c.nbytes + (d.nbytes if d else 0) for c, d in pairs])[keep],
+        index=np.array([position[id(c)] for c, _ in pairs], dtype=np.int64)[keep],
     )

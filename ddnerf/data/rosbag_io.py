@@ -6,7 +6,7 @@ deserialise) becomes one ``DatasetError`` line naming the bag.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
@@ -82,13 +82,23 @@ def _why(err: Exception) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
+class Ref(NamedTuple):
+    """An image message found in the first pass: stamp (ns), position among the topic's
+    messages in bag order, message type, serialised size in bytes."""
+
+    stamp: int
+    ordinal: int
+    msgtype: str
+    nbytes: int
+
+
 class BagMessages(NamedTuple):
     """The messages of one bag the reader uses.
 
     Attributes:
         path: the bag.
-        colour: (stamp ns, message, type, raw bytes) per colour image; the stamp is the header's,
-            or the bag's receive time when the header's is 0.
+        colour: ``Ref`` per colour image, in bag order; the stamp is the header's, or the bag's
+            receive time when the header's is 0. Pixels are read later (``read_selected``).
         depth: the same per depth image (empty without a depth topic).
         info: the first CameraInfo, or None.
         poses: (stamp ns, float64 [4, 4]) per pose message (pose topic only).
@@ -169,7 +179,24 @@ def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
             if conn.topic in TF_TOPICS or conn.topic == s.pose_topic:
                 _add_pose(out, conn.topic, conn.msgtype, msg)
             else:
+                refs = out.colour if conn.topic == s.color_topic else out.depth
                 stamp = stamp_ns(msg.header) or int(bag_time)
-                item = (stamp, msg, conn.msgtype, len(raw))
-                (out.colour if conn.topic == s.color_topic else out.depth).append(item)
+                refs.append(Ref(stamp, len(refs), conn.msgtype, len(raw)))
     return out._replace(info=info)
+
+
+def read_selected(
+    path: Path, wanted: dict[str, dict[int, list[int]]], handle: Callable[..., None]
+) -> None:
+    """Second pass: ``handle(topic, slots, message, type)`` for each image message whose
+    ordinal (``Ref.ordinal``) is a key of ``wanted[topic]``, its value the slots it fills; one
+    message is deserialised at a time, so a bag's pixels are never all in memory at once.
+    """
+    with open_bag(path) as reader:
+        conns = [c for c in reader.connections if c.topic in wanted]
+        seen = dict.fromkeys(wanted, 0)
+        for conn, _, raw in reader.messages(connections=conns):
+            ordinal, seen[conn.topic] = seen[conn.topic], seen[conn.topic] + 1
+            slots = wanted[conn.topic].get(ordinal)
+            if slots:
+                handle(conn.topic, slots, reader.deserialize(raw, conn.msgtype), conn.msgtype)
