@@ -8,8 +8,8 @@ temporary folder and writes all of its frames into one bag per form: ROS 1, ROS 
 ROS 2 MCAP with raw rgb8 colour, and ROS 1 with the room's own JPEG files as CompressedImage;
 each with 32FC1 depth, a CameraInfo and a PoseStamped per frame. Then times, in this process
 with 2 torch threads, ``load_replica`` on the room and ``read_bags`` on each bag (median of
-``--repeats``), checks that every bag gives the Replica reader's frames (pixels, depths, poses)
-and writes the table with the bags' sizes on disk.
+``--repeats``) and traces the peak memory of one more read; checks that every bag gives the
+Replica reader's frames (pixels, depths, poses) and writes the table with the bags' sizes.
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ import statistics
 import sys
 import tempfile
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,15 @@ def timed(fn, repeats: int) -> tuple[float, object]:
     return statistics.median(times), out
 
 
+def peak_mb(fn) -> float:
+    """Peak traced memory of one call, MB (numpy arrays included; an extra, untimed call)."""
+    tracemalloc.start()
+    fn()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    return peak / 1e6
+
+
 def size_mb(path: Path) -> float:
     files = [path] if path.is_file() else [f for f in path.rglob("*") if f.is_file()]
     return sum(f.stat().st_size for f in files) / 1e6
@@ -66,8 +76,9 @@ def main() -> None:
         room = generate_room(Path(tmp) / "room", width=args.width, frames=args.frames)
         n = 3 * args.frames
         t_replica, (train, test) = timed(lambda: load_replica(room, hold_every=8), args.repeats)
+        peak = peak_mb(lambda: load_replica(room, hold_every=8))
         rows = [f"| Replica layout (JPEG + 16-bit PNG files) | {size_mb(room / 'results'):.1f} | "
-                f"{t_replica:.2f} | {n / t_replica:.0f} | (reference) |"]  # fmt: skip
+                f"{t_replica:.2f} | {n / t_replica:.0f} | {peak:.0f} | (reference) |"]  # fmt: skip
         for name, spec in FORMS.items():
             suffix = ".bag" if spec.storage == "ros1" else ""
             bag = write_room_bag(Path(tmp) / f"{len(rows)}{suffix}", room, range(n), spec)
@@ -76,6 +87,7 @@ def main() -> None:
                 pose_topic=POSE, hold_every=8,
             )  # fmt: skip
             seconds, scene = timed(lambda s=s: read_bags(s), args.repeats)
+            peak = peak_mb(lambda s=s: read_bags(s))
             same = all(
                 np.array_equal(a.images, b.images) and np.array_equal(a.depths, b.depths)
                 for a, b in ((scene.train, train), (scene.test, test))
@@ -84,7 +96,7 @@ def main() -> None:
                         float(np.abs(scene.test.poses - test.poses).max()))  # fmt: skip
             check = f"pixels, depths {'equal' if same else 'DIFFER'}; poses within {dpose:.1e}"
             rows.append(f"| {name} | {size_mb(bag):.1f} | {seconds:.2f} | {n / seconds:.0f} | "
-                        f"{check} |")  # fmt: skip
+                        f"{peak:.0f} | {check} |")  # fmt: skip
             print(rows[-1], flush=True)
     height = int(0.75 * args.width + 0.5)
     text = "\n".join([
@@ -94,10 +106,12 @@ def main() -> None:
         f"{args.frames}), RGB-D with a pose per frame, read whole by `load_replica` and by "
         "`read_bags` from one bag of each form (median of "
         f"{args.repeats} reads, 2 torch threads; the machine was shared with other jobs, so the "
-        "times are indicative). The check compares each bag's frames with the Replica reader's.",
+        "times are indicative). Peak MB: the largest memory traced by `tracemalloc` during one "
+        "more, untimed read (the returned views included). The check compares each bag's frames "
+        "with the Replica reader's.",
         "",
-        "| source | MB on disk | seconds | frames/s | check |",
-        "| --- | ---: | ---: | ---: | --- |",
+        "| source | MB on disk | seconds | frames/s | peak MB | check |",
+        "| --- | ---: | ---: | ---: | ---: | --- |",
         *rows,
         "",
         "Command:",
