@@ -106,6 +106,10 @@ class RosbagSettings:
         for name in ("color_topic", "info_topic"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be a topic name")
+        for name in ("depth_topic", "pose_topic", "pose_frame", "world_frame", "camera_frame"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value.strip("/")):
+                raise ValueError(f"dataset.{name}={value!r} must be null or a name")
         topics = [self.color_topic, self.info_topic, self.depth_topic, self.pose_topic]
         if len({t for t in topics if t}) < sum(bool(t) for t in topics):
             raise ValueError(

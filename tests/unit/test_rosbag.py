@@ -345,6 +345,7 @@ def test_agents_must_equal_the_number_of_bags():
         ({"pose_frame": "base_link"}, "dataset.pose_frame='base_link' needs"),
         ({"near": 2.0, "far": 1.0}, "dataset.near=2.0"),
         ({"color_topic": ""}, "dataset.color_topic=''"),
+        ({"pose_topic": ""}, "dataset.pose_topic='' must be null or a name"),
         ({"info_topic": "/cam", "depth_topic": "/cam"}, "pose_topic must differ"),
     ],
 )
