@@ -1,4 +1,6 @@
-"""Opening a bag with ``rosbags`` and collecting the messages the rosbag reader needs.
+"""Opening a bag with ``rosbags``, and the reader's two passes over it: ``read_messages`` collects
+the CameraInfo, the poses and each image's stamp, ``read_selected`` then decodes only the images
+of the frames kept.
 
 Every failure of the library on a bad file (not a bag, truncated, a message that does not
 deserialise) becomes one ``DatasetError`` line naming the bag.
@@ -152,7 +154,7 @@ def _add_pose(out: BagMessages, topic: str, msgtype: str, msg: object) -> None:
 
 
 def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
-    """Read the topics of ``s`` from the bag, in the bag's time order.
+    """First pass: the topics of ``s`` in the bag's time order (images as ``Ref``, no pixels).
 
     Raises:
         DatasetError: the bag cannot be read, a topic is missing or of the wrong type, or poses
