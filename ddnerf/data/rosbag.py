@@ -1,0 +1,282 @@
+"""Reader for robots' rosbags: ROS 1 ``.bag`` files, ROS 2 folders (sqlite3 or MCAP) and bare
+``.mcap`` / ``.db3`` files, read with the pure-Python ``rosbags`` library (no ROS install).
+
+# Shapes: N frames, H image height, W image width, d downscale factor, B bags.
+
+From each bag: colour images (``color_topic``), optionally aligned depth images
+(``depth_topic``, the colour camera's pixels), the first CameraInfo of ``info_topic``, and
+poses from ``pose_topic`` or from ``/tf`` + ``/tf_static`` (``T_world_camera``). Message
+decoding is in ``ros_messages``, poses and the axis conventions in ``ros_poses``, the steps
+below for one bag in ``rosbag_frames``.
+
+Frames: every colour image, in the order of its header stamp (the time the picture was taken;
+the bag's receive time when the stamp is 0), gets the pose at its stamp (``ros_poses.Track``:
+interpolated between the samples around it, or the nearest, within ``max_dt``) and the depth
+image with the nearest stamp within ``max_dt``. Images without either are counted and skipped
+(a warning names the count and the first stamp; more than ``max_skipped`` of them is an
+error), and so, as in ``replica``, are frames whose depth image is all zero. Each image is
+undistorted into the pinhole camera of its CameraInfo (``lens.undistort``; depth by nearest
+neighbour), then shrunk by d as in ``replica``: cropped to a multiple of d, colour averaged over
+d x d blocks, depth of the pixel nearest each block's centre, intrinsics
+``(f_x, f_y, c_x + ½, c_y + ½) / d``.
+
+Several bags: bag b's frames follow bag b − 1's. Frames 0, k, 2k, ... of that whole sequence
+(k = ``hold_every``) are the test split, as ``replica`` does for one sequence, and
+``BagScene.segments[b]`` is bag b's [start, end) range of the training split: agent b reads bag
+b (``bag_parts``). All bags' poses must be in one shared world frame.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+from ddnerf.data.partition import hold_out
+from ddnerf.data.ros_poses import OPTICAL_TO_BLENDER
+from ddnerf.data.rosbag_frames import BagFrames, read_bag
+from ddnerf.data.views import DatasetError, Views
+
+POSE_AXES = ("optical", "body")
+
+
+@dataclass
+class RosbagSettings:
+    """What to read from the bags (``dataset=rosbag``).
+
+    Attributes:
+        bags: one entry per robot: a ROS 1 ``.bag`` file, a ROS 2 bag folder (with
+            ``metadata.yaml``, sqlite3 or MCAP storage) or a bare ``.mcap`` / ``.db3`` file.
+            With several, agent i reads entry i (their number must equal the agents); a single
+            bag is split among the agents by ``dataset.partition``.
+        color_topic: ``sensor_msgs/Image`` (rgb8, bgr8, mono8, rgba8, bgra8) or
+            ``sensor_msgs/CompressedImage`` (jpeg, png) topic, e.g. "/camera/color/image_raw".
+        info_topic: ``sensor_msgs/CameraInfo`` topic of the colour camera; its first message gives
+            the intrinsics, the distortion and the image size.
+        depth_topic: ``sensor_msgs/Image`` depth aligned to the colour camera (16UC1 millimetres or
+            32FC1 metres), e.g. "/camera/aligned_depth_to_color/image_raw"; None reads colour only
+            (radiance fields; RGB-D mapping needs depth).
+        pose_topic: ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
+            ``TransformStamped`` or ``nav_msgs/Odometry`` topic with the camera's pose in the world
+            frame; None takes poses from /tf and /tf_static (``world_frame``, ``camera_frame``).
+        pose_axes: the axes of the frame ``pose_topic`` gives the pose of: "optical" (x right,
+            y down, z forward: a camera optical frame) or "body" (x forward, y left, z up: REP 103,
+            e.g. a camera_link). Poses from tf are always of ``camera_frame``, read as optical.
+        pose_frame: the frame ``pose_topic`` gives the pose of when it is not the camera, e.g.
+            "base_link" of a robot's odometry; the camera's pose is then that pose times tf's
+            transform from ``pose_frame`` to ``camera_frame`` (the camera mount, usually on
+            /tf_static), and ``pose_axes`` does not apply. None: the pose is the camera's.
+        world_frame: tf: the shared world frame, e.g. "map" (every robot's must be the same).
+        camera_frame: tf and ``pose_frame``: the colour camera's optical frame, e.g.
+            "camera_color_optical_frame" (the colour images' ``header.frame_id``).
+        max_dt: seconds; an image takes a pose (and a depth image) only from messages stamped
+            within this of its own stamp. 0.05 s is half a frame at 10 Hz.
+        max_skipped: fraction in [0, 1] of colour images that may lack a pose or depth within
+            ``max_dt`` (skipped with a warning); more is an error.
+        downscale: integer factor d >= 1 (module doc).
+        hold_every: k >= 2: frames 0, k, 2k, ... of all bags' frames are the test split.
+        near: near bound of ray sampling, metres (> 0).
+        far: far bound of ray sampling, metres (> near, finite).
+    """
+
+    bags: list[str] = field(default_factory=list)
+    color_topic: str = "/camera/color/image_raw"
+    info_topic: str = "/camera/color/camera_info"
+    depth_topic: str | None = None
+    pose_topic: str | None = None
+    pose_axes: str = "optical"
+    pose_frame: str | None = None
+    world_frame: str | None = None
+    camera_frame: str | None = None
+    max_dt: float = 0.05
+    max_skipped: float = 0.5
+    downscale: int = 1
+    hold_every: int = 8
+    near: float = 0.05
+    far: float = 12.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.bags, str) or not self.bags:
+            raise ValueError(f"dataset.bags={self.bags!r} must be a non-empty list of bag paths")
+        self.bags = [str(b) for b in self.bags]
+        for name in ("color_topic", "info_topic"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be a topic name")
+        for name in ("depth_topic", "pose_topic", "pose_frame", "world_frame", "camera_frame"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value.strip("/")):
+                raise ValueError(f"dataset.{name}={value!r} must be null or a name")
+        topics = [self.color_topic, self.info_topic, self.depth_topic, self.pose_topic]
+        if len({t for t in topics if t}) < sum(bool(t) for t in topics):
+            raise ValueError(
+                f"dataset.color_topic, info_topic, depth_topic and pose_topic must differ; got "
+                f"{self.color_topic!r}, {self.info_topic!r}, {self.depth_topic!r}, "
+                f"{self.pose_topic!r}"
+            )
+        if self.pose_topic is None and not (self.world_frame and self.camera_frame):
+            raise ValueError(
+                "dataset.pose_topic is null, so poses come from /tf: set dataset.world_frame and "
+                f"dataset.camera_frame (got {self.world_frame!r}, {self.camera_frame!r})"
+            )
+        if self.pose_frame is not None and not (self.pose_topic and self.camera_frame):
+            raise ValueError(
+                f"dataset.pose_frame={self.pose_frame!r} needs dataset.pose_topic and "
+                f"dataset.camera_frame (got {self.pose_topic!r}, {self.camera_frame!r})"
+            )
+        if self.pose_topic is None and self.world_frame == self.camera_frame:
+            raise ValueError(f"dataset.world_frame = dataset.camera_frame = {self.world_frame!r}")
+        if self.pose_axes not in POSE_AXES:
+            raise ValueError(f"dataset.pose_axes={self.pose_axes!r} must be one of {POSE_AXES}")
+        for name, ok, need in (
+            ("max_dt", _number(self.max_dt) and 0.0 < self.max_dt < math.inf, "a number > 0"),
+            ("max_skipped", _number(self.max_skipped) and 0.0 <= self.max_skipped <= 1.0,
+             "a fraction in [0, 1]"),
+            ("downscale", _integer(self.downscale) and self.downscale >= 1, "an integer >= 1"),
+            ("hold_every", _integer(self.hold_every) and self.hold_every >= 2, "an integer >= 2"),
+        ):  # fmt: skip
+            if not ok:
+                raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be {need}")
+        if not (_number(self.near) and _number(self.far) and 0.0 < self.near < self.far < math.inf):
+            raise ValueError(
+                f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far < inf"
+            )
+
+
+def _number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _integer(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+class BagScene(NamedTuple):
+    """All bags' frames: (train, test) views, ``segments[b]`` = bag b's [start, end) range in
+    train, and ``stamps`` float64 [N_train] seconds since each frame's bag's first frame (the
+    bag's own rhythm, for streaming frames online)."""
+
+    train: Views
+    test: Views
+    segments: list[tuple[int, int]]
+    stamps: np.ndarray
+
+
+def frame_names(bags: list[str], indices: list[np.ndarray]) -> list[str]:
+    """``<bag stem>_<image index>`` per frame (the index among the bag's colour images in stamp
+    order), file-name safe; bags whose stems collide are told apart by their position,
+    ``<b>_<stem>_<i>``."""
+    stems = [re.sub(r"[^A-Za-z0-9_.-]+", "_", Path(b.rstrip("/")).stem) or "bag" for b in bags]
+    if len(set(stems)) < len(stems):
+        stems = [f"{b}_{stem}" for b, stem in enumerate(stems)]
+    return [f"{stem}_{i:06d}" for stem, idx in zip(stems, indices) for i in idx]
+
+
+def _gather(bags: list[BagFrames], idx: np.ndarray, key: str) -> np.ndarray:
+    """Rows ``idx`` (ascending, into the bags' frames one after another) of each bag's ``key``,
+    copied once: no array of every frame of every bag is built."""
+    starts = np.cumsum([0, *[len(b.stamps) for b in bags]])
+    parts = [
+        getattr(b, key)[idx[(idx >= a) & (idx < e)] - a]
+        for b, a, e in zip(bags, starts[:-1], starts[1:])
+    ]
+    return np.concatenate(parts)
+
+
+def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSettings) -> Views:
+    """Frames ``idx`` of the concatenated bags as Views with Blender poses."""
+    cameras = [b._replace(camera=np.tile(np.float32(b.camera), (len(b.stamps), 1))) for b in bags]
+    k = _gather(cameras, idx, "camera")
+    height, width = bags[0].images.shape[1:3]
+    return Views(
+        images=_gather(bags, idx, "images"),
+        poses=(_gather(bags, idx, "poses") @ OPTICAL_TO_BLENDER).astype(np.float32),
+        focal=float(k[0, 0]) if len(k) else float(bags[0].camera[0]),
+        height=height,
+        width=width,
+        near=float(s.near),
+        far=float(s.far),
+        names=[names[i] for i in idx],
+        depths=None if bags[0].depths is None else _gather(bags, idx, "depths"),
+        file_bytes=_gather(bags, idx, "sizes"),
+        intrinsics=k,
+    )
+
+
+def read_bags(s: RosbagSettings) -> BagScene:
+    """Every bag of ``s.bags`` as (train, test) views with each bag's segment (module doc).
+
+    Raises:
+        DatasetError: as ``read_bag``; bags whose images differ in size; too few frames for a
+            training view.
+    """
+    bags = [read_bag(b, s) for b in s.bags]
+    shapes = {b.images.shape[1:3] for b in bags}
+    if len(shapes) > 1:
+        sizes = ", ".join(
+            f"{p}: {b.images.shape[2]}x{b.images.shape[1]}" for p, b in zip(s.bags, bags)
+        )
+        raise DatasetError(f"dataset.bags: the downscaled images differ in size ({sizes})")
+    counts = [len(b.stamps) for b in bags]
+    train, test = hold_out(sum(counts), s.hold_every)
+    if len(train) == 0:
+        raise DatasetError(
+            f"{s.bags[0]}: {sum(counts)} frame(s) leave no training view with "
+            f"hold_every={s.hold_every}"
+        )
+    names = frame_names(s.bags, [b.index for b in bags])
+    starts = np.cumsum([0, *counts])
+    segments = [
+        (int(np.searchsorted(train, a)), int(np.searchsorted(train, b)))
+        for a, b in zip(starts[:-1], starts[1:])
+    ]
+    rel = np.concatenate([(b.stamps - b.stamps[0]) / 1e9 for b in bags])[train]
+    return BagScene(_views(train, bags, names, s), _views(test, bags, names, s), segments, rel)
+
+
+def load_rosbag(s: RosbagSettings) -> tuple[Views, Views]:
+    """(train, test) of ``read_bags``, the form every dataset reader returns."""
+    scene = read_bags(s)
+    return scene.train, scene.test
+
+
+def check_agents(s: RosbagSettings, agents: int) -> None:
+    """Several bags need exactly one agent per bag; one bag fits any number of agents.
+
+    Raises:
+        DatasetError: ``agents`` differs from the number of bags (two or more).
+    """
+    if len(s.bags) > 1 and agents != len(s.bags):
+        raise DatasetError(
+            f"dataset.bags has {len(s.bags)} bags (one per agent) but agents={agents}; set "
+            f"agents={len(s.bags)} or give one bag per agent"
+        )
+
+
+def bag_parts(segments: list[tuple[int, int]]) -> list[np.ndarray]:
+    """Training-view indices per agent, agent b owning bag b's segment: the partition to use in
+    place of ``partition_views`` when several bags are read.
+
+    Raises:
+        DatasetError: a bag left no training view.
+    """
+    for b, (start, end) in enumerate(segments):
+        if end <= start:
+            raise DatasetError(f"dataset.bags[{b}]: no training frame (all held out or skipped)")
+    return [np.arange(a, b, dtype=np.int64) for a, b in segments]
+
+
+def arrivals(stamps: np.ndarray, round_s: float) -> np.ndarray:
+    """Round in which each frame arrives when a bag is replayed at its own pace, one round per
+    ``round_s`` seconds: ``k_n = ⌊t_n / round_s⌋`` with t_n the frame's ``BagScene.stamps``
+    (seconds since its bag's first frame).
+
+    Raises:
+        ValueError: ``round_s`` is not a finite number > 0.
+    """
+    if not (_number(round_s) and 0.0 < round_s < math.inf):
+        raise ValueError(f"round_s={round_s!r} must be a finite number > 0")
+    return np.floor(np.asarray(stamps, dtype=np.float64) / round_s + 1e-9).astype(np.int64)
