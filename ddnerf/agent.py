@@ -28,7 +28,8 @@ from ddnerf.comm import dist
 from ddnerf.comm.exchange import GlooExchange, PeerError
 from ddnerf.comm.schedule import build_schedule
 from ddnerf.config import Config
-from ddnerf.data import load_dataset, partition_views, prepare_scene
+from ddnerf.data import load_dataset, prepare_scene
+from ddnerf.data.partition import agent_parts
 from ddnerf.eval.metrics import consensus_distance
 from ddnerf.eval.report import MetricsLog
 from ddnerf.eval.traffic import raw_data_cost
@@ -124,7 +125,7 @@ def _try(fn):
 def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     train, test = load_dataset(cfg.dataset, data_dir)
     n = info.world_size
-    parts = partition_views(train.poses, n, cfg.dataset.partition)
+    parts = agent_parts(train, n, cfg.dataset.partition)
     names = [[train.names[i] for i in idx] for idx in parts]
     talks = ALGORITHMS[cfg.algorithm.name].communicates
     trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path

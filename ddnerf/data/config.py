@@ -38,8 +38,8 @@ class DatasetConfig:
             than black.
     """
 
-    GENERATED: ClassVar[bool] = False
-    """Whether the scene is generated (root optional) rather than read from a folder."""
+    NEEDS_ROOT: ClassVar[bool] = True
+    """Whether the scene is read from the folder ``root`` (generated scenes and bags are not)."""
 
     name: str = ""
     root: str | None = None
@@ -50,7 +50,7 @@ class DatasetConfig:
     white_background: bool = True
 
     def __post_init__(self) -> None:
-        if not self.GENERATED and not self.root:
+        if self.NEEDS_ROOT and not self.root:
             raise ValueError(
                 f"dataset.root is not set: dataset={self.name} needs dataset.root=PATH (its folder)"
             )

@@ -7,11 +7,12 @@ A new reader is a module with a function returning (train, test) ``Views``, a sc
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import ClassVar
 
@@ -26,6 +27,7 @@ from ddnerf.data.partition import select_views
 from ddnerf.data.procedural import generate_procedural, scene_params
 from ddnerf.data.replica import load_replica
 from ddnerf.data.room import generate_room, room_params
+from ddnerf.data.rosbag import RosbagSettings, load_rosbag
 from ddnerf.data.views import Views
 
 
@@ -40,7 +42,7 @@ class ProceduralConfig(DatasetConfig, NearFar):
         scene_seed: seed of the scene and of its training cameras.
     """
 
-    GENERATED: ClassVar[bool] = True
+    NEEDS_ROOT: ClassVar[bool] = False
 
     name: str = "procedural"
     resolution: int = 64
@@ -159,7 +161,7 @@ class RoomConfig(DatasetConfig, NearFar, HoldOut):
         gt_mesh: ground-truth mesh for the mesh metrics; null uses the room's own mesh.ply.
     """
 
-    GENERATED: ClassVar[bool] = True
+    NEEDS_ROOT: ClassVar[bool] = False
 
     name: str = "room"
     resolution: int = 80
@@ -275,6 +277,63 @@ def _read_eyeful(cfg: EyefulConfig, cache_dir: Path) -> tuple[Views, Views]:
     return load_eyeful(cfg.root, cfg.images, cfg.downscale, cfg.white_background, cfg.near, cfg.far)
 
 
+@dataclass
+class RosbagConfig(DatasetConfig, NearFar, HoldOut):
+    """One rosbag per robot, or one bag for the whole team (``dataset=rosbag``,
+    ``data/rosbag.py``, read with the ``rosbags`` library: no ROS install). The settings below
+    are ``rosbag.RosbagSettings``' (their docstring there); "downscale", "hold_every", "near"
+    and "far" as for every reader.
+
+    Attributes:
+        bags: one entry per robot (ROS 1 ``.bag``, ROS 2 folder, ``.mcap``); agent i reads
+            entry i. A single bag is split among the agents by ``partition``.
+        color_topic: ``sensor_msgs/Image`` or ``CompressedImage`` topic of the colour camera.
+        info_topic: its ``sensor_msgs/CameraInfo`` topic (intrinsics, distortion, size).
+        depth_topic: aligned depth (16UC1 mm or 32FC1 m); null: colour only.
+        pose_topic: ``PoseStamped``/``Odometry``/... topic of the camera's pose; null: /tf.
+        pose_axes: "optical" or "body" axes of ``pose_topic``'s frame.
+        pose_frame: the frame ``pose_topic`` gives when it is not the camera (e.g. base_link).
+        world_frame: tf's shared world frame (every robot's must be the same).
+        camera_frame: the colour camera's optical frame in tf.
+        max_dt: seconds within which an image takes a pose and a depth image.
+        max_skipped: fraction of images that may lack them (skipped); more is an error.
+        gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping.
+    """
+
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "rosbag"
+    near: float = 0.05
+    far: float = 12.0
+    bags: list[str] = field(default_factory=list)
+    color_topic: str = "/camera/color/image_raw"
+    info_topic: str = "/camera/color/camera_info"
+    depth_topic: str | None = None
+    pose_topic: str | None = None
+    pose_axes: str = "optical"
+    pose_frame: str | None = None
+    world_frame: str | None = None
+    camera_frame: str | None = None
+    max_dt: float = 0.05
+    max_skipped: float = 0.5
+    gt_mesh: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        self.check_hold_out()
+        self.settings()  # the reader's own checks, before any agent starts
+
+    def settings(self) -> RosbagSettings:
+        """What the reader reads."""
+        names = [f.name for f in dataclasses.fields(RosbagSettings)]
+        return RosbagSettings(**{n: getattr(self, n) for n in names})
+
+
+def _read_rosbag(cfg: RosbagConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_rosbag(cfg.settings())
+
+
 @dataclass(frozen=True)
 class DatasetKind:
     """One reader: its settings' schema, the function ``(cfg, cache_dir) -> (train split, whole
@@ -294,6 +353,7 @@ DATASETS: dict[str, DatasetKind] = {
     "eyeful": DatasetKind(EyefulConfig, _read_eyeful),
     "replica": DatasetKind(ReplicaConfig, _read_replica),
     "room": DatasetKind(RoomConfig, _read_room, _generate_room),
+    "rosbag": DatasetKind(RosbagConfig, _read_rosbag),
 }
 """Dataset name -> its reader; ``conf/dataset/*.yaml`` are presets of these."""
 

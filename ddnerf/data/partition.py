@@ -12,6 +12,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ddnerf.data.views import Views
+
 
 def _check(poses: np.ndarray, n_agents: int) -> int:
     """Validate the arguments shared by every partition; returns N."""
@@ -140,3 +142,21 @@ def select_views(poses: np.ndarray, num_views: int) -> np.ndarray:
         dist = np.minimum(dist, np.linalg.norm(centers - centers[nxt], axis=1))
         dist[chosen] = -np.inf
     return np.sort(np.asarray(chosen, dtype=np.int64))
+
+
+def agent_parts(views: Views, n_agents: int, mode: str) -> list[np.ndarray]:
+    """The views each of ``n_agents`` agents holds: with several recordings (``views.source``,
+    e.g. one bag per robot), agent b holds recording b's; otherwise ``partition_views``.
+
+    Raises:
+        ValueError: the recordings are not one per agent.
+    """
+    sources = None if views.source is None else np.unique(views.source)
+    if sources is None or len(sources) < 2 or n_agents == 1:  # one agent holds them all
+        return partition_views(views.poses, n_agents, mode)
+    if len(sources) != n_agents:
+        raise ValueError(
+            f"the dataset holds {len(sources)} recordings (one per agent) but the team has "
+            f"{n_agents} agents: set agents={len(sources)}"
+        )
+    return [np.flatnonzero(views.source == s).astype(np.int64) for s in sources]

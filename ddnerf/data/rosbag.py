@@ -190,6 +190,7 @@ def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSe
     """Frames ``idx`` of the concatenated bags as Views with Blender poses."""
     cameras = [b._replace(camera=np.tile(np.float32(b.camera), (len(b.stamps), 1))) for b in bags]
     k = _gather(cameras, idx, "camera")
+    ends = np.cumsum([len(b.stamps) for b in bags])
     height, width = bags[0].images.shape[1:3]
     return Views(
         images=_gather(bags, idx, "images"),
@@ -203,6 +204,7 @@ def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSe
         depths=None if bags[0].depths is None else _gather(bags, idx, "depths"),
         file_bytes=_gather(bags, idx, "sizes"),
         intrinsics=k,
+        source=np.searchsorted(ends, idx, side="right").astype(np.int64),
     )
 
 

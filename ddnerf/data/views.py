@@ -61,6 +61,9 @@ class Views:
         intrinsics: optional float32 [N, 4] (f_x, f_y, c_x, c_y) in pixels per view; None means
             (focal, focal, W/2, H/2) for every view.
         ndc: sample along rays in normalised device coordinates (see module doc).
+        source: optional int64 [N], the recording each view comes from (e.g. robot b's bag);
+            with several recordings, agent b holds exactly the views of recording b
+            (``partition.agent_parts``).
     """
 
     images: np.ndarray
@@ -75,6 +78,7 @@ class Views:
     file_bytes: np.ndarray | None = None
     intrinsics: np.ndarray | None = None
     ndc: bool = False
+    source: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -127,4 +131,5 @@ class Views:
             file_bytes=None if self.file_bytes is None else self.file_bytes[idx],
             intrinsics=None if self.intrinsics is None else self.intrinsics[idx],
             ndc=self.ndc,
+            source=None if self.source is None else self.source[idx],
         )

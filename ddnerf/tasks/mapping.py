@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ddnerf.data import Views, partition_views
+from ddnerf.data import Views
 from ddnerf.data.load import room_root
+from ddnerf.data.partition import agent_parts
 from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.eval import mapping
 from ddnerf.eval.evaluate import save_images
@@ -50,7 +51,7 @@ class MappingTask(Task):
         cfg = self.cfg
         if train.depths is None:
             raise ValueError(f"model=sdf needs depth images; dataset={cfg.dataset.name} has none")
-        parts = partition_views(train.poses, cfg.agents, cfg.dataset.partition)
+        parts = agent_parts(train, cfg.agents, cfg.dataset.partition)
         owner = np.zeros(len(train), dtype=np.int64)
         for a, idx in enumerate(parts):
             owner[idx] = a
