@@ -4,15 +4,17 @@
     python benchmarks/baselines.py --scenes procedural    # no data folder needed
     python benchmarks/baselines.py --resume               # run only the missing jobs, report
 
-Each scene is one Hydra multirun over the ``baselines-*`` experiments in conf/experiment/:
-3 agents on a ring and 4 agents on a ring and on a complete graph for cadmm, dsgd and dsgt,
-centralized and independent, every one at the same 4 learning rates (the best one reported),
-and C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5. A second,
-small multirun (``proximity3-*``) runs the three decentralised algorithms on moving robots
-whose graph is disconnected about half of the time. Every job takes the same rounds × B steps
-per agent. ``ddnerf report`` then turns the run folders into
-benchmarks/results/baselines/report.md and its plots; this script adds the machine, the commands
-and the resolved settings on top.
+Each scene is a few Hydra multiruns over the ``baselines-*`` experiments in conf/experiment/.
+The twelve settings (3 agents on a ring and 4 agents on a ring and on a complete graph for
+cadmm, dsgd and dsgt, centralized, independent with 3 and with 4 agents) carry no step size:
+one multirun per point of ``LR_GRID`` runs all of them at that ``algorithm.lr`` (decaying 10×
+to ``algorithm.lr_final``), and the report shows each algorithm at its best. One more multirun
+runs C-ADMM on the 3-agent ring at comm.every 2 / 4 and comm.drop_prob 0.25 / 0.5 (at the
+grid's middle step size, set in those files), and a small one (``proximity3-*``) the three
+decentralised algorithms on moving robots whose graph is disconnected about half of the time.
+Every job takes the same rounds × B steps per agent. ``ddnerf report`` then turns the run
+folders into benchmarks/results/baselines/report.md and its plots; this script adds the
+machine, the commands and the resolved settings on top.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import shlex
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -31,7 +34,51 @@ from common import REPO, default_data_root, machine, machine_block, scenes_of
 # Small enough for the 110 jobs (2 scenes × 55) on 2 cores, under a minute each; the code runs
 # model=nerf unchanged.
 COMMON = ["model=tiny", "train.rounds=150", "train.eval_every=25", "train.log_every=5"]
-SWEEPS = {"": "baselines-*", "-proximity": "proximity3-*"}  # folder suffix: experiments
+# The step-size grid, (lr, lr_final): every setting runs at each, decaying 10x over the run.
+LR_GRID = (("5e-3", "5e-4"), ("1e-2", "1e-3"), ("2e-2", "2e-3"), ("4e-2", "4e-3"))
+SETTINGS = "glob(baselines-*,exclude=[*-every*,*-drop*])"  # the files that set no step size
+LINKS = "glob([baselines-*-every*,baselines-*-drop*])"  # C-ADMM under worse links, at lr 1e-2
+PROXIMITY = "glob(proximity3-*)"  # moving robots, at lr 1e-2
+RUNS = REPO / "benchmarks" / "runs"
+
+
+@dataclass(frozen=True)
+class Multirun:
+    """One Hydra multirun of a scene: every experiment a glob selects, with the same overrides.
+
+    Attributes:
+        folder: Its sweep folder, relative to benchmarks/runs/.
+        experiments: A Hydra ``glob(...)`` over the names in conf/experiment/.
+        overrides: Added to every job, e.g. the step size.
+    """
+
+    folder: str
+    experiments: str
+    overrides: tuple[str, ...] = ()
+
+
+def step_size(lr: str, final: str) -> tuple[str, str]:
+    """The overrides of one grid point: ``lr`` at the first step, ``final`` at the last."""
+    return (f"algorithm.lr={lr}", f"algorithm.lr_final={final}")
+
+
+def multiruns(scene: str) -> list[Multirun]:
+    """A scene's multiruns: the settings at every grid point, the link conditions and the
+    moving robots, all in subfolders of ``baselines-<scene>``."""
+    grid = [
+        Multirun(f"baselines-{scene}/lr-{lr}", SETTINGS, step_size(lr, final))
+        for lr, final in LR_GRID
+    ]
+    links = Multirun(f"baselines-{scene}/links", LINKS)
+    return [*grid, links, Multirun(f"baselines-{scene}/proximity", PROXIMITY)]
+
+
+def experiments(pattern: str) -> list[str]:
+    """The experiment names a Hydra ``glob(...)`` selects, by Hydra's own matching rule."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    glob = OverridesParser.create().parse_override(f"+experiment={pattern}").value()
+    return glob.filter(sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml")))
 
 
 def scene_overrides(scene: str, data: Path) -> list[str]:
@@ -41,31 +88,40 @@ def scene_overrides(scene: str, data: Path) -> list[str]:
     return ["dataset=procedural"]
 
 
+def job_overrides(scene: str, data: Path, run: Multirun) -> list[str]:
+    """The overrides every job of ``run`` shares, before its ``+experiment=``."""
+    return [*COMMON, *scene_overrides(scene, data), *run.overrides]
+
+
 def finished(sweep_dir: Path, name: str) -> bool:
     """Whether sweep_dir holds a finished job of experiment ``name``."""
-    return any(sweep_dir.glob(f"*_+experiment={name},*/results.json"))
+    return any(sweep_dir.glob(f"*_+experiment={name}/results.json"))
 
 
-def run_sweep(scene: str, data: Path, pattern: str, sweep_dir: Path, resume: bool) -> list[str]:
-    """Runs one scene's multirun over the experiments matching pattern into sweep_dir; returns
-    the command that runs them all. With ``resume``, runs only the experiments that have no
-    finished job there yet (a multirun over just those names, into the same folder)."""
-    names = sorted(p.stem for p in (REPO / "conf" / "experiment").glob(f"{pattern}.yaml"))
-    base = [sys.executable, "-m", "ddnerf.train", "-m", *COMMON, *scene_overrides(scene, data)]
-    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm-lr1e-2"
-    keep = "[" + ",".join(o.split("=")[0] for o in [*COMMON, *scene_overrides(scene, data)]) + "]"
+def run_multirun(scene: str, data: Path, run: Multirun, resume: bool) -> list[str]:
+    """Runs one multirun into its sweep folder; returns the command that runs it all. With
+    ``resume``, runs only the experiments that have no finished job there yet (a multirun over
+    just those names, into the same folder)."""
+    sweep_dir = RUNS / run.folder
+    names = experiments(run.experiments)
+    shared = job_overrides(scene, data, run)
+    base = [sys.executable, "-m", "ddnerf.train", "-m", *shared]
+    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm"
+    keep = "[" + ",".join(o.split("=")[0] for o in [*shared, "train.progress"]) + "]"
     tail = ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
     tail.append(f"hydra.sweep.dir={sweep_dir}")
-    full = [*base, f"+experiment=glob({pattern})", *tail]
+    full = [*base, f"+experiment={run.experiments}", *tail]
     if sweep_dir.exists() and not resume:
         sys.exit(f"{sweep_dir} exists; remove it, or pass --resume to run only what is missing")
     missing = [n for n in names if not (resume and finished(sweep_dir, n))]
     if not missing:
         print(f"reusing {sweep_dir} ({len(names)} finished jobs)", flush=True)
     else:
-        cmd = full if len(missing) == len(names) else [
-            *base, "+experiment=" + ",".join(missing), *tail
-        ]  # fmt: skip
+        cmd = (
+            full
+            if len(missing) == len(names)
+            else [*base, "+experiment=" + ",".join(missing), *tail]
+        )
         print("$", shlex.join(cmd[1:]), flush=True)
         subprocess.run(cmd, cwd=REPO, check=True)
     return full[1:-3]
@@ -85,12 +141,11 @@ def main() -> None:
     t0 = time.perf_counter()
     sweeps, commands = [], []
     for scene in scenes:
-        for suffix, pattern in SWEEPS.items():
-            sweep_dir = REPO / "benchmarks" / "runs" / f"baselines-{scene}{suffix}"
-            cmd = run_sweep(scene, args.data, pattern, sweep_dir, args.resume)
+        for run in multiruns(scene):
+            cmd = run_multirun(scene, args.data, run, args.resume)
             commands.append("python " + shlex.join(cmd))
-            sweeps.append(sweep_dir)
-    done = [p for s in sweeps for p in s.glob("*/results.json")]
+        sweeps.append(RUNS / f"baselines-{scene}")
+    done = [p for s in sweeps for p in s.glob("*/*/results.json")]  # scene/multirun/job
     jobs = len(done)
     first = json.loads(done[0].read_text())  # every job runs the same model and budget
     model, train = first["config"]["model"], first["config"]["train"]
@@ -106,10 +161,20 @@ def main() -> None:
     span = f"{stamps[0]:%Y-%m-%d %H:%M} and {stamps[-1]:%H:%M} UTC"
     title = "Baselines benchmark: C-ADMM vs DSGD vs DSGT"
     subprocess.run(
-        [sys.executable, "-m", "ddnerf.cli", "report", *map(str, sweeps), "--out", str(args.out),
-         "--title", title],
-        cwd=REPO, check=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "ddnerf.cli",
+            "report",
+            *map(str, sweeps),
+            "--out",
+            str(args.out),
+            "--title",
+            title,
+        ],
+        cwd=REPO,
+        check=True,
+    )
     report = args.out / "report.md"
     body = report.read_text().split("\n", 1)[1]  # below the title
     head = [

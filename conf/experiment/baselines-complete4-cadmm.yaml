@@ -1,0 +1,6 @@
+# @package _global_
+# Baselines sweep: CADMM, 4 agents on a complete graph; run at every step size of the grid in benchmarks/baselines.py.
+defaults:
+  - override /algorithm: cadmm
+  - override /topology: complete
+agents: 4

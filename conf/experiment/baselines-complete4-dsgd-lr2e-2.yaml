@@ -1,9 +1,0 @@
-# @package _global_
-# Baselines sweep: DSGD, 4 agents on a complete graph; step-size grid point (lr decays 10x over the run).
-defaults:
-  - override /algorithm: dsgd
-  - override /topology: complete
-agents: 4
-algorithm:
-  lr: 0.02
-  lr_final: 0.002

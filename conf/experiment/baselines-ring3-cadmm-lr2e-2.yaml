@@ -1,9 +1,0 @@
-# @package _global_
-# Baselines sweep: CADMM, 3 agents on a ring graph; step-size grid point (lr decays 10x over the run).
-defaults:
-  - override /algorithm: cadmm
-  - override /topology: ring
-agents: 3
-algorithm:
-  lr: 0.02
-  lr_final: 0.002
