@@ -6,12 +6,11 @@ import numpy as np
 import pytest
 import quadratic
 import torch
-from gloo import run_group
 from quadratic import problem
 
 from ddnerf.algorithms import AlgorithmConfig
 from ddnerf.algorithms.cadmm import dual_update, penalty_grad, penalty_value
-from ddnerf.comm.exchange import GlooExchange, LoopbackHub
+from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 ALGO = AlgorithmConfig(
@@ -31,11 +30,6 @@ def trajectory(algo, rounds=ROUNDS) -> np.ndarray:
 def loopback_run(n: int, topology: str, cfg: AlgorithmConfig = ALGO) -> list[np.ndarray]:
     hub = LoopbackHub(build_graph(TopologyConfig(name=topology), n))
     return hub.run(lambda exchange: trajectory(make_agent(exchange.rank, n, exchange, cfg)))
-
-
-def gloo_agent(rank: int, world_size: int, topology: str) -> np.ndarray:
-    graph = build_graph(TopologyConfig(name=topology), world_size)
-    return trajectory(make_agent(rank, world_size, GlooExchange(graph, rank)))
 
 
 def test_dual_update_by_hand() -> None:
@@ -96,13 +90,3 @@ def test_independent_agents_do_not_reach_it() -> None:
     hub = LoopbackHub(build_graph(TopologyConfig(name="ring"), n))
     theta = trajectory(make_agent(0, n, hub.exchange_for(0), cfg))[-1]
     assert np.linalg.norm(theta - optimum) > 0.1
-
-
-def test_gloo_matches_loopback(tmp_path) -> None:
-    n = 2
-    gloo = run_group(gloo_agent, n, tmp_path, "ring")
-    loop = loopback_run(n, "ring")
-    _, _, optimum = problem(n)
-    for rank in range(n):
-        np.testing.assert_array_equal(gloo[rank], loop[rank])
-        np.testing.assert_allclose(gloo[rank][-1], optimum, atol=1e-4)

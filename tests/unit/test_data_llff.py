@@ -15,7 +15,7 @@ from ddnerf.data.llff import load_llff
 from ddnerf.data.rays import camera_rays, ndc_rays, view_rays
 
 FULL_H, FULL_W, FULL_F = 48, 64, 60.0
-FERN = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[2] / "shared" / "data"))
+FERN = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[3] / "shared" / "data"))
 FERN = FERN / "nerf_llff_data" / "fern"
 
 

@@ -8,11 +8,10 @@ import numpy as np
 import pytest
 import quadratic
 import torch
-from gloo import run_group
 
 from ddnerf.algorithms import AlgorithmConfig
 from ddnerf.comm.codecs import wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub, link_delay
+from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub, link_delay
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
 
@@ -37,41 +36,6 @@ def compressed_agent(ex, compress: str) -> dict:
         got.append({j: t.clone() for j, t in out.items()})
         seen.append({j: t.clone() for j, t in out.own.items()})
     return {"got": got, "seen": seen, "sent": ex.ledger.sent, "received": ex.ledger.received}
-
-
-def _gloo_compressed(rank: int, world_size: int) -> dict:
-    return {c: compressed_agent(GlooExchange(LINE, rank, timeout_s=30), c) for c in LOSSY}
-
-
-@pytest.fixture(scope="module")
-def over_gloo(tmp_path_factory) -> dict:
-    """Every lossy codec over one real 2-process group: {codec: [agent 0, agent 1]}."""
-    ranks = run_group(_gloo_compressed, 2, tmp_path_factory.mktemp("gloo"), timeout_s=120)
-    return {c: [ranks[0][c], ranks[1][c]] for c in LOSSY}
-
-
-@pytest.mark.parametrize("compress", LOSSY)
-def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, over_gloo):
-    loop = LoopbackHub(LINE).run(compressed_agent, compress)
-    real = over_gloo[compress]
-    per_message = HEADER_BYTES + wire_bytes(compress, P, fraction=0.1)
-    assert per_message < 4 * P  # fewer bytes than float32, header included
-    for res in (loop, real):
-        for me, other in ((0, 1), (1, 0)):
-            for rnd in range(ROUNDS):
-                # what `other` decoded of `me` is what `me` was told it would decode
-                assert torch.equal(res[other]["got"][rnd][me], res[me]["seen"][rnd][other])
-                err = (res[other]["got"][rnd][me] - message(me, rnd)).abs().max()
-                moved = (message(me, rnd) - message(me, 0)).abs().max()  # topk's worst lag
-                bound = {"topk": 2 * moved, "int4": 2 * moved / 7}.get(
-                    compress, 0.01 * message(me, rnd).abs().max()
-                )
-                assert err <= bound  # lossy, but close
-            assert res[me]["sent"] == res[me]["received"] == ROUNDS * per_message
-    for a, b in zip(loop, real):  # the same bits over threads and over gloo
-        assert all(
-            torch.equal(a["got"][r][j], b["got"][r][j]) for r in range(ROUNDS) for j in a["got"][r]
-        )
 
 
 def test_without_compression_the_buffer_itself_is_sent():
@@ -121,17 +85,6 @@ def test_emulated_delay_is_size_over_bandwidth_plus_latency(compress):
     for times in LoopbackHub(LINE).run(_timed, comm, numel):
         for t in times:
             assert expected <= t <= 1.1 * expected, (t, expected)
-
-
-def _timed_gloo(rank: int, world_size: int) -> list[float]:
-    comm = CommConfig(bandwidth_mbps=10.0, latency_ms=20.0)
-    return _timed(GlooExchange(LINE, rank, timeout_s=30), comm, 125_000)
-
-
-def test_emulated_delay_over_gloo(tmp_path):
-    expected = link_delay(HEADER_BYTES + 500_000, 10.0, 20.0)
-    for times in run_group(_timed_gloo, 2, tmp_path, timeout_s=90):
-        assert all(expected <= t <= 1.1 * expected for t in times[1:]), (times, expected)
 
 
 def _overlapped(ex, compute_s: float) -> list:

@@ -13,7 +13,7 @@ import pytest
 
 from ddnerf.comm.exchange import HEADER_BYTES
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TINY = [
     "model=tiny",
     "dataset.resolution=16",

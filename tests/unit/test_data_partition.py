@@ -132,7 +132,7 @@ def test_select_views_errors_name_both_numbers():
         select_views(poses, 0)
 
 
-LEGO = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[2] / "shared" / "data"))
+LEGO = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[3] / "shared" / "data"))
 LEGO = LEGO / "nerf_synthetic" / "lego"
 
 

@@ -164,7 +164,7 @@ def test_missing_root_split_and_too_large_downscale(tmp_path):
 
 
 def _lego_root() -> Path:
-    default = Path(__file__).resolve().parents[2] / "shared" / "data"
+    default = Path(__file__).resolve().parents[3] / "shared" / "data"
     root = Path(os.environ.get("DDNERF_DATA", default)) / "nerf_synthetic" / "lego"
     if not (root / "transforms_train.json").is_file():
         pytest.skip(f"lego not found at {root} (set DDNERF_DATA)")

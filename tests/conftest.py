@@ -1,0 +1,28 @@
+"""Shared by tests/unit and tests/e2e.
+
+Layout: ``tests/unit/`` runs in the pytest process alone (no subprocess, no process group) and
+is the fast loop, ``python -m pytest -m "not slow"``; ``tests/e2e/`` starts real processes
+(gloo groups, ``python -m ddnerf.train``, torchrun) and every test there is marked ``slow``.
+The helpers ``gloo.py`` (``run_group``) and ``quadratic.py`` sit here and import as top-level
+modules from both folders (pyproject's ``pythonpath``), as do the test modules themselves.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+E2E = Path(__file__).resolve().parent / "e2e"
+
+# Tests use small tensors: one torch thread each avoids the slowdown of threads competing for
+# the cores (on 2 shared cores, 2 threads made one test 13x slower than 1).
+torch.set_num_threads(1)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test under tests/e2e is ``slow``, marked or not."""
+    for item in items:
+        if E2E in item.path.parents:
+            item.add_marker(pytest.mark.slow)

@@ -1,0 +1,30 @@
+"""Unit tests stay in the pytest process: starting a process here fails the test (real
+processes belong in tests/e2e/, where every test is ``slow``)."""
+
+from __future__ import annotations
+
+import multiprocessing.process
+import subprocess
+from pathlib import Path
+
+import pytest
+
+UNIT = Path(__file__).resolve().parent
+TIMEOUT_S = 300  # a bound on a hang; the whole folder takes well under a minute
+
+
+def _refuse(*args, **kwargs):
+    raise RuntimeError("a unit test started a process; tests that do belong in tests/e2e/")
+
+
+@pytest.fixture(autouse=True)
+def _no_processes(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(subprocess, "Popen", _refuse)
+    monkeypatch.setattr(multiprocessing.process.BaseProcess, "start", _refuse)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A tighter bound on a hang than the e2e default (pyproject's ``timeout``)."""
+    for item in items:
+        if UNIT in item.path.parents and item.get_closest_marker("timeout") is None:
+            item.add_marker(pytest.mark.timeout(TIMEOUT_S))
