@@ -2,7 +2,8 @@
 
 Layout: ``tests/unit/`` runs in the pytest process alone (no subprocess, no process group) and
 is the fast loop, ``python -m pytest -m "not slow"``; ``tests/e2e/`` starts real processes
-(gloo groups, ``python -m ddnerf.train``, torchrun) and every test there is marked ``slow``.
+(gloo groups, ``python -m ddnerf.train``, torchrun) or runs an algorithm for hundreds of rounds
+(``*_convergence.py``), and every test there is marked ``slow``.
 The helpers ``gloo.py`` (``run_group``) and ``quadratic.py`` sit here and import as top-level
 modules from both folders (pyproject's ``pythonpath``), as do the test modules themselves.
 """

@@ -58,28 +58,6 @@ def test_penalty_gradient_and_value_match_autograd() -> None:
     assert got == pytest.approx(float(value.detach()), rel=1e-10)
 
 
-@pytest.mark.parametrize("topology", ["ring", "line", "complete"])
-def test_loopback_cadmm_reaches_consensus_optimum(topology: str) -> None:
-    n = 4
-    _, _, optimum = problem(n)
-    finals = [traj[-1] for traj in loopback_run(n, topology)]
-    for theta in finals:
-        np.testing.assert_allclose(theta, optimum, atol=1e-4)
-
-
-def test_adam_rebuilt_every_round_reaches_it() -> None:
-    # the NeRF default: Adam with fresh moments each round and a decaying learning rate
-    # (a persistent Adam carries momentum across dual updates and stalls ~0.1 away here)
-    n = 4
-    _, _, optimum = problem(n)
-    cfg = AlgorithmConfig(
-        name="cadmm", primal_steps=5, rho=0.5, optimizer="adam", lr=0.05, lr_final=1e-4
-    )
-    assert cfg.reset_optimizer
-    for theta in (traj[-1] for traj in loopback_run(n, "ring", cfg)):
-        np.testing.assert_allclose(theta, optimum, atol=1e-3)
-
-
 def test_independent_agents_do_not_reach_it() -> None:
     # the control: without the exchange each agent stays at its own least-squares solution
     n = 3

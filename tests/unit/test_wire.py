@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 
-import numpy as np
 import pytest
 import quadratic
 import torch
@@ -114,35 +113,6 @@ def test_overlap_hides_the_link_and_delivers_the_previous_round():
 ALGO = AlgorithmConfig(
     name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05
 )
-
-
-def _cadmm(ex, comm: CommConfig, rounds: int) -> np.ndarray:
-    ex.configure(comm)
-    schedule = CommSchedule(ex.graph, comm)
-    algo = quadratic.make_agent(ex.rank, ex.graph.n, ex, ALGO, rounds, schedule)
-    out = quadratic.trajectory(algo, rounds)
-    algo.finish_pending()
-    return out
-
-
-@pytest.mark.parametrize(
-    "comm",
-    [
-        CommConfig(compress="topk", topk_fraction=0.25),
-        CommConfig(compress="int8"),
-        CommConfig(compress="fp16"),
-        CommConfig(overlap=True),
-        CommConfig(overlap=True, compress="fp16"),
-    ],
-    ids=["topk", "int8", "fp16", "overlap", "overlap-fp16"],
-)
-def test_cadmm_still_reaches_the_consensus_optimum(comm):
-    n, rounds = 3, 600
-    _, _, optimum = quadratic.problem(n)
-    ring = build_graph(TopologyConfig(name="ring"), n)
-    runs = LoopbackHub(ring).run(_cadmm, comm, rounds)
-    for traj in runs:
-        assert np.abs(traj[-1] - optimum).max() < 1e-3, np.abs(traj[-1] - optimum).max()
 
 
 def test_dsgd_with_overlap_mixes_the_weights_of_the_round_before():
