@@ -93,6 +93,18 @@ def job_overrides(scene: str, data: Path, run: Multirun) -> list[str]:
     return [*COMMON, *scene_overrides(scene, data), *run.overrides]
 
 
+def quiet_jobs(shared: list[str], sweep_dir: Path) -> list[str]:
+    """The last overrides of a multirun: no progress bars, and job folders under sweep_dir named
+    by the experiment alone (``3_+experiment=baselines-ring3-cadmm``), the key ``finished``
+    looks for."""
+    keep = "[" + ",".join(o.split("=")[0] for o in [*shared, "train.progress"]) + "]"
+    return [
+        "train.progress=false",
+        f"hydra.job.config.override_dirname.exclude_keys={keep}",
+        f"hydra.sweep.dir={sweep_dir}",
+    ]
+
+
 def finished(sweep_dir: Path, name: str) -> bool:
     """Whether sweep_dir holds a finished job of experiment ``name``."""
     return any(sweep_dir.glob(f"*_+experiment={name}/results.json"))
@@ -106,10 +118,7 @@ def run_multirun(scene: str, data: Path, run: Multirun, resume: bool) -> list[st
     names = experiments(run.experiments)
     shared = job_overrides(scene, data, run)
     base = [sys.executable, "-m", "ddnerf.train", "-m", *shared]
-    # job folders named by the experiment alone: "3_+experiment=baselines-ring3-cadmm"
-    keep = "[" + ",".join(o.split("=")[0] for o in [*shared, "train.progress"]) + "]"
-    tail = ["train.progress=false", f"hydra.job.config.override_dirname.exclude_keys={keep}"]
-    tail.append(f"hydra.sweep.dir={sweep_dir}")
+    tail = quiet_jobs(shared, sweep_dir)
     full = [*base, f"+experiment={run.experiments}", *tail]
     if sweep_dir.exists() and not resume:
         sys.exit(f"{sweep_dir} exists; remove it, or pass --resume to run only what is missing")

@@ -83,3 +83,20 @@ def test_a_grid_job_composes_with_the_grid_step_size() -> None:
     assert (cfg.algorithm.name, cfg.topology.name, cfg.agents) == ("dsgd", "ring", 4)
     assert (cfg.algorithm.lr, cfg.algorithm.lr_final) == (0.02, 0.002)
     assert (cfg.model.name, cfg.train.rounds) == ("tiny", 150)
+
+
+def test_a_finished_job_is_found_by_the_folder_hydra_names_it(tmp_path) -> None:
+    register()
+    run = baselines.multiruns("procedural")[0]
+    shared = baselines.job_overrides("procedural", REPO, run)
+    job = [*shared, "+experiment=baselines-ring3-cadmm", *baselines.quiet_jobs(shared, tmp_path)]
+    with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=job, return_hydra_config=True)
+    folder = tmp_path / f"3_{cfg.hydra.job.override_dirname}"
+    assert folder.name == "3_+experiment=baselines-ring3-cadmm"
+    assert not baselines.finished(tmp_path, "baselines-ring3-cadmm")  # not finished yet
+    folder.mkdir()
+    (folder / "results.json").write_text("{}")
+    assert baselines.finished(tmp_path, "baselines-ring3-cadmm")
+    assert not baselines.finished(tmp_path, "baselines-ring3-cadmm-drop25")
+    assert not baselines.finished(tmp_path, "ring3-cadmm")
