@@ -11,12 +11,20 @@ and compares the resolved configs the way results.json records them: the validat
 as plain values. Prints the two job counts; exit status 0 when both sides hold the same configs
 (as a multiset), 1 when they differ (the differing jobs are printed), 2 when the commit cannot
 be read.
+
+    git show c078c2f:benchmarks/results/baselines/report.md > old.md
+    python benchmarks/baselines_check.py --reports old.md benchmarks/results/baselines/report.md
+
+compares two reports of the sweep instead: everything below the header (from the
+``N runs, K scene(s).`` line on) must be the same, except that the run list at the end may
+name other folders for the same runs (the folders are compared by what each run is).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -100,11 +108,44 @@ def compare(ref: str, data: Path) -> tuple[dict[str, str], dict[str, str]]:
     return old, compose_jobs(REPO / "conf", new_sweep(data))
 
 
+def report_body(text: str) -> tuple[list[str], Counter]:
+    """A sweep report without its header, and its run list without the run folders: (the
+    lines from ``N runs, K scene(s).`` to ``## Runs``, each run's description)."""
+    lines = text.splitlines()
+    start = next(
+        i for i, line in enumerate(lines) if re.fullmatch(r"\d+ runs, \d+ scene\(s\)\.", line)
+    )
+    end = lines.index("## Runs")
+    runs = Counter(line.split("`: ", 1)[1] for line in lines[end + 1 :] if line.startswith("- `"))
+    return lines[start:end], runs
+
+
+def compare_reports(old_path: Path, new_path: Path) -> None:
+    """Exits 1 naming the first difference of the two reports' bodies, else prints that they
+    match."""
+    (old, old_runs), (new, new_runs) = (report_body(p.read_text()) for p in (old_path, new_path))
+    for n, (a, b) in enumerate(zip(old, new)):
+        if a != b:
+            sys.exit(f"line {n + 1} below the header differs:\n  {a}\n  {b}")
+    if len(old) != len(new):
+        sys.exit(f"the bodies differ in length: {len(old)} and {len(new)} lines")
+    if old_runs != new_runs:
+        sys.exit(f"the run lists differ: {sorted((old_runs - new_runs) + (new_runs - old_runs))}")
+    print(
+        f"the reports match below their headers ({len(old)} lines, {sum(new_runs.values())} runs)"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--against", required=True, help="the commit of the old sweep")
+    mode = parser.add_mutually_exclusive_group(required=True)
+    mode.add_argument("--against", help="the commit of the old sweep")
+    mode.add_argument("--reports", nargs=2, type=Path, metavar=("OLD", "NEW"))
     parser.add_argument("--data", type=Path, default=default_data_root())
     args = parser.parse_args()
+    if args.reports:
+        compare_reports(*args.reports)
+        return
     old, new = compare(args.against, args.data)
     print(f"{args.against}: {len(old)} jobs; now: {len(new)} jobs over {len(SCENES)} scenes")
     only_old = Counter(old.values()) - Counter(new.values())

@@ -100,3 +100,20 @@ def test_a_finished_job_is_found_by_the_folder_hydra_names_it(tmp_path) -> None:
     assert baselines.finished(tmp_path, "baselines-ring3-cadmm")
     assert not baselines.finished(tmp_path, "baselines-ring3-cadmm-drop25")
     assert not baselines.finished(tmp_path, "ring3-cadmm")
+
+
+def test_two_reports_match_below_the_header_whatever_the_run_folders(tmp_path, capsys) -> None:
+    import baselines_check
+
+    def report(header: str, psnr: str, folder: str) -> Path:
+        path = tmp_path / f"{header}-{psnr}-{folder}.md"
+        body = ["2 runs, 1 scene(s).", "", f"| cadmm | {psnr} |", "", "## Runs", ""]
+        runs = [f"- `{folder}/a`: procedural, 3 agents, ring, cadmm lr=0.01"]
+        runs.append(f"- `{folder}/b`: procedural, 3 agents, ring, dsgd lr=0.01")
+        path.write_text("\n".join([f"# {header}", "", *body, *runs]) + "\n")
+        return path
+
+    baselines_check.compare_reports(report("old", "19.87", "x"), report("new", "19.87", "lr-1e-2"))
+    assert "the reports match below their headers (4 lines, 2 runs)" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="line 3 below the header differs"):
+        baselines_check.compare_reports(report("old", "19.87", "x"), report("old", "19.88", "x"))
