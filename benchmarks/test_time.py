@@ -23,7 +23,7 @@ import time
 
 from common import REPO, machine, machine_block
 
-from ddnerf.eval.report import write_text_atomic
+from ddnerf.io import write_text
 
 
 def cpu_s() -> float:
@@ -69,7 +69,7 @@ def main() -> None:
             "",
         ]
     )
-    write_text_atomic(args.out, text)
+    write_text(args.out, text)
     print(text)
     if proc.returncode != 0:
         print(proc.stdout[-3000:], proc.stderr[-2000:], sep="\n", file=sys.stderr)
