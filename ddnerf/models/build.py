@@ -35,6 +35,7 @@ def hash_grid(cfg: ModelConfig) -> HashGrid:
         log2_table=cfg.hash_log2_table,
         base_res=cfg.hash_base_res,
         max_res=cfg.hash_max_res,
+        kernel=cfg.kernel,
     )
 
 

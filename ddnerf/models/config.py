@@ -83,6 +83,12 @@ class ModelConfig:
     hash_max_res: int = 256
     """Hash grid: cells per side of the finest level (levels in between grow geometrically)."""
 
+    kernel: str = "fused"
+    """Hash grid: the encoding's implementation, ``fused`` (a C++ operator built on first use
+    into torch's extensions cache, several times faster on the CPU; falls back to
+    ``reference`` with one warning where no compiler is found) or ``reference`` (plain
+    PyTorch). Both give the same values and gradients."""
+
     geo_features: int = 15
     """Hash grid: features passed from the density MLP to the colour MLP."""
 

@@ -31,6 +31,11 @@ Implementation notes (what made it fast on CPU, all in plain PyTorch):
       `index_add_` (int64 index; its int32 path is ~20x slower) and gives ∂/∂f analytically.
       Its backward is built from differentiable ops, so double backward (eikonal losses) works.
 
+The encoding has two implementations with the same values and gradients (`HashGrid(kernel=)`):
+"reference", `reference_encode` below, and "fused", the C++ operator of
+`ddnerf.models.hashgrid_kernel`, the default on the CPU (several times faster, see
+benchmarks/results/hashgrid_kernel.md). The notes and timings below are the reference's.
+
 Measured 2026-12-13 by a one-off script timing each variant (not kept in the repository) on a
 2-core Xeon, torch 2.13.0+cpu, float32, N = 65536 points, L = 8, F = 2,
 k = 14, N_min = 16, N_max = 256; forward / forward+backward in ms, best of 8 interleaved rounds
@@ -56,6 +61,8 @@ import math
 
 import torch
 from torch import Tensor, nn
+
+from ddnerf.models.hashgrid_kernel import GridLayout, fused_available, fused_encode
 
 _PRIMES = (1, 2654435761, 805459861)
 _INT32_LIMIT = 2**31
@@ -173,6 +180,58 @@ class _Interpolate(torch.autograd.Function):
         return table_grad, None, torch.stack((d_x, d_y, d_z))
 
 
+KERNELS = ("fused", "reference")
+"""The implementations of the encoding: `HashGrid(kernel=...)`, ``model.kernel``."""
+
+
+def level_multipliers(resolutions: list[int], sizes: list[int], dense: list[bool]) -> Tensor:
+    """Per-level axis multipliers [L, 3]: (1, N_l + 1, (N_l + 1)^2) when dense, else the primes
+    mod T_l; int32 when every product (N_max + 1) · T_l fits, else int64."""
+    fits_int32 = (max(resolutions) + 1) * max(sizes) < _INT32_LIMIT
+    index_dtype = torch.int32 if fits_int32 else torch.int64
+    mults = [
+        (1, res + 1, (res + 1) ** 2) if is_dense else tuple(p % size for p in _PRIMES)
+        for res, size, is_dense in zip(resolutions, sizes, dense)
+    ]
+    return torch.tensor(mults, dtype=index_dtype)
+
+
+def reference_encode(
+    x: Tensor, table: Tensor, layout: GridLayout, mults: Tensor | None = None
+) -> Tensor:
+    """The encoding [N, L · F] of points x [N, 3] in [0, 1]^3 from θ [Σ_l T_l, F], in plain
+    PyTorch (one `_Interpolate` per level); `mults` from `level_multipliers` (made if None)."""
+    sizes, dense = layout.sizes, layout.dense
+    if mults is None:
+        mults = level_multipliers(layout.resolutions, sizes, dense).to(x.device)
+    xt = x.t().contiguous()
+    tables = table.t().contiguous().split(sizes, dim=1)
+    outs = []
+    for level, (res, size) in enumerate(zip(layout.resolutions, sizes)):
+        corner, f = cell_coords(xt, res)
+        rows = corner_index(corner, mults[level], size, dense[level])
+        outs.append(_Interpolate.apply(tables[level], rows, f))
+    return torch.stack(outs).permute(2, 0, 1).reshape(x.shape[0], len(sizes) * table.shape[1])
+
+
+def resolve_kernel(kernel: str) -> str:
+    """The kernel a HashGrid runs: `kernel`, or "reference" when "fused" cannot be built."""
+    if kernel not in KERNELS:
+        raise ValueError(f"kernel must be one of {list(KERNELS)}, got {kernel!r}")
+    if kernel == "fused" and not fused_available():
+        return "reference"
+    return kernel
+
+
+def fused_applies(x: Tensor, table: Tensor) -> bool:
+    """The fused operator covers float32/float64 tensors on the CPU."""
+    return (
+        x.device.type == "cpu"
+        and table.device.type == "cpu"
+        and table.dtype in (torch.float32, torch.float64)
+    )
+
+
 class HashGrid(nn.Module):
     """Multi-resolution hash-grid encoding x [N, 3] -> [y_0(x), ..., y_{L−1}(x)] [N, L · F].
 
@@ -186,6 +245,11 @@ class HashGrid(nn.Module):
         base_res: coarsest resolution N_min (>= 1).
         max_res: finest resolution N_max (>= base_res).
         init_scale: table entries start uniform in (−init_scale, init_scale) (>= 0).
+        kernel: "fused" (default) runs the C++ operator of `ddnerf.models.hashgrid_kernel` for
+            float32/float64 CPU tensors, and the reference elsewhere; when the operator cannot
+            be built it falls back to the reference with one warning. "reference" always runs
+            the plain-PyTorch encoding. Both give the same values and gradients. The kernel in
+            use is `self.kernel`.
 
     Note:
         Not differentiable at cell faces (f_d ∈ {0, 1}), like any trilinear interpolation, and
@@ -200,6 +264,7 @@ class HashGrid(nn.Module):
         base_res: int = 16,
         max_res: int = 256,
         init_scale: float = 1e-4,
+        kernel: str = "fused",
     ) -> None:
         super().__init__()
         _check_args(levels, features, log2_table, base_res, max_res, init_scale)
@@ -212,16 +277,13 @@ class HashGrid(nn.Module):
         self.dense = [
             (res + 1) ** 3 <= size for res, size in zip(self.resolutions, self.table_sizes)
         ]
-        fits_int32 = (max(self.resolutions) + 1) * max(self.table_sizes) < _INT32_LIMIT
-        index_dtype = torch.int32 if fits_int32 else torch.int64
-        mults = [
-            (1, res + 1, (res + 1) ** 2) if dense else tuple(p % size for p in _PRIMES)
-            for res, size, dense in zip(self.resolutions, self.table_sizes, self.dense)
-        ]
+        self.layout = GridLayout(self.resolutions, self.offsets, self.table_sizes, self.dense)
+        mults = level_multipliers(self.resolutions, self.table_sizes, self.dense)
         # Not persistent: constants of the architecture, not state to save or exchange.
-        self.register_buffer("mults", torch.tensor(mults, dtype=index_dtype), persistent=False)
+        self.register_buffer("mults", mults, persistent=False)
         self.table = nn.Parameter(torch.empty(sum(self.table_sizes), features))
         self.reset_parameters()
+        self.kernel = resolve_kernel(kernel)
 
     def reset_parameters(self) -> None:
         """θ ~ U(−init_scale, init_scale), from torch's global generator like nn.Linear."""
@@ -230,7 +292,7 @@ class HashGrid(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"levels={self.levels}, features={self.features}, log2_table={self.log2_table}, "
-            f"resolutions={self.resolutions}, params={self.table.numel()}"
+            f"resolutions={self.resolutions}, params={self.table.numel()}, kernel={self.kernel}"
         )
 
     def corner_indices(self, x: Tensor, level: int) -> Tensor:
@@ -242,14 +304,10 @@ class HashGrid(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         """Encode points x [N, 3] (clamped to [0, 1]^3) into [N, L · F], level-major."""
-        xt = self._points(x).t().contiguous()
-        tables = self.table.t().contiguous().split(self.table_sizes, dim=1)
-        outs = []
-        for level, (res, size) in enumerate(zip(self.resolutions, self.table_sizes)):
-            corner, f = cell_coords(xt, res)
-            rows = corner_index(corner, self.mults[level], size, self.dense[level])
-            outs.append(_Interpolate.apply(tables[level], rows, f))
-        return torch.stack(outs).permute(2, 0, 1).reshape(x.shape[0], self.out_dim)
+        x = self._points(x)
+        if self.kernel == "fused" and fused_applies(x, self.table):
+            return fused_encode(x, self.table, self.layout)
+        return reference_encode(x, self.table, self.layout, mults=self.mults)
 
     def _points(self, x: Tensor) -> Tensor:
         if x.ndim != 2 or x.shape[1] != 3:
