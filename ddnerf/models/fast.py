@@ -36,6 +36,8 @@ class FastField(nn.Module):
         width: hidden units of both MLPs.
         geo_features: G, features passed from the density MLP to the colour MLP.
         dir_freqs: octaves of the direction encoding.
+        march: render with `ddnerf.rendering.marching` (only the occupied samples are
+            composited; the same result as the dense renderer, cheaper) where it applies.
     """
 
     def __init__(
@@ -45,11 +47,13 @@ class FastField(nn.Module):
         width: int,
         geo_features: int,
         dir_freqs: int,
+        march: bool = True,
     ) -> None:
         super().__init__()
         self.grid = grid
         self.occupancy = occupancy
         self.bound = occupancy.bound
+        self.march = march
         self.density_net = nn.Sequential(
             nn.Linear(grid.out_dim, width), nn.ReLU(), nn.Linear(width, 1 + geo_features)
         )
@@ -69,6 +73,18 @@ class FastField(nn.Module):
         """σ [N] at points [N, 3], without skipping (what the occupancy grid measures)."""
         return self.features(points)[0]
 
+    def packed(self, points: Tensor, ray: Tensor | None, dirs: Tensor) -> tuple[Tensor, Tensor]:
+        """rgb [M, 3] and σ [M] at points [M, 3], all evaluated (the caller has dropped the
+        skipped samples). Seen along ``dirs[ray]`` for one direction per ray (dirs [N, 3],
+        ray [M] in [0, N); each ray's direction is encoded once), or along dirs [M, 3] when
+        `ray` is None."""
+        sigma, geo = self.features(points)
+        d_enc = self.dir_enc(F.normalize(dirs, dim=-1))
+        if ray is not None:
+            d_enc = d_enc[ray]
+        rgb = torch.sigmoid(self.color_net(torch.cat((geo, d_enc), dim=-1)))
+        return rgb, sigma
+
     def forward(self, points: Tensor, dirs: Tensor) -> tuple[Tensor, Tensor]:
         """rgb [..., 3] and σ [...] at points [..., 3] seen along dirs [..., 3] (or one per ray,
         [N, 1, 3] for points [N, S, 3])."""
@@ -80,10 +96,10 @@ class FastField(nn.Module):
         sigma = points.new_zeros(points.shape[0])
         rgb = points.new_zeros(points.shape[0], 3)
         if keep.numel():
-            sigma_kept, geo = self.features(points[keep])
-            ray = keep // shape[-1] if per_ray else keep
-            d_enc = self.dir_enc(F.normalize(dirs[ray], dim=-1))
-            rgb_kept = torch.sigmoid(self.color_net(torch.cat((geo, d_enc), dim=-1)))
+            if per_ray:
+                rgb_kept, sigma_kept = self.packed(points[keep], keep // shape[-1], dirs)
+            else:  # one direction per sample: encode only the kept ones
+                rgb_kept, sigma_kept = self.packed(points[keep], None, dirs[keep])
             sigma = sigma.index_put((keep,), sigma_kept)
             rgb = rgb.index_put((keep,), rgb_kept)
         return rgb.reshape(*shape, 3), sigma.reshape(shape)

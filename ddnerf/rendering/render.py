@@ -13,6 +13,7 @@ from torch import Tensor
 
 from ddnerf.models.config import ModelConfig
 from ddnerf.models.nerf import NeRF
+from ddnerf.rendering.marching import marching_applies, render_marched
 from ddnerf.rendering.sampling import points_along_rays, sample_pdf, stratified_samples
 from ddnerf.rendering.volume import (
     accumulation,
@@ -137,6 +138,11 @@ def render_rays(
     """
     perturb = train and cfg.perturb
     noise_std = cfg.raw_noise_std if train else 0.0
+    if marching_applies(model.coarse, cfg.n_fine, noise_std):  # same result, occupied only
+        return render_marched(
+            model.coarse, origins, dirs, cfg.n_coarse, near, far, white_background, perturb,
+            generator, viewdirs,
+        )  # fmt: skip
     t = stratified_samples(
         near, far, origins.shape[0], cfg.n_coarse, perturb, generator, origins.device, origins.dtype
     )
