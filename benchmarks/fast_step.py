@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import copy
 import dataclasses
+import os
 import statistics
 import sys
 import tempfile
@@ -151,6 +152,7 @@ def report(args, mach, warm_s, occupied, times, tables) -> str:  # noqa: ANN001
         f"Command: `python benchmarks/fast_step.py {' '.join(sys.argv[1:])}`",
         "",
         machine_block(mach),
+        f"- Load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
         "- The machine was shared with other jobs: expect ±10 % or worse on single numbers;",
         "  the variants ran interleaved, so their ratios are the comparison.",
         f"- Config: `{' '.join(overrides(Path('DATA')))}`, {args.threads} threads; "

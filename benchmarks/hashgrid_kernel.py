@@ -15,6 +15,7 @@ Sizes: ``--config fast`` is model=fast's grid (8 levels, 2^14 rows, 2 features, 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import time
@@ -106,6 +107,7 @@ def report(rows: list[dict], args: argparse.Namespace, load_s: float) -> str:
         f"Command: `python benchmarks/hashgrid_kernel.py {' '.join(sys.argv[1:])}`",
         "",
         machine_block(machine()),
+        f"- Load average (1 min) at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores",
         "- The machine was shared with other jobs (expect ±10 % or worse on single numbers;",
         "  the kernels ran interleaved, so their ratios are the comparison); float32",
         f"- {args.points} uniform random points in [0, 1]³, {args.rounds} interleaved rounds "
