@@ -112,3 +112,12 @@ def test_dense_path_where_packing_does_not_apply() -> None:
     assert not marching.marching_applies(field, 0, 0.0)
     nerf = build_model(dataclasses.replace(ModelConfig(), fine=False, n_fine=0)).coarse
     assert not marching.marching_applies(nerf, 0, 0.0)
+
+
+def test_no_occupied_sample_renders_the_background() -> None:
+    model = trained_like_model()
+    model.coarse.occupancy.density.zero_()  # every cell at the cut-off 0: all skipped
+    model.coarse.occupancy.cutoff.zero_()
+    origins, dirs = rays(8)
+    out = render.render_rays(origins, dirs, model, FAST, 0.5, 4.5, True, True)
+    assert torch.equal(out["rgb"], torch.ones(8, 3)) and torch.equal(out["acc"], torch.zeros(8))
