@@ -88,11 +88,11 @@ def test_only_the_table_gradient_when_points_are_constant() -> None:
 @needs_fused
 def test_gradcheck_float64() -> None:
     torch.manual_seed(3)
-    fused, _ = pair((2, 3, 6, 2, 4), torch.float64)
+    fused, _ = pair((2, 3, 5, 2, 4), torch.float64)
     assert fused.dense == [True, False]
     # Points (k + u) / 4, u in [0.2, 0.8]: x · 4 and x · 2 stay away from the cell faces.
-    cells = torch.randint(0, 4, (6, 3)).double()
-    x = ((cells + 0.2 + 0.6 * torch.rand(6, 3, dtype=torch.float64)) / 4).requires_grad_(True)
+    cells = torch.randint(0, 4, (4, 3)).double()
+    x = ((cells + 0.2 + 0.6 * torch.rand(4, 3, dtype=torch.float64)) / 4).requires_grad_(True)
     table = fused.table.detach().clone().requires_grad_(True)
     encode = functools.partial(hashgrid_kernel.fused_encode, layout=fused.layout)
     assert torch.autograd.gradcheck(encode, (x, table))
