@@ -95,7 +95,8 @@ class AgentRun:
             "rank": self.info.rank,
             "algorithm": self.cfg.algorithm.name,
             "parameters": self.algo.flat.numel,
-            "model": self.config["model"],
+            # the kernel computes the same values: a run may resume with the other one
+            "model": {k: v for k, v in self.config["model"].items() if k != "kernel"},
             "compress": self.cfg.comm.compress,
         }
 

@@ -91,6 +91,9 @@ class HashGridSettings:
         hash_max_res: cells per side of the finest level (levels in between grow
             geometrically).
         geo_features: features passed from the geometry MLP to the colour MLP.
+        kernel: the encoding's implementation, a key of ``hashgrid.KERNELS``: ``fused`` (a C++
+            operator built on first use into torch's extensions cache; without a compiler, one
+            warning and the reference) or ``reference`` (plain PyTorch); the same values.
     """
 
     width: int = 64
@@ -100,8 +103,13 @@ class HashGridSettings:
     hash_base_res: int = 16
     hash_max_res: int = 256
     geo_features: int = 15
+    kernel: str = "fused"
 
     def check_grid(self) -> None:
+        from ddnerf.models.hashgrid import KERNELS
+
+        if self.kernel not in KERNELS:
+            raise ValueError(f"model.kernel must be one of {list(KERNELS)}, got {self.kernel!r}")
         check_min("width", self.width, 1)
         for name, low in (
             ("hash_levels", 1), ("hash_features", 1), ("hash_log2_table", 4),

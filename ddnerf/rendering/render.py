@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from ddnerf.rendering.marching import marching_applies, render_marched
 from ddnerf.rendering.sampling import points_along_rays, sample_pdf, stratified_samples
 from ddnerf.rendering.volume import (
     accumulation,
@@ -141,6 +142,11 @@ def render_rays(
         "rgb" [N, 3], "depth" [N] and "acc" [N] of the final pass, plus "rgb_coarse" [N, 3]
         when the hierarchical pass ran.
     """
+    if marching_applies(field, n_importance, noise_std):  # the same result, occupied samples only
+        return render_marched(
+            field, origins, dirs, n_samples, near, far, white_background, perturb, generator,
+            viewdirs,
+        )
     t = stratified_samples(
         near, far, n_samples, n_rays=origins.shape[0], perturb=perturb, generator=generator,
         device=origins.device, dtype=origins.dtype,
