@@ -36,14 +36,18 @@ import math
 from dataclasses import asdict
 from pathlib import Path
 
-import cv2
 import numpy as np
-import trimesh
 
-from ddnerf.data.blender import as_matrix, read_json
-from ddnerf.data.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
+from ddnerf.data.primitives import PATTERNS, Primitive
 from ddnerf.data.procedural import AMBIENT, LIGHT, publish_generated
-from ddnerf.data.views import DatasetError
+from ddnerf.data.sequence import (
+    Camera,
+    is_generated,
+    read_scene,
+    render_view,
+    write_camera_and_mesh,
+    write_frames,
+)
 
 FORMAT_VERSION = 1
 WALL_HEIGHT, THICK, DOOR_Y = 2.4, 0.1, 0.6
@@ -232,56 +236,26 @@ def image_size(width: int) -> tuple[int, int]:
     return int(math.floor(0.75 * width + 0.5)), int(width)
 
 
-def render_frame(prims: list[Primitive], c2w: np.ndarray, width: int) -> tuple[np.ndarray, ...]:
-    """Ray-cast one view: (rgb float64 [H, W, 3] in [0, 1], z-depth float64 [H, W], 0 = miss).
-
-    ``d = R [(u + ½ − W/2)/f, −(v + ½ − H/2)/f, −1]`` with f = W/2, so the nearest hit
-    ``t* = min_p t_p`` is the z-depth; missed pixels are black.
-    """
+def room_camera(width: int) -> Camera:
+    """Horizontal field of view 90°: ``f_x = f_y = ½ W``, principal point at the image centre."""
     height, width = image_size(width)
-    focal = 0.5 * width
-    u = (np.arange(width) + 0.5 - 0.5 * width) / focal
-    v = (np.arange(height) + 0.5 - 0.5 * height) / focal
-    uu, vv = np.meshgrid(u, v, indexing="xy")
-    d = np.stack([uu, -vv, -np.ones_like(uu)], -1).reshape(-1, 3) @ c2w[:3, :3].T
-    o = np.broadcast_to(c2w[:3, 3], d.shape)
-    rgb, t = ray_cast(prims, o, d, LIGHT, AMBIENT, background=0.0)
-    depth = np.where(np.isfinite(t), t, 0.0)
-    return rgb.reshape(height, width, 3), depth.reshape(height, width)
+    return Camera(width, height, 0.5 * width, 0.5 * width, 0.5 * width, 0.5 * height)
 
 
-def _write_frames(folder: Path, prims: list[Primitive], poses: np.ndarray, width: int) -> None:
-    """Render every pose into ``folder/results`` and write ``traj.txt``."""
-    (folder / "results").mkdir()
-    lines = []
-    for i, c2w in enumerate(poses):
-        rgb, depth = render_frame(prims, c2w, width)
-        bgr = np.round(255.0 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)[..., ::-1]
-        units = np.round(depth * DEPTH_SCALE)
-        if units.max() > np.iinfo(np.uint16).max:
-            raise ValueError(f"room: depth {depth.max():.2f} m does not fit a uint16 PNG")
-        for name, image, flags in (
-            (f"frame{i:06d}.jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95]),
-            (f"depth{i:06d}.png", units.astype(np.uint16), []),
-        ):
-            if not cv2.imwrite(str(folder / "results" / name), np.ascontiguousarray(image), flags):
-                raise OSError(f"{folder / 'results' / name}: could not be written")
-        opencv = c2w.copy()
-        opencv[:3, 1:3] *= -1.0  # Blender (y up, z backwards) -> OpenCV (y down, z forward)
-        lines.append(" ".join(f"{x:.9g}" for x in opencv.reshape(-1)))
-    (folder / "traj.txt").write_text("\n".join(lines) + "\n")
+def render_frame(prims: list[Primitive], c2w: np.ndarray, width: int) -> tuple[np.ndarray, ...]:
+    """Ray-cast one view (``sequence.render_view`` with ``room_camera(width)``): rgb float64
+    [H, W, 3] in [0, 1] and z-depth float64 [H, W], 0 = miss."""
+    return render_view(prims, c2w, room_camera(width))
 
 
 def _write_room(folder: Path, params: dict) -> None:
     """Write every file of the room into ``folder``; ``scene.json`` last."""
     prims = sample_room(params["seed"])
     frames, count = params["frames"], params["trajectories"]
-    _write_frames(folder, prims, room_poses(params["seed"], frames, count), params["width"])
-    height, width = image_size(params["width"])
-    camera = {"w": width, "h": height, "fx": 0.5 * width, "fy": 0.5 * width}
-    camera.update(cx=0.5 * width - 0.5, cy=0.5 * height - 0.5, scale=DEPTH_SCALE)
-    (folder / "cam_params.json").write_text(json.dumps({"camera": camera}, indent=1))
-    trimesh.util.concatenate([primitive_mesh(p) for p in prims]).export(folder / "mesh.ply")
+    camera = room_camera(params["width"])
+    poses = room_poses(params["seed"], frames, count)
+    write_frames(folder, prims, poses, camera, DEPTH_SCALE, "room")
+    write_camera_and_mesh(folder, prims, camera, DEPTH_SCALE)
     scene = {
         "format_version": FORMAT_VERSION,
         "kind": "room",
@@ -326,36 +300,15 @@ def read_room_scene(root: str | Path) -> dict:
         DatasetError: the file is missing, not JSON, not a room of this format version, or its
             bounds or trajectories are malformed.
     """
-    path = Path(root) / "scene.json"
-    scene = read_json(path, "room scene")
-    if scene.get("kind") != "room" or scene.get("format_version") != FORMAT_VERSION:
-        raise DatasetError(f"{path}: not a room scene of format version {FORMAT_VERSION}")
-    for key in ("params", "bounds", "zones", "trajectories", "primitives"):
-        if key not in scene:
-            raise DatasetError(f"{path}: missing key '{key}'")
-    bounds = as_matrix(scene["bounds"], (2, 3), path, "'bounds'")
-    if not (bounds[0] < bounds[1]).all():
-        raise DatasetError(f"{path}: 'bounds' minimum must be below its maximum on every axis")
-    ranges = scene["trajectories"]
-    ok = isinstance(ranges, list) and all(
-        isinstance(r, list) and len(r) == 2 and all(type(i) is int for i in r) and 0 <= r[0] < r[1]
-        for r in ranges
-    )
-    if not ok or not ranges:
-        raise DatasetError(f"{path}: 'trajectories' must be a list of [first, end) frame ranges")
-    return scene
+    return read_scene(root, "room", FORMAT_VERSION, SCENE_KEYS)
+
+
+SCENE_KEYS = ("params", "bounds", "zones", "trajectories", "primitives")
 
 
 def _is_room(root: Path, params: dict) -> bool:
     """Whether ``root`` holds a complete room generated with exactly ``params``."""
-    try:
-        scene = json.loads((root / "scene.json").read_text())
-    except (OSError, ValueError):
-        return False
-    if not isinstance(scene, dict):
-        return False
-    ours = scene.get("kind") == "room" and scene.get("format_version") == FORMAT_VERSION
-    return ours and scene.get("params") == params
+    return is_generated(root, params, "room", FORMAT_VERSION)
 
 
 def generate_room(
