@@ -1,5 +1,6 @@
-"""Datasets: readers, the procedural scene and room, camera rays and view partitions."""
+"""Datasets: readers, the procedural scene, room and apartments, camera rays and view partitions."""
 
+from ddnerf.data.apartment import ApartmentSettings, generate_apartment
 from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig
 from ddnerf.data.load import DATASETS, evenly_spaced, load_dataset, prepare_scene
@@ -11,6 +12,7 @@ from ddnerf.data.room import generate_room, read_room_scene
 from ddnerf.data.views import DatasetError, Views
 
 __all__ = [
+    "ApartmentSettings",
     "DATASETS",
     "PARTITIONS",
     "DatasetConfig",
@@ -20,6 +22,7 @@ __all__ = [
     "camera_rays",
     "evenly_spaced",
     "generate_procedural",
+    "generate_apartment",
     "generate_room",
     "load_blender",
     "load_dataset",

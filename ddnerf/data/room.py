@@ -63,7 +63,7 @@ DEPTH_SCALE = 6553.5
 """PNG depth units per metre (Replica's); 65535 units = 10 m, beyond the room's 7.6 m diagonal."""
 
 
-def _box(lo: tuple, hi: tuple, colors: tuple, pattern: str, frequency: float) -> Primitive:
+def corner_box(lo: tuple, hi: tuple, colors: tuple, pattern: str, frequency: float) -> Primitive:
     """Axis-aligned box from its corners."""
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     return Primitive(
@@ -76,7 +76,7 @@ def _r(values: object) -> tuple[float, ...]:
     return tuple(round(float(v), 6) for v in values)
 
 
-def _colors(hue: float, sat: tuple[float, float], val: tuple[float, float]) -> tuple:
+def two_tone(hue: float, sat: tuple[float, float], val: tuple[float, float]) -> tuple:
     """A light and a dark albedo of one hue, for a pattern to alternate between."""
     light = colorsys.hsv_to_rgb(hue % 1.0, sat[0], val[0])
     dark = colorsys.hsv_to_rgb((hue + 0.04) % 1.0, sat[1], val[1])
@@ -86,7 +86,7 @@ def _colors(hue: float, sat: tuple[float, float], val: tuple[float, float]) -> t
 def zone_shell(zone: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
     """Zone ``zone``'s floor, long-wall, end-wall and partition-face boxes in its own colours."""
     xa, xb = SEGMENTS_X[zone], SEGMENTS_X[zone + 1]
-    wall = _colors(hue, (0.35, 0.55), (0.9, 0.6))
+    wall = two_tone(hue, (0.35, 0.55), (0.9, 0.6))
     pattern, freq = str(rng.choice(["checker", "stripes"])), float(rng.uniform(2.5, 4.0))
     boxes = [((xa, 2.0, 0.0), (xb, 2.1, WALL_HEIGHT)), ((xa, -2.1, 0.0), (xb, -2.0, WALL_HEIGHT))]
     if zone == 0:
@@ -97,10 +97,10 @@ def zone_shell(zone: int, hue: float, rng: np.random.Generator) -> list[Primitiv
         if abs(x) == 1.0:
             near_x = x + (THICK / 2 if x == xa else -THICK / 2)
             boxes.append(((min(x, near_x), -2.0, 0.0), (max(x, near_x), DOOR_Y, WALL_HEIGHT)))
-    prims = [_box(lo, hi, wall, pattern, freq) for lo, hi in boxes]
-    floor = _colors(hue + 0.5, (0.25, 0.45), (0.8, 0.45))
+    prims = [corner_box(lo, hi, wall, pattern, freq) for lo, hi in boxes]
+    floor = two_tone(hue + 0.5, (0.25, 0.45), (0.8, 0.45))
     tiles = float(rng.uniform(1.5, 2.5))
-    prims.append(_box((xa, -2.1, -THICK), (xb, 2.1, 0.0), floor, "checker", tiles))
+    prims.append(corner_box((xa, -2.1, -THICK), (xb, 2.1, 0.0), floor, "checker", tiles))
     return prims
 
 
@@ -149,11 +149,11 @@ def _place(rng: np.random.Generator, kind: str, zone: int, placed: list) -> tupl
     raise RuntimeError(f"room: could not place a {kind} in zone {ZONES[zone][0]}")
 
 
-def _look(rng: np.random.Generator, hue: float) -> tuple:
+def furniture_look(rng: np.random.Generator, hue: float) -> tuple:
     """Colours, pattern and frequency of one piece of furniture, as in ``procedural``."""
     pattern = str(rng.choice(PATTERNS))
     freq = 2.0 * int(rng.integers(2, 5)) if pattern == "sectors" else float(rng.uniform(4, 8))
-    return _colors(hue, (0.7, 0.55), (0.92, 0.45)), pattern, freq
+    return two_tone(hue, (0.7, 0.55), (0.92, 0.45)), pattern, freq
 
 
 def zone_furniture(zone: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
@@ -164,7 +164,7 @@ def zone_furniture(zone: int, hue: float, rng: np.random.Generator) -> list[Prim
     placed: list = []
     prims = []
     for kind in kinds:
-        colors, pattern, freq = _look(rng, hue + rng.uniform(0.2, 0.8))
+        colors, pattern, freq = furniture_look(rng, hue + rng.uniform(0.2, 0.8))
         if kind == "ball":  # resting on the table, top ≤ 0.95 m: clear of the cameras
             table = prims[0]
             r = float(rng.uniform(0.08, 0.1))
