@@ -105,6 +105,49 @@ def hold_out(count: int, every: int) -> tuple[np.ndarray, np.ndarray]:
     return idx[idx % every != 0], idx[::every]
 
 
+def trajectory_labels(count: int, trajectories: int) -> np.ndarray:
+    """Trajectory of each of ``count`` frames, int64 [N], for a sequence that is T trajectories
+    one after another with equal frame counts, the first N mod T one frame longer (the chunks
+    of ``np.array_split``, as ``contiguous`` cuts a view order).
+
+    Raises:
+        ValueError: T < 1 or T > N.
+    """
+    if not 1 <= trajectories <= count:
+        raise ValueError(f"trajectories={trajectories} must be in 1..{count} (the frame count)")
+    sizes = [len(c) for c in np.array_split(np.arange(count), trajectories)]
+    return np.repeat(np.arange(trajectories), sizes)
+
+
+def hold_out_by_trajectory(labels: np.ndarray, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) indices where each trajectory holds out its own frames 0, k, 2k, ...
+    (counted within the trajectory, k = ``every``), so no trajectory lends a frame to another's
+    share.
+
+    With ``labels = trajectory_labels(N, T)`` the trajectories have n or n + 1 frames (the
+    longer first) and keep f(n) or f(n + 1) training frames, f(m) = m − ⌈m / k⌉; as
+    f(n + 1) − f(n) ∈ {0, 1}, the training counts are again equal with the longer first, which is
+    exactly how ``contiguous`` cuts the training views: agent t gets trajectory t's frames. A
+    global ``hold_out(N, k)`` does not: with 3 x 75 frames and k = 8 it keeps 196 frames, cut
+    66 / 65 / 65, while trajectory 0 keeps 65, so agent 0 gets trajectory 1's first frame.
+
+    Args:
+        labels: int [N], the trajectory of each frame, non-decreasing (sequence order).
+        every: k >= 2.
+
+    Raises:
+        ValueError: ``every`` < 2, or labels that decrease.
+    """
+    if every < 2:
+        raise ValueError(f"hold_every={every} must be >= 2")
+    labels = np.asarray(labels).reshape(-1)
+    if (np.diff(labels) < 0).any():
+        raise ValueError("trajectory labels must be non-decreasing (frames in sequence order)")
+    first = np.searchsorted(labels, labels, side="left")  # each frame's trajectory start
+    test = (np.arange(len(labels)) - first) % every == 0
+    return np.flatnonzero(~test), np.flatnonzero(test)
+
+
 def select_views(poses: np.ndarray, num_views: int) -> np.ndarray:
     """Choose ``num_views`` well-spread views by farthest-point sampling of camera centres.
 

@@ -45,7 +45,7 @@ from ddnerf.data.blender import (
     require_file,
     scene_folder,
 )
-from ddnerf.data.partition import hold_out
+from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger("ddnerf")
@@ -317,14 +317,19 @@ def load_replica(
     near: float = 0.05,
     far: float = 12.0,
     depth_scale: float | None = None,
+    trajectories: int | None = None,
 ) -> tuple[Views, Views]:
     """Load an RGB-D sequence (layouts in the module doc) as (train, test) views.
 
     Frames whose depth image is all zero are skipped with a warning. Of the rest, in sequence
     order, frames 0, k, 2k, ... (k = ``hold_every``) are the test split and the others train;
-    both keep the sequence (trajectory) order. Downscaling by d crops the image to a multiple
-    of d (floor), averages colour over d x d blocks (``cv2.INTER_AREA``), keeps the depth of
-    the pixel nearest each block's centre (``downscale_nearest``) and divides f_x, f_y, c_x,
+    both keep the sequence (trajectory) order. With ``trajectories`` = T, the sequence is T
+    trajectories one after another (``partition.trajectory_labels`` of all its frames) and each
+    holds out its own frames 0, k, 2k, ... (``partition.hold_out_by_trajectory``), so that
+    ``contiguous`` gives agent t the training frames of trajectory t (if no frame of the
+    sequence is skipped). Downscaling by d crops the image to a multiple of d (floor), averages
+    colour over d x d blocks (``cv2.INTER_AREA``), keeps the depth of the pixel nearest each
+    block's centre (``downscale_nearest``) and divides f_x, f_y, c_x,
     c_y by d.
 
     Args:
@@ -335,6 +340,7 @@ def load_replica(
         far: far bound stored in the views, metres.
         depth_scale: PNG depth units per metre; None takes ``cam_params.json``'s ``scale`` or
             the layout's default (6553.5 for Replica, 1000 for Apartment).
+        trajectories: None (one hold-out over the whole sequence) or T >= 1, see above.
 
     Returns:
         (train, test) with images, depths in metres, Blender-convention poses and intrinsics.
@@ -344,7 +350,8 @@ def load_replica(
             unpaired colour and depth files, sizes that differ (from each other, the camera's
             w x h or the colour image), a trajectory of another length than the frames, a
             malformed or non-rigid pose, or when every depth image is all zero.
-        ValueError: ``depth_scale`` not a finite number > 0, or ``hold_every`` < 2.
+        ValueError: ``depth_scale`` not a finite number > 0, ``hold_every`` < 2, or
+            ``trajectories`` not in 1..(number of frames).
     """
     if depth_scale is not None and not 0.0 < depth_scale < math.inf:
         raise ValueError(f"depth_scale={depth_scale!r} must be a finite number > 0")
@@ -366,7 +373,11 @@ def load_replica(
     frames = _read_frames(pairs, camera, source, scale, factor)
     if not frames.kept:
         raise DatasetError(f"{root}: every depth image is all zero; no frame to load")
-    train, test = hold_out(len(frames.kept), hold_every)
+    if trajectories is None:
+        train, test = hold_out(len(frames.kept), hold_every)
+    else:
+        labels = trajectory_labels(len(pairs), trajectories)[frames.kept]
+        train, test = hold_out_by_trajectory(labels, hold_every)
     if len(train) == 0:
         raise DatasetError(
             f"{root}: {len(frames.kept)} frame(s) leave no training view with "
