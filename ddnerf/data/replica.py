@@ -45,6 +45,7 @@ from ddnerf.data.blender import (
     require_file,
     scene_folder,
 )
+from ddnerf.data.frames import EncodedFrames, FrameBuffer
 from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
 from ddnerf.data.views import DatasetError, Views
 
@@ -222,8 +223,9 @@ def _parse_camera(path: Path, default_scale: float) -> dict:
     return out
 
 
-def read_depth(path: Path, scale: float) -> np.ndarray:
-    """A uint16 depth PNG in metres, ``value / scale``, float32 [H, W] (0: no measurement).
+def read_depth(path: Path, scale: float | None) -> np.ndarray:
+    """A uint16 depth PNG in metres, ``value / scale``, float32 [H, W] (0: no measurement); with
+    ``scale`` None the uint16 values as read.
 
     Raises:
         DatasetError: the file does not decode or is not single-channel 16 bit.
@@ -236,7 +238,24 @@ def read_depth(path: Path, scale: float) -> np.ndarray:
         raise DatasetError(
             f"{path}: depth must be a single-channel 16-bit PNG, got {raw.dtype} {raw.shape}"
         )
-    return (raw.astype(np.float64) / scale).astype(np.float32)
+    return raw if scale is None else (raw.astype(np.float64) / scale).astype(np.float32)
+
+
+def read_colour_u8(path: Path) -> np.ndarray:
+    """An 8-bit colour image as uint8 RGB [H, W, 3] (grey repeated, alpha dropped).
+
+    Raises:
+        DatasetError: the file does not decode or is not 8 bit.
+    """
+    require_file(path, "image")
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None:
+        raise DatasetError(f"{path}: image could not be decoded (truncated or not an image)")
+    if raw.dtype != np.uint8:
+        raise DatasetError(f"{path}: a frame store keeps 8-bit colour, this image is {raw.dtype}")
+    if raw.ndim == 2:
+        return np.repeat(raw[..., None], 3, axis=-1)
+    return np.ascontiguousarray(raw[..., 2::-1])
 
 
 def crop_to_multiple(image: np.ndarray, factor: int) -> np.ndarray:
@@ -278,11 +297,12 @@ def _check_sizes(
 
 class Frames(NamedTuple):
     """The frames kept (a depth measurement), downscaled: indices into the sequence, images
-    float32 [H, W, 3], depths float32 [H, W] metres, file sizes in bytes (colour + depth)."""
+    float32 [H, W, 3], depths float32 [H, W] metres (per-frame arrays, or a frame store of
+    all of them), file sizes in bytes (colour + depth)."""
 
     kept: list[int]
-    images: list[np.ndarray]
-    depths: list[np.ndarray]
+    images: list[np.ndarray] | EncodedFrames
+    depths: list[np.ndarray] | EncodedFrames
     sizes: list[int]
 
 
@@ -310,6 +330,47 @@ def _read_frames(
     return Frames(kept, images, depths, sizes)
 
 
+def _read_encoded(
+    pairs: list[tuple[Path, Path]],
+    camera: dict,
+    source: str,
+    scale: float,
+    factor: int,
+    folder: str | Path | None,
+) -> Frames:
+    """``_read_frames`` into a frame store (``frames``): colour uint8 (area-downscaled in uint8),
+    depth uint16, decoded as ``value / 255`` and ``value / scale``; in memory (``folder`` None)
+    or in files mapped from ``folder``."""
+    kept, sizes, first, stores = [], [], None, None
+    try:
+        for i, (colour, depth) in enumerate(pairs):
+            rgb, z = read_colour_u8(colour), read_depth(depth, None)
+            _check_sizes(colour, depth, rgb, z, first, camera, source)
+            if first is None:
+                first = (colour, rgb.shape[:2])
+                if min(first[1]) < factor:
+                    raise DatasetError(f"{colour}: downscale {factor} exceeds the image size")
+                h, w = (n // factor for n in rgb.shape[:2])
+                stores = (
+                    FrameBuffer(len(pairs), (h, w, 3), np.uint8, folder),
+                    FrameBuffer(len(pairs), (h, w), np.uint16, folder),
+                )
+            if not z.any():
+                log.warning("%s: depth image is all zero (no measurement); frame skipped", depth)
+                continue
+            small = area_downscale(np.ascontiguousarray(crop_to_multiple(rgb, factor)), factor)
+            stores[0].put(len(kept), small)
+            stores[1].put(len(kept), downscale_nearest(z, factor))
+            kept.append(i)
+            sizes.append(colour.stat().st_size + depth.stat().st_size)
+        images = stores[0].finish(len(kept), 255.0, wide=False)
+        depths = stores[1].finish(len(kept), scale, wide=True)
+    finally:
+        for store in stores or ():
+            store.close()
+    return Frames(kept, images, depths, sizes)
+
+
 def load_replica(
     root: str | Path,
     downscale: int = 1,
@@ -318,6 +379,7 @@ def load_replica(
     far: float = 12.0,
     depth_scale: float | None = None,
     trajectories: int | None = None,
+    frame_store: str | Path | None = None,
 ) -> tuple[Views, Views]:
     """Load an RGB-D sequence (layouts in the module doc) as (train, test) views.
 
@@ -341,6 +403,9 @@ def load_replica(
         depth_scale: PNG depth units per metre; None takes ``cam_params.json``'s ``scale`` or
             the layout's default (6553.5 for Replica, 1000 for Apartment).
         trajectories: None (one hold-out over the whole sequence) or T >= 1, see above.
+        frame_store: None: images and depths as float32 arrays; "memory": kept as read, colour
+            uint8 and depth uint16, decoded where used (``frames.EncodedFrames``; a downscaled
+            colour is averaged in uint8); a folder: the same in files mapped from there.
 
     Returns:
         (train, test) with images, depths in metres, Blender-convention poses and intrinsics.
@@ -370,7 +435,11 @@ def load_replica(
         check_pose(c2w, trajectory, where)
     camera, source = read_camera(root, layout)
     scale = camera["scale"] if depth_scale is None else float(depth_scale)
-    frames = _read_frames(pairs, camera, source, scale, factor)
+    if frame_store is None:
+        frames = _read_frames(pairs, camera, source, scale, factor)
+    else:
+        folder = None if str(frame_store) == "memory" else frame_store
+        frames = _read_encoded(pairs, camera, source, scale, factor, folder)
     if not frames.kept:
         raise DatasetError(f"{root}: every depth image is all zero; no frame to load")
     if trajectories is None:
@@ -406,7 +475,7 @@ def _views(
     k = np.array([camera["fx"], camera["fy"], camera["cx"] + 0.5, camera["cy"] + 0.5]) / factor
     height, width = frames.images[0].shape[:2]
     return Views(
-        images=np.stack([frames.images[i] for i in idx]),
+        images=_stack(frames.images, idx),
         poses=c2w.astype(np.float32),
         focal=float(k[0]),
         height=height,
@@ -414,7 +483,14 @@ def _views(
         near=float(bounds[0]),
         far=float(bounds[1]),
         names=[names[i] for i in idx],
-        depths=np.stack([frames.depths[i] for i in idx]),
+        depths=_stack(frames.depths, idx),
         file_bytes=np.asarray([frames.sizes[i] for i in idx], dtype=np.int64),
         intrinsics=np.tile(k.astype(np.float32), (len(idx), 1)),
     )
+
+
+def _stack(frames: list[np.ndarray] | EncodedFrames, idx: np.ndarray) -> np.ndarray | EncodedFrames:
+    """The frames ``idx``: stacked from per-frame arrays, or taken from a frame store."""
+    if isinstance(frames, EncodedFrames):
+        return frames.take(idx)
+    return np.stack([frames[i] for i in idx])

@@ -20,6 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from ddnerf.data.frames import EncodedFrames
 from ddnerf.data.rays import view_rays
 from ddnerf.data.views import Views
 
@@ -86,17 +87,10 @@ class FrameStream:
         return np.concatenate(current), np.concatenate(keys)
 
 
-class RGBDBatcher:
-    """Random batches of measured rays (depth > 0) from a chosen set of frames.
+class PixelRays:
+    """Every measured pixel's ray, colour and depth, precomputed as float32 (36 bytes each)."""
 
-    Rays are precomputed once. A batch picks frames uniformly from the set, then a measured
-    pixel uniformly within each picked frame, so every frame counts the same whatever its
-    number of valid pixels; ``uniform`` draws uniformly over all measured pixels instead.
-    """
-
-    def __init__(self, views: Views, batch_size: int, generator: torch.Generator) -> None:
-        if views.depths is None:
-            raise ValueError("model=sdf needs depth images: this dataset has none")
+    def __init__(self, views: Views) -> None:
         origins, dirs, rgb, depth, counts = [], [], [], [], []
         for n in range(len(views)):
             rays = view_rays(views, n)
@@ -109,11 +103,92 @@ class RGBDBatcher:
         self.origins, self.dirs = torch.cat(origins), torch.cat(dirs)
         self.rgb, self.depth = torch.cat(rgb).float(), torch.cat(depth).float()
         self.counts = torch.tensor(counts, dtype=torch.int64)
+
+    def take(self, idx: Tensor, frame: Tensor, within: Tensor) -> RGBDBatch:
+        """The rays with flat indices ``idx`` (measured pixels of all frames in order)."""
+        return RGBDBatch(self.origins[idx], self.dirs[idx], self.rgb[idx], self.depth[idx])
+
+
+class StoredRays:
+    """Rays made per batch from a frame store (``frames.EncodedFrames`` colour and depth): only
+    ``ends``, the running count of measured pixels over the rows of all frames in order (int64
+    [N H]), is kept.
+
+    Measured pixel i (of all frames, row-major, as ``PixelRays`` orders them) lies in the first
+    row ρ = n H + r with ``ends[ρ] > i``, at the column where that row's running count of
+    measured pixels first exceeds k = i − ``ends[ρ − 1]`` (column k when the whole row is
+    measured: then the row is not even read); its ray is ``camera_rays``'
+    ``d = R [(u + ½ − c_x)/f_x, −(v + ½ − c_y)/f_y, −1]``, ``o = t``.
+    """
+
+    RELEASE_EVERY = 16
+    """Batches between letting a mapped store's pages go (``EncodedFrames.release``)."""
+
+    def __init__(self, views: Views) -> None:
+        self.images, self.depths = views.images, views.depths
+        per_row = np.empty((len(views), views.height), dtype=np.int64)
+        for n in range(len(views)):
+            per_row[n] = (self.depths.encoded(n) > 0).sum(axis=1)
+            if n % 64 == 63:
+                self.depths.release()
+        self.counts = torch.from_numpy(per_row.sum(axis=1))
+        self.ends = torch.from_numpy(np.cumsum(per_row.reshape(-1)))
+        self.poses = torch.from_numpy(np.ascontiguousarray(views.poses, dtype=np.float32))
+        k = [views.camera(n) for n in range(len(views))]
+        self.k = torch.tensor(k, dtype=torch.float32).reshape(-1, 4)
+        self.batches = 0
+
+    def take(self, idx: Tensor, frame: Tensor, within: Tensor) -> RGBDBatch:
+        """The rays of measured pixels ``idx`` (``frame`` and ``within`` it are implied)."""
+        flat = torch.searchsorted(self.ends, idx, right=True)
+        before = torch.where(flat > 0, self.ends[(flat - 1).clamp(min=0)], 0)
+        height, width = self.depths.shape[1:]
+        f, r = (flat // height).numpy(), (flat % height).numpy()
+        k = (idx - before).numpy()
+        c = k.copy()  # a fully measured row: the k-th pixel is in column k
+        partial = np.flatnonzero((self.ends[flat] - before).numpy() < width)
+        if len(partial):
+            running = np.cumsum(self.depths.encoded(f[partial], r[partial]) > 0, axis=1)
+            c[partial] = np.argmax(running > k[partial, None], axis=1)
+        depth = torch.from_numpy(self.depths.decode(self.depths.encoded(f, r, c)))
+        rgb = torch.from_numpy(self.images.decode(self.images.encoded(f, r, c)))
+        frame = torch.from_numpy(f)
+        fx, fy, cx, cy = self.k[frame].unbind(1)
+        u = (torch.from_numpy(c).to(torch.float32) + 0.5 - cx) / fx
+        v = (torch.from_numpy(r).to(torch.float32) + 0.5 - cy) / fy
+        d_cam = torch.stack([u, -v, -torch.ones_like(u)], dim=-1)
+        pose = self.poses[frame]
+        dirs = (d_cam[:, None, :] @ pose[:, :3, :3].transpose(1, 2))[:, 0]
+        self.batches += 1
+        if self.batches % self.RELEASE_EVERY == 0:
+            self.images.release()
+            self.depths.release()
+        return RGBDBatch(pose[:, :3, 3].contiguous(), dirs, rgb, depth)
+
+
+class RGBDBatcher:
+    """Random batches of measured rays (depth > 0) from a chosen set of frames.
+
+    A batch picks frames uniformly from the set, then a measured pixel uniformly within each
+    picked frame, so every frame counts the same whatever its number of valid pixels;
+    ``uniform`` draws uniformly over all measured pixels instead. Views whose images and depths
+    are a frame store (``frames.EncodedFrames``) make each batch's rays from it
+    (``StoredRays``); others have every ray precomputed (``PixelRays``). Both give the same
+    pixels for the same generator state.
+    """
+
+    def __init__(self, views: Views, batch_size: int, generator: torch.Generator) -> None:
+        if views.depths is None:
+            raise ValueError("model=sdf needs depth images: this dataset has none")
+        stored = isinstance(views.depths, EncodedFrames) and isinstance(views.images, EncodedFrames)
+        self.source = StoredRays(views) if stored else PixelRays(views)
+        self.counts = self.source.counts
         self.offsets = torch.cumsum(self.counts, 0) - self.counts
         self.batch_size, self.generator = int(batch_size), generator
 
     def _take(self, idx: Tensor) -> RGBDBatch:
-        return RGBDBatch(self.origins[idx], self.dirs[idx], self.rgb[idx], self.depth[idx])
+        frame = torch.searchsorted(torch.cumsum(self.counts, 0), idx, right=True)
+        return self.source.take(idx, frame, idx - self.offsets[frame])
 
     def uniform(self) -> RGBDBatch:
         """B rays uniform over every measured pixel."""

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ddnerf.data.frames import EncodedFrames
+
 
 class DatasetError(ValueError):
     """Bad dataset on disk; the message names the file and the problem, on one line.
@@ -46,7 +48,8 @@ class Views:
 
     Attributes:
         images: float32 [N, H, W, 3] in [0, 1]; RGBA sources are composited on white
-            when the reader was asked for a white background, on black otherwise.
+            when the reader was asked for a white background, on black otherwise. Either an
+            array or a frame store (``frames.EncodedFrames``: uint8 decoded where read).
         poses: float32 [N, 4, 4] camera-to-world, Blender convention (see module doc).
         focal: focal length in pixels at this resolution (square pixels); f_x of view 0
             when ``intrinsics`` is given.
@@ -55,7 +58,8 @@ class Views:
         near: near bound of the sampling interval along rays, in scene units.
         far: far bound of the sampling interval along rays, in scene units.
         names: one name per view, e.g. ``"r_0"`` (the file stem).
-        depths: optional float32 [N, H, W] z-depth (see module doc), 0 = background.
+        depths: optional float32 [N, H, W] z-depth (see module doc), 0 = background; an array
+            or a frame store (uint16 decoded where read).
         file_bytes: optional int64 [N], the size on disk of the files each view was read from
             (image plus depth map): what sending the raw data as files would cost.
         intrinsics: optional float32 [N, 4] (f_x, f_y, c_x, c_y) in pixels per view; None means
@@ -115,7 +119,7 @@ class Views:
         """The views at the given indices, in that order (arrays are copied)."""
         idx = np.asarray(idx, dtype=np.int64).reshape(-1)
         return Views(
-            images=self.images[idx],
+            images=_take(self.images, idx),
             poses=self.poses[idx],
             focal=self.focal,
             height=self.height,
@@ -123,8 +127,13 @@ class Views:
             near=self.near,
             far=self.far,
             names=[self.names[i] for i in idx],
-            depths=None if self.depths is None else self.depths[idx],
+            depths=None if self.depths is None else _take(self.depths, idx),
             file_bytes=None if self.file_bytes is None else self.file_bytes[idx],
             intrinsics=None if self.intrinsics is None else self.intrinsics[idx],
             ndc=self.ndc,
         )
+
+
+def _take(frames: np.ndarray | EncodedFrames, idx: np.ndarray) -> np.ndarray | EncodedFrames:
+    """Frames ``idx`` of an array (a copy) or of a frame store (still encoded)."""
+    return frames.take(idx) if isinstance(frames, EncodedFrames) else frames[idx]
