@@ -29,10 +29,11 @@ import trimesh
 
 from ddnerf.data.rays import view_rays
 from ddnerf.data.views import Views
-from ddnerf.eval.mesh import extract_mesh, render_mesh, sample_surface, save_figure, write_mesh
+from ddnerf.eval.mesh import extract_mesh, render_mesh, save_figure, write_mesh
 from ddnerf.eval.mesh_metrics import (
+    VISIBLE_TOLERANCE,
     completion_ratio,
-    cull,
+    culled_points,
     mesh_metrics,
     seen_only_by_others,
     visibility,
@@ -48,9 +49,6 @@ THRESHOLD = 0.05
 
 SAMPLES = 200_000
 """Points sampled on each mesh (before culling) for the mesh metrics, as in Co-SLAM."""
-
-VISIBLE_TOLERANCE = 0.03
-"""A surface point counts as seen in a view if it is at most this far behind the measured depth."""
 
 
 def scene_bounds(views: Views, pad: float, per_view: int = 20_000) -> np.ndarray:
@@ -120,17 +118,24 @@ class GroundTruth:
         mesh: the ground-truth mesh.
         cameras: every training view of every agent (poses, intrinsics, depth maps).
         owner: [N] the trajectory (agent) each of those views belongs to.
-        samples: points sampled on the mesh before culling.
+        samples: points sampled on the mesh (before culling, for "ddnerf").
         seed: the sampling seed.
+        culling: the protocol that culls both surfaces (``mesh_metrics.CULLING``). Who saw a
+            point (``unseen_by``) is always decided by ``visibility``.
     """
 
     def __init__(
-        self, mesh: trimesh.Trimesh, cameras: Views, owner: np.ndarray, samples: int, seed: int
+        self,
+        mesh: trimesh.Trimesh,
+        cameras: Views,
+        owner: np.ndarray,
+        samples: int,
+        seed: int,
+        culling: str = "ddnerf",
     ) -> None:
-        points = sample_surface(mesh, samples, seed)
-        seen = visibility(points, cameras, VISIBLE_TOLERANCE)
-        keep = seen.any(axis=1)
-        self.points, self.seen, self.owner = points[keep], seen[keep], np.asarray(owner)
+        points = culled_points(mesh, cameras, samples, seed, culling)
+        self.points, self.owner, self.culling = points, np.asarray(owner), culling
+        self.seen = visibility(points, cameras, VISIBLE_TOLERANCE)
         self.mesh, self.cameras = mesh, cameras
 
     def unseen_by(self, agent: int) -> np.ndarray:
@@ -140,8 +145,7 @@ class GroundTruth:
     def score(self, mesh: trimesh.Trimesh, samples: int, seed: int) -> dict[str, Any]:
         """Mesh metrics of ``mesh`` (culled to the cameras) and, per trajectory a, the
         completion ratio on the surface only the other trajectories saw."""
-        pred = sample_surface(mesh, samples, seed)
-        pred = cull(pred, self.cameras, VISIBLE_TOLERANCE)
+        pred = culled_points(mesh, self.cameras, samples, seed, self.culling)
         out: dict[str, Any] = mesh_metrics(pred, self.points, THRESHOLD)
         agents = int(self.owner.max()) + 1
         out["completion_unseen"] = [

@@ -3,17 +3,27 @@
 # Shapes: P points, Q points of the other set, N views, H×W depth maps.
 
 Both surfaces are compared as point samples (``mesh.sample_surface``). Scene units are metres,
-so distances are reported in centimetres (×100) and ratios in percent. Before scoring, points
-can be culled to what the cameras could see (``visibility``, ``cull``): a reconstruction is
-not blamed for surfaces no depth map observed.
+so distances are reported in centimetres (×100) and ratios in percent. Before scoring, both
+surfaces are culled to what the cameras could see, by one of the protocols in ``CULLING``
+(docs/mapping-evaluation.md compares them):
+
+- "ddnerf": points sampled first, each kept if a view measured depth at its pixel and the
+  point is not behind that measurement (``visibility``, ``cull``);
+- "nice-slam": NICE-SLAM's (and iMAP's) frustum culling: faces with a vertex inside some
+  camera's viewing frustum are kept, occluded or not (``frustum_culled``), then sampled.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import trimesh
 from scipy.spatial import cKDTree
 
 from ddnerf.data.views import Views
+from ddnerf.eval.mesh import sample_surface
+
+VISIBLE_TOLERANCE = 0.03
+"""A surface point counts as seen in a view if it is at most this far behind the measured depth."""
 
 
 def _as_points(points: np.ndarray, name: str) -> np.ndarray:
@@ -79,6 +89,62 @@ def cull(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
     """The points visible in at least one view: points[any_n visibility[:, n]], [P′, 3]."""
     points = _as_points(points, "points")
     return points[visibility(points, views, tolerance).any(axis=1)]
+
+
+def in_any_frustum(points: np.ndarray, views: Views) -> np.ndarray:
+    """Which points lie inside at least one view's frustum: bool [P].
+
+    With (u′, v′, d) from ``project``: d > 0 and ½ < u′ < W + ½, ½ < v′ < H + ½, which is
+    NICE-SLAM's 0 < u < W, 0 < v < H in its pixel convention (centres at integers). No depth
+    is consulted: points behind a wall that faces the camera are inside.
+    """
+    points = _as_points(points, "points")
+    inside = np.zeros(len(points), dtype=bool)
+    for n in range(len(views)):
+        uv, depth = project(points, views, n)
+        inside |= (
+            (depth > 0)
+            & (uv[:, 0] > 0.5) & (uv[:, 0] < views.width + 0.5)
+            & (uv[:, 1] > 0.5) & (uv[:, 1] < views.height + 0.5)
+        )  # fmt: skip
+    return inside
+
+
+def frustum_culled(mesh: trimesh.Trimesh, views: Views) -> trimesh.Trimesh:
+    """The faces of ``mesh`` with at least one vertex in some view's frustum
+    (``in_any_frustum``; a face is dropped only when all three vertices are outside all)."""
+    keep = in_any_frustum(np.asarray(mesh.vertices), views)[mesh.faces].any(axis=1)
+    part = mesh.copy()
+    part.update_faces(keep)
+    part.remove_unreferenced_vertices()
+    return part
+
+
+def _ddnerf_points(mesh: trimesh.Trimesh, views: Views, samples: int, seed: int) -> np.ndarray:
+    return cull(sample_surface(mesh, samples, seed), views, VISIBLE_TOLERANCE)
+
+
+def _nice_slam_points(mesh: trimesh.Trimesh, views: Views, samples: int, seed: int) -> np.ndarray:
+    return sample_surface(frustum_culled(mesh, views), samples, seed)
+
+
+CULLING = {"ddnerf": _ddnerf_points, "nice-slam": _nice_slam_points}
+"""Culling protocols by name: (mesh, views, samples, seed) -> the culled points [P, 3]."""
+
+
+def culled_points(
+    mesh: trimesh.Trimesh, views: Views, samples: int, seed: int, protocol: str = "ddnerf"
+) -> np.ndarray:
+    """``samples`` points on ``mesh`` (fixed by ``seed``), culled to ``views`` by ``protocol``
+    (a key of ``CULLING``; "ddnerf" samples and then culls, so fewer points remain;
+    "nice-slam" culls faces and samples ``samples`` points on what is left).
+
+    Raises:
+        ValueError: an unknown protocol (naming the valid ones).
+    """
+    if protocol not in CULLING:
+        raise ValueError(f"culling={protocol!r} is not one of {sorted(CULLING)}")
+    return CULLING[protocol](mesh, views, samples, seed)
 
 
 def nearest_distances(queries: np.ndarray, points: np.ndarray) -> np.ndarray:
