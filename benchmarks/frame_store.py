@@ -27,10 +27,11 @@ import numpy as np
 WIDTH, HEIGHT, SCALE = 1200, 680, 6553.5
 CASES = {
     "disk-all": ("disk", 1),
-    "memory-agent-of-3": ("memory", 3),
+    "disk-agent-of-3": ("disk", 3),
     "memory-all": ("memory", 1),
 }
-"""Case name: (frame store, agents); the views are the first agent's ``contiguous`` share."""
+"""Case name: (frame store, agents); the views are the first agent's ``contiguous`` share of
+the training views (every agent reads the whole sequence, as ``load_dataset`` does today)."""
 
 
 def generate(root: Path, frames: int) -> Path:
@@ -131,7 +132,9 @@ def report(results: dict, args: argparse.Namespace, command: str) -> str:
         "float32 views (today's default, `frame_store=None`) hold 16 bytes a pixel; they were not "
         'run at this size. "disk" keeps the frames in an unlinked file mapped read-only; the '
         "batcher lets the touched pages go every 16 batches, so the resident set stays small "
-        "while the kernel's page cache (not counted) keeps what fits.",
+        'while the kernel\'s page cache (not counted) keeps what fits. "memory" keeps the '
+        "encoded frames in the process: 5 bytes a pixel of the whole sequence, since every agent "
+        "reads all of it before taking its share; disk needs the same per agent process.",
         "",
     ]
     return "\n".join(lines)
@@ -143,7 +146,13 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=2000)
     parser.add_argument("--batches", type=int, default=200)
     parser.add_argument("--rays", type=int, default=8192)
-    parser.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
+    parser.add_argument(
+        "--cases",
+        default="disk-all,disk-agent-of-3",
+        help="comma-separated, of "
+        + ", ".join(CASES)
+        + " (memory-all holds 5 bytes a pixel in memory)",
+    )
     parser.add_argument("--out", type=Path, default=None, help="Markdown report to write")
     parser.add_argument("--case", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()

@@ -36,13 +36,13 @@ def frames(scene):
     return poses, depths, train.intrinsics[0]
 
 
-def _mesh_depth(mesh: trimesh.Trimesh, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """Nearest ray parameter t [M] of rays o + t d on the mesh (Möller–Trumbore), inf on a miss.
+def _triangles_hit(tri: np.ndarray, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Ray parameter t [M] of rays o + t d on the nearest of triangles [T, 3, 3], inf on a miss
+    (Möller–Trumbore).
 
     For a triangle (a, b, c) with e1 = b − a, e2 = c − a, p = d × e2, det = e1·p, s = o − a:
     u = s·p / det, q = s × e1, v = d·q / det, t = e2·q / det; a hit needs u, v ≥ 0, u + v ≤ 1.
     """
-    tri = mesh.triangles
     a, e1, e2 = tri[:, 0], tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
     s = origin - a  # one origin for every ray
     q = np.cross(s, e1)
@@ -59,6 +59,23 @@ def _mesh_depth(mesh: trimesh.Trimesh, origin: np.ndarray, dirs: np.ndarray) -> 
         t = t_num * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9)
         best[start : start + 16] = np.where(hit, t, np.inf).min(-1)
+    return best
+
+
+def _mesh_depth(mesh: trimesh.Trimesh, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """Nearest ray parameter t [M] on the mesh: per connected part (a primitive), only the rays
+    that meet its bounding box (slab test) are tested against its triangles."""
+    labels = trimesh.graph.connected_component_labels(mesh.face_adjacency, len(mesh.faces))
+    best = np.full(len(dirs), np.inf)
+    safe = np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
+    for part in np.unique(labels):
+        tri = mesh.triangles[labels == part]
+        lo, hi = tri.reshape(-1, 3).min(0) - 1e-6, tri.reshape(-1, 3).max(0) + 1e-6
+        ta, tb = (lo - origin) / safe, (hi - origin) / safe
+        near, far = np.minimum(ta, tb).max(-1), np.maximum(ta, tb).min(-1)
+        rays = np.flatnonzero((near <= far) & (far > 0) & (near < best))
+        if len(rays):
+            best[rays] = np.minimum(best[rays], _triangles_hit(tri, origin, dirs[rays]))
     return best
 
 
