@@ -121,22 +121,16 @@ class StoredRays:
     ``d = R [(u + ½ − c_x)/f_x, −(v + ½ − c_y)/f_y, −1]``, ``o = t``.
     """
 
-    RELEASE_EVERY = 16
-    """Batches between letting a mapped store's pages go (``EncodedFrames.release``)."""
-
     def __init__(self, views: Views) -> None:
         self.images, self.depths = views.images, views.depths
         per_row = np.empty((len(views), views.height), dtype=np.int64)
         for n in range(len(views)):
             per_row[n] = (self.depths.encoded(n) > 0).sum(axis=1)
-            if n % 64 == 63:
-                self.depths.release()
         self.counts = torch.from_numpy(per_row.sum(axis=1))
         self.ends = torch.from_numpy(np.cumsum(per_row.reshape(-1)))
         self.poses = torch.from_numpy(np.ascontiguousarray(views.poses, dtype=np.float32))
         k = [views.camera(n) for n in range(len(views))]
         self.k = torch.tensor(k, dtype=torch.float32).reshape(-1, 4)
-        self.batches = 0
 
     def take(self, idx: Tensor, frame: Tensor, within: Tensor) -> RGBDBatch:
         """The rays of measured pixels ``idx`` (``frame`` and ``within`` it are implied)."""
@@ -159,10 +153,6 @@ class StoredRays:
         d_cam = torch.stack([u, -v, -torch.ones_like(u)], dim=-1)
         pose = self.poses[frame]
         dirs = (d_cam[:, None, :] @ pose[:, :3, :3].transpose(1, 2))[:, 0]
-        self.batches += 1
-        if self.batches % self.RELEASE_EVERY == 0:
-            self.images.release()
-            self.depths.release()
         return RGBDBatch(pose[:, :3, 3].contiguous(), dirs, rgb, depth)
 
 

@@ -21,8 +21,8 @@ def test_round_trip_is_exact(scene, tmp_path, downscale, on_disk):
     reference = load_replica(scene, downscale=downscale, hold_every=3)
     stored = load_replica(scene, downscale=downscale, hold_every=3, frame_store=store)
     for ref, got in zip(reference, stored):
-        assert isinstance(got.depths, EncodedFrames) and got.depths.raw.dtype == np.uint16
-        assert got.images.raw.dtype == np.uint8 and got.images.shape == ref.images.shape
+        assert isinstance(got.depths, EncodedFrames) and got.depths.encoded_dtype == np.uint16
+        assert got.images.encoded_dtype == np.uint8 and got.images.shape == ref.images.shape
         np.testing.assert_array_equal(np.asarray(got.depths), ref.depths)  # bit for bit
         if downscale == 1:  # 8-bit JPEG values / 255, as the float reader returns them
             np.testing.assert_array_equal(np.asarray(got.images), ref.images)
@@ -38,12 +38,13 @@ def test_round_trip_is_exact(scene, tmp_path, downscale, on_disk):
         assert list((tmp_path / "frames").iterdir()) == []
 
 
-def test_batches_from_the_store_equal_the_precomputed_ones(scene):
+@pytest.mark.parametrize("on_disk", [False, True])
+def test_batches_from_the_store_equal_the_precomputed_ones(scene, tmp_path, on_disk):
     reference, _ = load_replica(scene, hold_every=3)
-    stored, _ = load_replica(scene, hold_every=3, frame_store="memory")
-    # blank some pixels so that rows have different numbers of measured pixels
-    reference.depths[:, 1, ::3] = 0.0
-    stored.depths.raw[:, 1, ::3] = 0
+    stored, _ = load_replica(scene, hold_every=3, frame_store=tmp_path if on_disk else "memory")
+    if not on_disk:  # blank some pixels so that rows have different numbers of measured pixels
+        reference.depths[:, 1, ::3] = 0.0
+        stored.depths.raw[:, 1, ::3] = 0
     batches = []
     for views in (reference, stored):
         batcher = RGBDBatcher(views, 257, torch.Generator().manual_seed(3))
@@ -68,5 +69,10 @@ def test_buffer_removes_its_file_on_error(tmp_path):
     assert list(tmp_path.iterdir()) == []
     np.testing.assert_array_equal(frames[0], np.full((3, 4), 2.0, np.float32))
     assert frames[1][0, 0] == np.float32(0.007) and len(frames.take([1, 1, 0])) == 3
-    frames.release()  # mapped pages dropped; the values are read back
-    assert frames[0][2, 3] == 2.0
+    np.testing.assert_array_equal(
+        frames.encoded(np.array([1, 0]), np.array([2, 0])), [[7] * 4, [2000] * 4]
+    )
+    assert frames.encoded(np.array([0, 1]), np.array([2, 0]), np.array([3, 1])).tolist() == [
+        2000,
+        7,
+    ]
