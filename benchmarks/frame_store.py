@@ -130,11 +130,11 @@ def report(results: dict, args: argparse.Namespace, command: str) -> str:
     lines += [
         "",
         "float32 views (today's default, `frame_store=None`) hold 16 bytes a pixel; they were not "
-        'run at this size. "disk" keeps the frames in an unlinked file mapped read-only; the '
-        "batcher lets the touched pages go every 16 batches, so the resident set stays small "
-        'while the kernel\'s page cache (not counted) keeps what fits. "memory" keeps the '
-        "encoded frames in the process: 5 bytes a pixel of the whole sequence, since every agent "
-        "reads all of it before taking its share; disk needs the same per agent process.",
+        'run at this size. "disk" keeps the frames in an unlinked file read back with '
+        "`os.pread` (not mapped), so they stay in the kernel's page cache, which the resident "
+        'set does not count. "memory" keeps the encoded frames in the process: 5 bytes a pixel '
+        "of the whole sequence, since every agent reads all of it before taking its share; disk "
+        "needs the same per agent process.",
         "",
     ]
     return "\n".join(lines)
