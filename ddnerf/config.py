@@ -34,7 +34,8 @@ class TrainConfig:
 
     Attributes:
         rounds: K, communication rounds. Every agent takes rounds × algorithm.primal_steps
-            optimiser steps.
+            optimiser steps. Null (online RGB-D mapping only): as many rounds as the longest
+            trajectory needs for its last frame to arrive (``frames_per_round`` per round).
         batch_rays: rays per optimiser step per agent.
         log_every: rounds between lines in metrics.jsonl (loss, consensus distance, bytes, time).
         eval_every: rounds between test-view evaluations during training (0: only at the end).
@@ -55,7 +56,7 @@ class TrainConfig:
             the rest come from the keyframes.
     """
 
-    rounds: int = 150
+    rounds: int | None = 150
     batch_rays: int = 1024
     log_every: int = 10
     eval_every: int = 0
@@ -70,6 +71,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
+            if name == "rounds" and self.rounds is None:
+                continue
             if getattr(self, name) < 1:
                 raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
         if self.eval_every < 0:

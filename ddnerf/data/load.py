@@ -18,6 +18,7 @@ from typing import ClassVar
 
 import numpy as np
 
+from ddnerf.data.apartment import ApartmentSettings, generate_apartment
 from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig, HoldOut, NearFar, check_int
 from ddnerf.data.eyeful import load_eyeful
@@ -126,11 +127,20 @@ class ReplicaConfig(DatasetConfig, NearFar, HoldOut):
             ``cam_params.json``, else the layout's default (Replica 6553.5, Apartment 1000).
         gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping, e.g.
             Replica's ``office0_mesh.ply``; null: no mesh metrics.
+        trajectories: T, the sequence is T trajectories of equal length one after another
+            (one per robot, with the "contiguous" partition): each holds out its own frames 0,
+            k, 2k, ... (``partition.hold_out_by_trajectory``), so every robot keeps exactly its
+            trajectory's training frames; null holds out every k-th frame of the whole sequence.
+        frame_store: null keeps every frame as float32; "memory" keeps colour as uint8 and
+            depth as uint16 in memory; a folder keeps them there in an unlinked file read per
+            batch (long sequences: 2000 frames at 1200 x 680 in 0.35 GB of RSS).
     """
 
     name: str = "replica"
     depth_scale: float | None = None
     gt_mesh: str | None = None
+    trajectories: int | None = None
+    frame_store: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -142,7 +152,10 @@ class ReplicaConfig(DatasetConfig, NearFar, HoldOut):
 
 
 def _read_replica(cfg: ReplicaConfig, cache_dir: Path) -> tuple[Views, Views]:
-    return load_replica(cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale)
+    return load_replica(
+        cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale,
+        trajectories=cfg.trajectories, frame_store=cfg.frame_store,
+    )
 
 
 @dataclass
@@ -159,6 +172,7 @@ class RoomConfig(DatasetConfig, NearFar, HoldOut):
             middle, right); one per agent with the "contiguous" partition.
         scene_seed: seed of the room's furniture, colours and trajectory phases.
         gt_mesh: ground-truth mesh for the mesh metrics; null uses the room's own mesh.ply.
+        frame_store: as for ``replica``.
     """
 
     NEEDS_ROOT: ClassVar[bool] = False
@@ -169,6 +183,7 @@ class RoomConfig(DatasetConfig, NearFar, HoldOut):
     trajectories: int = 3
     scene_seed: int = 0
     gt_mesh: str | None = None
+    frame_store: str | None = None
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -186,7 +201,98 @@ class RoomConfig(DatasetConfig, NearFar, HoldOut):
 def _read_room(cfg: RoomConfig, cache_dir: Path) -> tuple[Views, Views]:
     # the room's PNGs are written with its own scale, so a depth scale does not apply
     folder = _generate_room(cfg, cache_dir)
-    return load_replica(folder, cfg.downscale, cfg.hold_every, cfg.near, cfg.far)
+    return load_replica(
+        folder, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, frame_store=cfg.frame_store
+    )
+
+
+@dataclass
+class ApartmentConfig(DatasetConfig, NearFar, HoldOut):
+    """A generated apartment (``dataset=apartment``, ``data/apartment.py``): a seeded floor
+    plan of 2-6 rooms with corridors, doorways and furniture, one exploring robot per zone,
+    exact RGB-D and a ground-truth mesh, in the Replica layout. The settings are
+    ``apartment.ApartmentSettings``' (their docstring there).
+
+    Attributes:
+        scene_seed: seed of the plan, furniture, colours and trajectories.
+        rooms: number of rooms, 2..6; null draws it from the seed.
+        outline: "rect", "L", "U" or "any" (drawn from the seed).
+        size_x: extent along x, metres (3..15); null draws it.
+        size_y: extent along y, metres (3..8); null draws it.
+        corridor: cut a corridor the rooms open onto, when the plan has room for it.
+        trajectories: robots, one per zone of connected rooms (1..6); each holds out its own
+            frames, so the "contiguous" partition gives robot t exactly its trajectory.
+        frames: frames per trajectory (>= 2).
+        resolution: image width (>= 16; height 0.75 x width).
+        fov: horizontal field of view, degrees.
+        clearance: least distance from every camera to every surface, metres.
+        door_width: doorway width, metres.
+        camera_height: mean camera height, metres.
+        gt_mesh: ground-truth mesh for the mesh metrics; null uses the apartment's own.
+        frame_store: as for ``replica``.
+    """
+
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "apartment"
+    partition: str = "contiguous"
+    white_background: bool = False
+    test_views: int | None = None
+    near: float = 0.05
+    far: float = 20.0
+    scene_seed: int = 0
+    rooms: int | None = None
+    outline: str = "any"
+    size_x: float | None = None
+    size_y: float | None = None
+    corridor: bool = True
+    trajectories: int = 3
+    frames: int = 75
+    resolution: int = 80
+    fov: float = 90.0
+    clearance: float = 0.3
+    door_width: float = 1.0
+    camera_height: float = 1.4
+    gt_mesh: str | None = None
+    frame_store: str | None = None
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.check_near_far()
+        self.check_hold_out()
+        check_int("resolution", self.resolution, 16)
+        try:
+            self.settings()
+        except ValueError as e:  # the generator names the field; the config names its group
+            raise ValueError(f"dataset.{e}") from None
+
+    def settings(self) -> ApartmentSettings:
+        """What the generator builds."""
+        own = ("rooms", "outline", "size_x", "size_y", "corridor", "trajectories", "frames")
+        own += ("fov", "clearance", "door_width", "camera_height")
+        kw = {n: getattr(self, n) for n in own}
+        width, height = self.resolution, round(0.75 * self.resolution)
+        return ApartmentSettings(seed=self.scene_seed, width=width, height=height, **kw)
+
+
+def apartment_root(cfg: ApartmentConfig, cache_dir: Path) -> Path:
+    """Folder of the generated apartment: ``cfg.root`` or ``cache_dir/apartment_s<seed>_<hash>``
+    (the hash covers every setting of the generator)."""
+    if cfg.root:
+        return Path(cfg.root)
+    params = dataclasses.asdict(cfg.settings())
+    return _hashed(Path(cache_dir), "apartment", cfg.scene_seed, params)
+
+
+def _generate_apartment(cfg: ApartmentConfig, cache_dir: Path) -> Path:
+    return generate_apartment(apartment_root(cfg, cache_dir), cfg.settings())
+
+
+def _read_apartment(cfg: ApartmentConfig, cache_dir: Path) -> tuple[Views, Views]:
+    return load_replica(
+        _generate_apartment(cfg, cache_dir), cfg.downscale, cfg.hold_every, cfg.near, cfg.far,
+        trajectories=cfg.trajectories, frame_store=cfg.frame_store,
+    )
 
 
 def _blender_splits(folder: Path, cfg: ProceduralConfig | BlenderConfig) -> tuple[Views, Views]:
@@ -353,6 +459,7 @@ DATASETS: dict[str, DatasetKind] = {
     "eyeful": DatasetKind(EyefulConfig, _read_eyeful),
     "replica": DatasetKind(ReplicaConfig, _read_replica),
     "room": DatasetKind(RoomConfig, _read_room, _generate_room),
+    "apartment": DatasetKind(ApartmentConfig, _read_apartment, _generate_apartment),
     "rosbag": DatasetKind(RosbagConfig, _read_rosbag),
 }
 """Dataset name -> its reader; ``conf/dataset/*.yaml`` are presets of these."""

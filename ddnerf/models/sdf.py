@@ -43,6 +43,11 @@ class SDFConfig(ModelConfig, HashGridSettings):
             on distances in metres with τ = 0.1).
         w_free: weight of the free-space loss in front of the band (Co-SLAM's).
         mesh_voxel: grid spacing of marching cubes for the final mesh, scene units.
+        culling: how the meshes are culled before they are scored, a key of
+            ``eval.mesh_metrics.CULLING``: "ddnerf" (points seen by a training camera, within
+            its depth) or "nice-slam" (faces in some camera's frustum, no occlusion test), so
+            that scores can be set beside NICE-SLAM's and Co-SLAM's tables
+            (docs/mapping-evaluation.md).
     """
 
     KIND: ClassVar[str] = "sdf"
@@ -65,10 +70,15 @@ class SDFConfig(ModelConfig, HashGridSettings):
     w_sdf: float = 10.0
     w_free: float = 10.0
     mesh_voxel: float = 0.03
+    culling: str = "ddnerf"
 
     def __post_init__(self) -> None:
+        from ddnerf.eval.mesh_metrics import CULLING
+
         super().__post_init__()
         self.check_grid()
+        if self.culling not in CULLING:
+            raise ValueError(f"model.culling={self.culling!r} is unknown; valid: {list(CULLING)}")
         for name, low in (("n_coarse", 2), ("blob_bins", 1), ("n_surface", 0)):
             check_min(name, getattr(self, name), low)
         check_min("eval_samples", self.eval_samples, 2)

@@ -52,6 +52,11 @@ class Task:
     def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
         """The views this agent trains on, out of the training split ``train`` whose partition
         among the agents is ``parts``. Raises ValueError (one line) on bad input."""
+        if self.cfg.train.rounds is None:
+            raise ValueError(
+                "train.rounds=null derives the round budget from streaming frames (online RGB-D "
+                f"mapping); give model={self.cfg.model.name} a number of rounds"
+            )
         return train.subset(parts[self.rank])
 
     def loss_fn(

@@ -65,10 +65,17 @@ class MappingTask(Task):
         self.cameras, self.gt_mesh, self.truth = train, self._gt_mesh_path(data_dir), None
         if self.gt_mesh is not None:
             mesh = mapping.load_gt_mesh(self.gt_mesh)
-            self.truth = mapping.GroundTruth(mesh, train, owner, mapping.SAMPLES, cfg.seed)
+            self.truth = mapping.GroundTruth(
+                mesh, train, owner, mapping.SAMPLES, cfg.seed, culling=cfg.model.culling
+            )
         if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
             pad = 2 * cfg.model.truncation
             self.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
+        if t.rounds is None:  # every agent computes the same budget, from every trajectory
+            longest = max(len(p) for p in parts)
+            t.rounds = -(-longest // t.frames_per_round) if self.stream.online else None
+            if t.rounds is None:
+                raise ValueError("train.rounds=null needs train.mode=online (frames that arrive)")
         need = self.stream.rounds_to_receive()
         if self.rank == 0 and t.rounds < need:
             log.warning(

@@ -89,6 +89,8 @@ def test_every_preset_composes_to_its_kinds_schema():
     for group in KINDED:
         for preset in sorted(Path(CONF_DIR, group).glob("*.yaml")):
             extra = [] if group != "dataset" else ["dataset.root=x"]
+            if preset.stem == "rosbag":  # a bag and where its poses come from
+                extra = ["dataset.bags=[robot0.bag]", "dataset.pose_topic=/pose"]
             cfg = composed(f"{group}={preset.stem}", *extra)
             node = getattr(cfg, group)
             assert isinstance(node, schemas(group)[getattr(node, key[group])])
@@ -127,3 +129,15 @@ def test_team_size_is_torchruns_world_size_unless_given():
     assert team_size("cadmm", False, "2") == 3  # without torchrun: the default
     assert team_size("centralized", True, "1") == 3  # the server trains for the default team
     assert composed().agents == 3 and composed("agents=5").agents == 5
+
+
+def test_the_apartment_preset_derives_its_budget_and_hold_out_from_the_data():
+    cfg = composed("+experiment=apartment", "agents=3")
+    assert (cfg.dataset.name, cfg.dataset.trajectories, cfg.train.rounds) == ("apartment", 3, None)
+    assert cfg.algorithm.rho == FIELDS["sdf"].config.RHO and cfg.task == "mapping"
+    other = composed("+experiment=apartment", "agents=2", "dataset=replica", "dataset.root=x")
+    assert other.dataset.trajectories == 2  # any Replica folder: one trajectory per robot
+    with pytest.raises(ValueError, match="dataset.rooms=0 must be an integer in 2..6"):
+        to_config({"dataset": {"name": "apartment", "rooms": 0}})
+    with pytest.raises(ValueError, match="model.culling='icp' is unknown"):
+        to_config({"model": {"kind": "sdf", "culling": "icp"}})

@@ -1,0 +1,29 @@
+# @package _global_
+# RGB-D mapping of any Replica-layout folder, or of a generated apartment (the default):
+#   python -m ddnerf.train +experiment=apartment                     # a generated apartment
+#   python -m ddnerf.train +experiment=apartment dataset=replica dataset.root=DIR dataset.gt_mesh=MESH
+# Nothing here is set per scene: the scene box comes from the depth maps, the round budget
+# from the frame count (train.rounds=null: until every robot's last frame has arrived), and
+# each trajectory holds out its own frames (dataset.trajectories: one per robot).
+defaults:
+  - override /dataset: apartment
+  - override /model: sdf
+dataset:
+  trajectories: ${agents}
+model:
+  hash_levels: 8
+  hash_log2_table: 14
+  hash_max_res: 256
+  eval_samples: 128
+train:
+  mode: online
+  frames_per_round: 5
+  keyframe_every: 5
+  rounds: null
+  batch_rays: 1024
+  log_every: 2
+  checkpoint_every: 0
+algorithm:
+  primal_steps: 20
+  lr: 0.01
+  lr_final: 0.001
