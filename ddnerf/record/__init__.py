@@ -1,0 +1,120 @@
+"""A visual record of a run: camera frames, the communication graph, metrics, renders, maps.
+
+``train.record`` picks the recorder from ``RECORDERS``:
+
+- ``none``: nothing (the default; no extra package);
+- ``rerun``: ``record.rrd`` in the run folder, opened with ``rerun record.rrd`` (the extra
+  ``ddnerf[viz]``, package ``rerun-sdk``);
+- ``tensorboard``: event files under ``tensorboard/`` in the run folder, one run per agent,
+  opened with ``tensorboard --logdir <run>/tensorboard`` (the extra ``ddnerf[tensorboard]``).
+
+A recorder whose package is missing is refused when it is built, with one line naming the extra
+to install. See ``ddnerf.record.base.Recorder`` for what is recorded and in which order.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+
+from ddnerf.record.base import (
+    Recorder,
+    round_links,
+    row_scalars,
+    uniform_link_bytes,
+)
+
+
+class RecorderUnavailable(ValueError):
+    """The package a recorder needs is not installed; the message names the extra."""
+
+
+UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+@dataclass
+class RecordSettings:
+    """What a run records for watching it (``train.record`` and its options).
+
+    Attributes:
+        kind: the recorder, one of ``RECORDERS``: ``none``, ``rerun`` or ``tensorboard``.
+        jpeg_quality: JPEG quality (1-100) of the camera frames and renders stored in a rerun
+            recording; 0 stores raw pixels (exact, about 10x larger). 90 keeps a recording of
+            a few hundred 640x480 frames in the tens of MB.
+        world_up: the world axis that points up, so the viewer's 3-D view starts upright:
+            ``+z`` for the procedural scene and Blender scenes (``+y`` for most SLAM data).
+    """
+
+    kind: str = "none"
+    jpeg_quality: int = 90
+    world_up: str = "+z"
+
+    def __post_init__(self) -> None:
+        if self.kind not in RECORDERS:
+            raise ValueError(
+                f"train.record={self.kind!r} is unknown; valid: {', '.join(sorted(RECORDERS))}"
+            )
+        if not 0 <= self.jpeg_quality <= 100 or isinstance(self.jpeg_quality, bool):
+            raise ValueError(
+                f"train.record_jpeg_quality={self.jpeg_quality} must be 0 (raw) or 1..100"
+            )
+        if self.world_up not in UP_AXES:
+            raise ValueError(
+                f"train.record_world_up={self.world_up!r} is unknown; valid: {', '.join(UP_AXES)}"
+            )
+
+
+def _rerun(settings: RecordSettings) -> Recorder:
+    _require("rerun", "rerun", "rerun-sdk", "viz")
+    from ddnerf.record.rerun_recorder import RerunRecorder
+
+    return RerunRecorder(settings)
+
+
+def _tensorboard(settings: RecordSettings) -> Recorder:
+    _require("tensorboard", "tensorboard", "tensorboard", "tensorboard")
+    from ddnerf.record.tensorboard_recorder import TensorBoardRecorder
+
+    return TensorBoardRecorder(settings)
+
+
+RECORDERS = {
+    "none": lambda settings: Recorder(),
+    "rerun": _rerun,
+    "tensorboard": _tensorboard,
+}
+
+
+def _require(kind: str, module: str, package: str, extra: str) -> None:
+    """Imports ``module``, or raises one line naming the extra that installs it."""
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise RecorderUnavailable(
+            f"train.record={kind} needs the {package} package, which is not installed: "
+            f'pip install "ddnerf[{extra}]"'
+        ) from None
+
+
+def build_recorder(settings: RecordSettings | str) -> Recorder:
+    """The recorder ``settings`` names (a bare name uses the default options).
+
+    Raises:
+        ValueError: an unknown name or option (one line naming it).
+        RecorderUnavailable: the recorder's package is missing (one line naming the extra).
+    """
+    if isinstance(settings, str):
+        settings = RecordSettings(kind=settings)
+    return RECORDERS[settings.kind](settings)
+
+
+__all__ = [
+    "RECORDERS",
+    "RecordSettings",
+    "Recorder",
+    "RecorderUnavailable",
+    "build_recorder",
+    "round_links",
+    "row_scalars",
+    "uniform_link_bytes",
+]
