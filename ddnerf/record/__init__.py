@@ -17,10 +17,13 @@ from __future__ import annotations
 import importlib
 from dataclasses import dataclass
 
-from ddnerf.record.base import (
-    Recorder,
+from ddnerf.record.base import Recorder, row_scalars
+from ddnerf.record.feed import (
+    arrivals,
+    record_frames,
+    robot_positions,
     round_links,
-    row_scalars,
+    sent_per_link,
     uniform_link_bytes,
 )
 
@@ -113,8 +116,12 @@ __all__ = [
     "RecordSettings",
     "Recorder",
     "RecorderUnavailable",
+    "arrivals",
     "build_recorder",
+    "record_frames",
+    "robot_positions",
     "round_links",
     "row_scalars",
+    "sent_per_link",
     "uniform_link_bytes",
 ]

@@ -14,8 +14,9 @@ A recorder receives, in round order:
 
 Every method takes the round k and, where it is about one agent, that agent's index. Each
 process records its own agent (rank == agent), so that no two processes write the same series
-and a resumed run can replace the rounds it redoes; the graph is the team's, recorded by rank
-0 (other ranks' calls are ignored, so every rank may make them). A team of one process (the
+and a resumed run can replace the rounds it redoes. The graph is the team's: rank 0 records
+its links, and each process the bytes its own agent sent over them (so every rank makes the
+call, with what it knows). A team of one process (the
 centralised server) records every robot's frames. The base class records nothing
 (``train.record=none``).
 """
@@ -65,6 +66,13 @@ class Recorder:
         """
         self.run_dir, self.rank, self.agents, self.start = Path(run_dir), rank, agents, start
 
+    def _sent_by_me(self, link_bytes: Mapping[Link, int] | None) -> list[tuple[Link, int]]:
+        """The entries of ``link_bytes`` this process records: its own agent's, sorted."""
+        mine = self.agents == 1
+        return sorted(
+            (e, int(b)) for e, b in (link_bytes or {}).items() if mine or e[0] == self.rank
+        )
+
     def _own(self, agent: int) -> None:
         """Refuses a call about another process's agent (see the module doc)."""
         if self.run_dir is None:
@@ -102,14 +110,18 @@ class Recorder:
         link_bytes: Mapping[Link, int] | None = None,
         positions: np.ndarray | None = None,
     ) -> None:
-        """The communication graph of round k (one call per round, from one process).
+        """The communication graph of round k (every rank calls it once per round).
+
+        Rank 0 records ``up``, ``down`` and ``positions``; every process records the entries of
+        ``link_bytes`` that its own agent sent (i == rank; all of them in a team of one).
 
         Args:
             up: Undirected links ``(i, j)``, i < j, that carried messages.
             down: Links of the topology that were down (dropped, or out of the robots' range).
-            link_bytes: Bytes sent over each directed link ``(i, j)``, i to j, in this round.
-            positions: optional [n, 3] agent positions in the world (e.g. each robot's latest
-                camera centre), for drawing the links in 3-D.
+            link_bytes: Bytes sent over directed links ``(i, j)``, i to j, in this round
+                (``feed.sent_per_link``).
+            positions: optional [n, 3] agent positions in the world (e.g. the moving robots'
+                positions), for drawing the links in 3-D.
         """
 
     def scalars(self, k: int, agent: int, values: Mapping[str, float]) -> None:
@@ -176,24 +188,6 @@ def row_scalars(row: Mapping[str, Any]) -> dict[str, float]:
         and not isinstance(v, bool)
         and isinstance(v, (int, float, np.integer, np.floating))
     }
-
-
-def round_links(schedule: Any, k: int) -> tuple[list[Link], list[Link]]:
-    """(up, down) links of round k of a ``comm.schedule.CommSchedule``.
-
-    Up: the round's graph. Down: the other links the topology has (for moving robots, every
-    link ever possible that is not up: out of range or dropped). No link is up in a round in
-    which agents do not communicate (``comm.every``)."""
-    possible = sorted(tuple(e) for e in schedule.potential.edges)
-    up = sorted(tuple(e) for e in schedule.graph(k).edges) if schedule.communicates(k) else []
-    down = [e for e in possible if e not in set(up)]
-    return up, down
-
-
-def uniform_link_bytes(up: Sequence[Link], message_bytes: int) -> dict[Link, int]:
-    """``message_bytes`` over each direction of every up link: what every link carries when
-    each message has the same size (no compression that depends on the link)."""
-    return {e: int(message_bytes) for i, j in up for e in ((i, j), (j, i))}
 
 
 def points_of(geometry: Any) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:

@@ -169,9 +169,11 @@ class RerunRecorder(Recorder):
         link_bytes: Mapping[Link, int] | None = None,
         positions: np.ndarray | None = None,
     ) -> None:
+        rec = self._at(k)
+        for (i, j), nbytes in self._sent_by_me(link_bytes):
+            rec.log(f"comm/bytes/{i}_to_{j}", rr.Scalars(float(nbytes)))
         if self.rank != 0:
             return
-        rec = self._at(k)
         nodes = [str(i) for i in range(self.agents)]
         labels = [f"agent {i}" for i in range(self.agents)]
         colors = PALETTE[np.arange(self.agents) % len(PALETTE)]
@@ -183,8 +185,6 @@ class RerunRecorder(Recorder):
             )
         rec.log("comm/links_up", rr.Scalars(float(len(up))))
         rec.log("comm/links_down", rr.Scalars(float(len(down))))
-        for (i, j), nbytes in sorted((link_bytes or {}).items()):
-            rec.log(f"comm/bytes/{i}_to_{j}", rr.Scalars(float(nbytes)))
         if positions is not None:
             p = np.asarray(positions, dtype=np.float64)
             if p.shape != (self.agents, 3):

@@ -11,8 +11,9 @@ Tags:
 - ``<name>``: each agent's scalars (``loss``, ``psnr``, ``consensus_distance``, ...);
 - ``render/<view>`` and ``render_depth/<view>``: test renders (depth scaled to its maximum);
 - ``<name>`` in the mesh dashboard: meshes and point clouds;
-- team: ``comm/links_up``, ``comm/links_down``, ``comm/bytes/<i>_to_<j>`` (bytes per directed
-  link) and the text ``comm/links`` listing the links up and down.
+- ``comm/bytes_to/<j>``: the bytes the agent sent to neighbour j in the round;
+- team: ``comm/links_up``, ``comm/links_down`` and the text ``comm/links`` listing the links
+  up and down.
 
 Camera frames and trajectories are not recorded here (TensorBoard has no 3-D scene view): use
 ``train.record=rerun`` to watch them.
@@ -70,13 +71,13 @@ class TensorBoardRecorder(Recorder):
         link_bytes: Mapping[Link, int] | None = None,
         positions: np.ndarray | None = None,
     ) -> None:
+        for (i, j), nbytes in self._sent_by_me(link_bytes):
+            self._writer(f"agent_{i}").add_scalar(f"comm/bytes_to/{j}", nbytes, int(k))
         if self.rank != 0:
             return
         writer = self._writer(TEAM)
         writer.add_scalar("comm/links_up", len(up), int(k))
         writer.add_scalar("comm/links_down", len(down), int(k))
-        for (i, j), nbytes in sorted((link_bytes or {}).items()):
-            writer.add_scalar(f"comm/bytes/{i}_to_{j}", nbytes, int(k))
         writer.add_text("comm/links", links_text(up, down), int(k))
 
     def render(

@@ -14,15 +14,21 @@ import numpy as np
 import pytest
 import trimesh
 
+from ddnerf.comm.ledger import ByteLedger
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph
+from ddnerf.data.stream import FrameStream
+from ddnerf.data.views import Views
 from ddnerf.record import (
     RECORDERS,
     RecorderUnavailable,
     RecordSettings,
+    arrivals,
     build_recorder,
+    record_frames,
     round_links,
     row_scalars,
+    sent_per_link,
     uniform_link_bytes,
 )
 from ddnerf.record.base import Recorder, points_of, to_uint8
@@ -147,7 +153,8 @@ def test_rerun_recording_has_every_entity_with_its_counts(tmp_path):
     assert [len(e) for e in graph["GraphEdges:edges"]] == [1, 0, 1]  # rank 0's only
     assert graph["GraphNodes:node_ids"][0] == ["0", "1"]
     assert [len(e) for e in rows["/comm/graph_down"]["GraphEdges:edges"]] == [0, 1, 0]
-    assert [v[0] for v in rows["/comm/bytes/0_to_1"]["Scalars:scalars"]] == [1000.0, 1002.0]
+    for link in ("0_to_1", "1_to_0"):  # each from its sender's part
+        assert [v[0] for v in rows[f"/comm/bytes/{link}"]["Scalars:scalars"]] == [1000.0, 1002.0]
     assert [v[0] for v in rows["/comm/links_down"]["Scalars:scalars"]] == [0.0, 1.0, 0.0]
     assert [len(s) for s in rows["/world/links/up"]["LineStrips3D:strips"]] == [1, 0, 1]
     assert [s.kind for s in rr.chunk.RrdReader(out).blueprints()] == ["blueprint"]
@@ -216,7 +223,7 @@ def test_tensorboard_events_have_every_series_with_its_counts(tmp_path):
     for a in range(AGENTS):
         acc = events(tmp_path, f"agent_{a}")
         tags = acc.Tags()
-        assert sorted(tags["scalars"]) == ["consensus_distance", "loss"]
+        assert sorted(tags["scalars"]) == [f"comm/bytes_to/{1 - a}", "consensus_distance", "loss"]
         loss = acc.Scalars("loss")
         assert [e.step for e in loss] == list(range(ROUNDS))
         assert [e.value for e in loss] == pytest.approx([loss_of(k, a) for k in range(ROUNDS)])
@@ -229,9 +236,10 @@ def test_tensorboard_events_have_every_series_with_its_counts(tmp_path):
             1, 12, 3
         ]  # fmt: skip
         assert "points_VERTEX" in tags["tensors"] and "points_FACE" not in tags["tensors"]
+    sent = events(tmp_path, "agent_1").Scalars("comm/bytes_to/0")  # by agent 1's process
+    assert [(e.step, e.value) for e in sent] == [(0, 1000.0), (2, 1002.0)]
     team = events(tmp_path, "team")
     assert [e.value for e in team.Scalars("comm/links_down")] == [0.0, 1.0, 0.0]
-    assert [e.step for e in team.Scalars("comm/bytes/1_to_0")] == [0, 2]
     text = team.Tensors("comm/links/text_summary")[1].tensor_proto.string_val[0].decode()
     assert text == "up: none; down: 0-1"
 
@@ -332,3 +340,49 @@ def test_round_links_follow_the_schedule():
             assert up == list(schedule.graph(k).edges)
             seen_down |= bool(down)
     assert seen_down
+
+
+def test_arrivals_follow_the_frame_stream():
+    online = FrameStream([(0, 5), (5, 12)], online=True, per_round=3, keyframe_every=2)
+    seen = []
+    for k in range(4):
+        idx, seg = arrivals(online, k)
+        held = np.concatenate([np.arange(a, min(b, a + 3 * (k + 1))) for a, b in online.segments])
+        seen.extend(idx.tolist())
+        assert sorted(seen) == held.tolist()  # what the stream holds in round k, no repeats
+        assert seg.tolist() == [0 if i < 5 else 1 for i in idx]
+    assert arrivals(online, 0)[0].tolist() == [0, 1, 2, 5, 6, 7]
+    offline = FrameStream([(0, 4)], online=False, per_round=3, keyframe_every=2)
+    assert arrivals(offline, 0)[0].tolist() == [0, 1, 2, 3] and len(arrivals(offline, 1)[0]) == 0
+
+
+def test_sent_per_link_splits_the_round_over_the_neighbours():
+    ring = Graph(3, ((0, 1), (0, 2), (1, 2)))
+    schedule = CommSchedule(ring, CommConfig(every=2))
+    ledger = ByteLedger()
+    ledger.record(0, sent=200, received=200)
+    ledger.record(0, sent=100, received=100)  # a second call in the round (DSGT's y)
+    assert sent_per_link(ledger, schedule, 0, 2) == {(2, 0): 150, (2, 1): 150}
+    assert sent_per_link(ledger, schedule, 1, 2) == {}  # no exchange in round 1
+    assert sent_per_link(ledger, schedule, 2, 2) == {}  # round 2 not exchanged yet
+
+
+def test_record_frames_passes_each_view(tmp_path):
+    class Frames(Recorder):
+        def __init__(self):
+            self.got = []
+
+        def frame(self, k, agent, name, pose, intrinsics, image, depth=None):
+            self.got.append((k, agent, name, pose[0, 3], intrinsics, image[0, 0, 0], depth))
+
+    poses = np.stack([frame_pose(0, i) for i in range(3)]).astype(np.float32)
+    images = np.stack([np.full((H, W, 3), i / 4, np.float32) for i in range(3)])
+    views = Views(images, poses, 7.0, H, W, 0.1, 5.0, ["a", "b", "c"])
+    rec = Frames()
+    record_frames(rec, 4, views, [2, 0], [1, 0])
+    record_frames(rec, 5, views, [1], 3)
+    assert rec.got == [
+        (4, 1, "c", 0.0, (7.0, 7.0, 4.0, 3.0), 0.5, None),
+        (4, 0, "a", 0.0, (7.0, 7.0, 4.0, 3.0), 0.0, None),
+        (5, 3, "b", 0.0, (7.0, 7.0, 4.0, 3.0), 0.25, None),
+    ]
