@@ -238,7 +238,13 @@ class RerunRecorder(Recorder):
             self.rec = None
 
     def merge(self) -> Path | None:
-        return merge_parts(self.run_dir, self.agents, self.settings)
+        """Merges the parts (``merge_parts``); a part that cannot be read is said in one logged
+        line and leaves every part in place (the run itself has finished)."""
+        try:
+            return merge_parts(self.run_dir, self.agents, self.settings)
+        except ValueError as e:
+            log.error("%s; the parts stay in %s", e, self.run_dir / PARTS)
+            return None
 
 
 def _depth16(depth: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -263,12 +269,15 @@ def merge_parts(run_dir: Path, agents: int, settings: Any) -> Path | None:
     The parts are removed once merged when every agent 0..agents-1 had one (a team on several
     machines leaves the others' parts on their machines: say which are missing and keep all).
     Returns the merged file, or None when there is no part.
+
+    Raises:
+        ValueError: a part is not a Rerun recording (one line naming it); nothing is written.
     """
     run_dir = Path(run_dir)
     parts = sorted((run_dir / PARTS).glob("agent_*.rrd"))
     if not parts:
         return None
-    chunks = [c for p in parts for c in rr.chunk.RrdReader(p).stream()]
+    chunks = [c for p in parts for c in _read(p)]
     entities = sorted({str(c.entity_path) for c in chunks})
     out, tmp = run_dir / MERGED, run_dir / f".{MERGED}.tmp-{os.getpid()}"
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(run_dir))
@@ -291,6 +300,14 @@ def merge_parts(run_dir: Path, agents: int, settings: Any) -> Path | None:
         if not any((run_dir / PARTS).iterdir()):
             (run_dir / PARTS).rmdir()
     return out
+
+
+def _read(path: Path) -> list[Any]:
+    """Every chunk of a part; a file that is no recording is refused in one line."""
+    try:
+        return list(rr.chunk.RrdReader(path).stream())
+    except RuntimeError as e:  # rerun's reader names the file and what is wrong
+        raise ValueError(str(e).splitlines()[0]) from None
 
 
 def blueprint(entities: Sequence[str]) -> rrb.Blueprint:

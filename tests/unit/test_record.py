@@ -386,3 +386,28 @@ def test_record_frames_passes_each_view(tmp_path):
         (4, 0, "a", 0.0, (7.0, 7.0, 4.0, 3.0), 0.0, None),
         (5, 3, "b", 0.0, (7.0, 7.0, 4.0, 3.0), 0.25, None),
     ]
+
+
+def test_merge_command_merges_parts_and_refuses_a_bad_one(tmp_path, capsys):
+    pytest.importorskip("rerun")
+    from ddnerf.record.__main__ import main
+
+    assert main(["merge", str(tmp_path)]) == 2
+    assert "no agent_*.rrd to merge" in capsys.readouterr().err
+    for rank in range(AGENTS):  # a run that stopped before merging
+        rec = build_recorder(RecordSettings("rerun", jpeg_quality=0))
+        rec.open(tmp_path, rank, AGENTS)
+        rec.scalars(0, rank, {"loss": 1.0 + rank})
+        rec.close()
+    (tmp_path / "record" / "agent_2.0.rrd").write_bytes(b"not a recording")
+    assert main(["merge", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "agent_2.0.rrd" in err and err.count("\n") == 1
+    assert not (tmp_path / "record.rrd").exists()
+    (tmp_path / "record" / "agent_2.0.rrd").unlink()
+    assert main(["merge", str(tmp_path), "--agents", "2"]) == 0
+    rows = rrd_rows(tmp_path / "record.rrd")
+    assert [rows[f"/metrics/loss/agent_{a}"]["Scalars:scalars"] for a in (0, 1)] == [
+        [[1.0]],
+        [[2.0]],
+    ]
