@@ -46,7 +46,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from ddnerf.record.rerun_recorder import merge_parts
 
     try:
-        out = merge_parts(args.run_dir, _agents(args.run_dir, args.agents), None)
+        out = merge_parts(args.run_dir, _agents(args.run_dir, args.agents))
     except ValueError as e:
         print(f"ddnerf: error: {e}", file=sys.stderr)
         return 2

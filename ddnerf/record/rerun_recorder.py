@@ -54,6 +54,7 @@ APPLICATION_ID = "ddnerf"
 PARTS = "record"  # the folder of the per-process parts
 MERGED = "record.rrd"
 MAX_RENDER_VIEWS = 8  # renders shown in the default layout (all are recorded)
+FIRST_METRICS = ("loss", "psnr", "consensus_distance", "depth_l1_cm")  # the first tabs
 UP = {
     "+x": rr.ViewCoordinates.RIGHT_HAND_X_UP,
     "-x": rr.ViewCoordinates.RIGHT_HAND_X_DOWN,
@@ -241,7 +242,7 @@ class RerunRecorder(Recorder):
         """Merges the parts (``merge_parts``); a part that cannot be read is said in one logged
         line and leaves every part in place (the run itself has finished)."""
         try:
-            return merge_parts(self.run_dir, self.agents, self.settings)
+            return merge_parts(self.run_dir, self.agents)
         except ValueError as e:
             log.error("%s; the parts stay in %s", e, self.run_dir / PARTS)
             return None
@@ -263,7 +264,7 @@ def _normals(geometry: Any, vertices: np.ndarray) -> np.ndarray | None:
     return np.asarray(normals, dtype=np.float32)
 
 
-def merge_parts(run_dir: Path, agents: int, settings: Any) -> Path | None:
+def merge_parts(run_dir: Path, agents: int) -> Path | None:
     """Merges the parts under ``record/`` into ``record.rrd`` with the default layout.
 
     The parts are removed once merged when every agent 0..agents-1 had one (a team on several
@@ -314,7 +315,8 @@ def blueprint(entities: Sequence[str]) -> rrb.Blueprint:
     """The default layout: the team in 3-D and the link graph on the left; a tab per metric
     (and the bytes per link) and the first renders on the right."""
     parts = [e.strip("/").split("/") for e in entities]
-    metrics = sorted({p[1] for p in parts if p[0] == "metrics" and len(p) > 2})
+    names = {p[1] for p in parts if p[0] == "metrics" and len(p) > 2}
+    metrics = [m for m in FIRST_METRICS if m in names] + sorted(names - set(FIRST_METRICS))
     plots = [rrb.TimeSeriesView(name=m, origin=f"/metrics/{m}") for m in metrics]
     if any(p[:2] == ["comm", "bytes"] for p in parts):
         plots.append(rrb.TimeSeriesView(name="bytes per link", origin="/comm/bytes"))
@@ -328,6 +330,7 @@ def blueprint(entities: Sequence[str]) -> rrb.Blueprint:
     right = [rrb.Tabs(*plots)] if plots else []
     if views:
         right.append(rrb.Grid(*views[:MAX_RENDER_VIEWS]))
-    if not right:
-        return rrb.Blueprint(left)
-    return rrb.Blueprint(rrb.Horizontal(left, rrb.Vertical(*right), column_shares=[3, 2]))
+    layout = rrb.Horizontal(left, rrb.Vertical(*right), column_shares=[3, 2]) if right else left
+    # the side panels start folded, leaving the window to the views; the time panel stays
+    panels = (rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"))
+    return rrb.Blueprint(layout, *panels)

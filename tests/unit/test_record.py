@@ -188,7 +188,7 @@ def test_rerun_resumed_run_adds_a_part_and_a_missing_agent_keeps_the_parts(tmp_p
     assert sorted(p.name for p in parts.iterdir()) == [
         "agent_0.0.rrd", "agent_0.1.rrd", "agent_1.0.rrd"
     ]  # fmt: skip
-    merge_parts(tmp_path, AGENTS, None)
+    merge_parts(tmp_path, AGENTS)
     rows = rrd_rows(tmp_path / "record.rrd")
     assert len(rows["/metrics/loss/agent_0"]["Scalars:scalars"]) == ROUNDS + 1  # 0, 1, 2, 2
     assert len(rows["/world/agent_1/camera"]["Transform3D:translation"]) == PER_ROUND
@@ -196,7 +196,7 @@ def test_rerun_resumed_run_adds_a_part_and_a_missing_agent_keeps_the_parts(tmp_p
     assert not parts.exists()
     record_run("rerun", tmp_path)
     (parts / "agent_1.0.rrd").unlink()
-    merge_parts(tmp_path, AGENTS, None)
+    merge_parts(tmp_path, AGENTS)
     assert "no recording of agent(s) [1]" in caplog.text
     assert (parts / "agent_0.0.rrd").exists()
 
