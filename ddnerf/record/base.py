@@ -16,9 +16,8 @@ Every method takes the round k and, where it is about one agent, that agent's in
 process records its own agent (rank == agent), so that no two processes write the same series
 and a resumed run can replace the rounds it redoes. The graph is the team's: rank 0 records
 its links, and each process the bytes its own agent sent over them (so every rank makes the
-call, with what it knows). A team of one process (the
-centralised server) records every robot's frames. The base class records nothing
-(``train.record=none``).
+call, with what it knows). A team of one process (the centralised server) records every
+robot's frames. The base class records nothing (``train.record=none``).
 """
 
 from __future__ import annotations
@@ -172,22 +171,21 @@ def check_scalars(values: Mapping[str, float]) -> dict[str, float]:
     NaN is kept: it marks a round where the quantity was not measured."""
     out = {}
     for key, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        if not is_number(value):
             raise ValueError(f"scalar {key!r} must be a number, got {type(value).__name__}")
         out[str(key)] = float(value)
     return out
 
 
+def is_number(value: Any) -> bool:
+    """An int or float (numpy's too), not a bool."""
+    return not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating))
+
+
 def row_scalars(row: Mapping[str, Any]) -> dict[str, float]:
     """The numbers of a metrics.jsonl row: every int or float entry except round and agent
     (lists, strings, flags and missing values are left out)."""
-    return {
-        k: float(v)
-        for k, v in row.items()
-        if k not in ROW_KEYS_SKIPPED
-        and not isinstance(v, bool)
-        and isinstance(v, (int, float, np.integer, np.floating))
-    }
+    return {k: float(v) for k, v in row.items() if k not in ROW_KEYS_SKIPPED and is_number(v)}
 
 
 def points_of(geometry: Any) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
