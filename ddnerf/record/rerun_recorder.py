@@ -21,7 +21,7 @@ Entities (timeline ``round``, and Rerun's own wall-clock ``log_time``):
 - ``comm/links_up``, ``comm/links_down``, ``comm/bytes/<i>_to_<j>``: counts and bytes per
   directed link (``Scalars``);
 - ``metrics/<name>/agent_<a>``: each agent's scalars (one plot per name, a line per agent);
-- ``renders/agent_<a>/<view>``: test renders (and ``.../<view>/depth``).
+- ``renders/agent_<a>/<view>`` and ``render_depths/agent_<a>/<view>``: test renders.
 """
 
 from __future__ import annotations
@@ -210,10 +210,11 @@ class RerunRecorder(Recorder):
         self, k: int, agent: int, name: str, image: np.ndarray, depth: np.ndarray | None = None
     ) -> None:
         rec = self._at(k, agent)
-        path = f"renders/agent_{agent}/{rr.escape_entity_path_part(name)}"
-        rec.log(path, self._image(image, f"render {name!r}"))
-        if depth is not None:
-            rec.log(f"{path}/depth", rr.DepthImage(_depth16(depth, np.shape(image)[:2]), meter=1))
+        view = f"agent_{agent}/{rr.escape_entity_path_part(name)}"
+        rec.log(f"renders/{view}", self._image(image, f"render {name!r}"))
+        if depth is not None:  # beside, not below: a 2-D view of the colour shows no depth
+            depth16 = _depth16(depth, np.shape(image)[:2])
+            rec.log(f"render_depths/{view}", rr.DepthImage(depth16, meter=1.0))
 
     def geometry(self, k: int, agent: int, name: str, geometry: Any) -> None:
         vertices, faces, colors = points_of(geometry)

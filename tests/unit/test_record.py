@@ -145,6 +145,7 @@ def test_rerun_recording_has_every_entity_with_its_counts(tmp_path):
         )
         assert "/metrics/connected/agent_0" not in rows and "/metrics/grad_data/agent_0" not in rows
         assert len(rows[f"/renders/agent_{a}/r_0"]["Image:buffer"]) == 1
+        assert len(rows[f"/render_depths/agent_{a}/r_0"]["DepthImage:buffer"]) == 1
         mesh = rows[f"/world/agent_{a}/mesh"]
         assert len(mesh["Mesh3D:vertex_positions"][0]) == 8
         assert len(mesh["Mesh3D:triangle_indices"][0]) == 12
