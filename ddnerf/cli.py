@@ -8,17 +8,25 @@ several communication conditions.
 
 ``ddnerf gradients RUN_DIR [RUN_DIR ...] --out PNG`` draws the per-layer gradient norms of the
 runs side by side (paper Fig. 6), e.g. a centralized run beside a multi-agent one.
+
+``ddnerf bag-info BAG [BAG ...]`` lists each rosbag's topics, message types, counts, rates and
+time span, and prints the ``dataset=rosbag`` overrides that would read the bags
+(``ddnerf.data.bag_info``).
+
+``ddnerf room-bags OUT_DIR`` generates the room (``dataset=room``'s scene) into ``OUT_DIR/room``
+and writes one rosbag per trajectory into ``OUT_DIR/bags`` (ROS 1, ROS 2 sqlite3, ROS 2 MCAP;
+``ddnerf.data.room_bags``): bags to try ``dataset=rosbag`` on without a robot.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from ddnerf.data.views import DatasetError
 from ddnerf.eval.gradients import plot_gradients
 from ddnerf.eval.sweep import Run, SweepError, collect_runs, comparison_groups, read_rows
 from ddnerf.eval.sweep_plots import plot_lines
@@ -30,6 +38,7 @@ from ddnerf.eval.sweep_tables import (
     traffic_tables,
     tuning_table,
 )
+from ddnerf.io import write_text
 
 TUNING_NOTE = (
     "Every learning rate tried with full communication (every=1, no drops), for every "
@@ -81,9 +90,7 @@ def _report(args: argparse.Namespace) -> int:
         raise SweepError(f"{args.out}: cannot create the folder ({e})") from None
     text = report_text(runs, args.out, args.title)
     path = args.out / "report.md"
-    tmp = path.with_name(f".report.md.tmp-{os.getpid()}")
-    tmp.write_text(text)
-    os.replace(tmp, path)  # a crash never leaves half a report
+    write_text(path, text)  # a crash never leaves half a report
     plots = sum(line.startswith("![") for line in text.splitlines())
     print(f"{len(runs)} runs -> {path} ({plots} plot{'' if plots == 1 else 's'})")
     return 0
@@ -113,18 +120,49 @@ def _gradients(args: argparse.Namespace) -> int:
         panels[_panel_title(run_dir)] = rows
     if args.out.suffix.lower() != ".png":
         raise SweepError(f"{args.out}: the output must be a .png file")
-    tmp = args.out.with_name(f".{args.out.stem}.tmp-{os.getpid()}.png")
     try:
-        plot_gradients(panels, tmp, agent=args.agent)
-        os.replace(tmp, args.out)  # never half a picture under the final name
+        plot_gradients(panels, args.out, agent=args.agent)  # written atomically
     except OSError as e:
         raise SweepError(f"{args.out}: cannot write ({e})") from None
     print(f"{len(panels)} run(s) -> {args.out}")
     return 0
 
 
+def _bag_info(args: argparse.Namespace) -> int:
+    from ddnerf.data import bag_info
+
+    summaries = [bag_info.describe_bag(path) for path in args.bags]
+    for summary in summaries:
+        print("\n".join(bag_info.summary_lines(summary)))
+    for note in bag_info.missing_note(summaries):
+        print(note)
+    print("suggested overrides:")
+    print(f"  {bag_info.overrides_line(summaries)}")
+    return 0
+
+
+def _room_bags(args: argparse.Namespace) -> int:
+    from ddnerf.data.room import generate_room
+    from ddnerf.data.room_bags import write_room_bags
+
+    try:
+        room = generate_room(args.out / "room", args.seed, args.width, args.frames)
+    except ValueError as e:
+        raise DatasetError(str(e)) from None
+    bags = write_room_bags(room, args.out / "bags")
+    print(f"{len(bags)} bags -> {args.out / 'bags'}; the ground truth mesh: {room / 'mesh.ply'}")
+    print("read them with:")
+    print(
+        f"  dataset=rosbag dataset.bags=[{','.join(map(str, bags))}] agents={len(bags)} "
+        "model=sdf dataset.color_topic=/camera/color/image_raw dataset.depth_topic=/camera/depth "
+        "dataset.info_topic=/camera/camera_info dataset.pose_topic=/pose "
+        f"dataset.gt_mesh={room / 'mesh.ply'}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """``ddnerf`` with its subcommands ``report`` and ``gradients``."""
+    """``ddnerf`` with its subcommands ``report``, ``gradients``, ``bag-info``, ``room-bags``."""
     parser = argparse.ArgumentParser(prog="ddnerf", description="Distributed NeRF tools.")
     commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     report = commands.add_parser(
@@ -148,6 +186,27 @@ def build_parser() -> argparse.ArgumentParser:
     grads.add_argument("--out", required=True, type=Path, metavar="PNG")
     grads.add_argument("--agent", type=int, default=0, help="whose norms (default 0)")
     grads.set_defaults(func=_gradients)
+    info = commands.add_parser(
+        "bag-info",
+        help="list a rosbag's topics and suggest the dataset=rosbag overrides",
+        description="Reads each bag (ROS 1 .bag, ROS 2 folder, .mcap or .db3) and lists its "
+        "topics, message types, counts, mean rates and time span; then prints the overrides "
+        "that would read the bags (one bag per agent).",
+    )
+    info.add_argument("bags", nargs="+", type=Path, metavar="BAG")
+    info.set_defaults(func=_bag_info)
+    room = commands.add_parser(
+        "room-bags",
+        help="write the generated room as one rosbag per robot (to try dataset=rosbag)",
+        description="Generates the three-zone room into OUT_DIR/room and writes its "
+        "trajectories as OUT_DIR/bags/robot0.bag (ROS 1), robot1/ (ROS 2 sqlite3) and "
+        "robot2/ (ROS 2 MCAP).",
+    )
+    room.add_argument("out", type=Path, metavar="OUT_DIR")
+    room.add_argument("--seed", type=int, default=0, help="room seed (default 0)")
+    room.add_argument("--width", type=int, default=80, help="image width (default 80)")
+    room.add_argument("--frames", type=int, default=40, help="frames per robot (default 40)")
+    room.set_defaults(func=_room_bags)
     return parser
 
 
@@ -156,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except SweepError as e:
+    except (SweepError, DatasetError) as e:
         print(f"ddnerf: error: {e}", file=sys.stderr)
         return 2
 
