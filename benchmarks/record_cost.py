@@ -21,7 +21,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import machine, machine_block  # noqa: E402
 
-from ddnerf.eval.report import write_text_atomic  # noqa: E402
+from ddnerf.io import write_text  # noqa: E402
 from ddnerf.record import RecordSettings, build_recorder  # noqa: E402
 
 SIZES = ((80, 60), (320, 240), (640, 480))
@@ -106,7 +106,7 @@ def main() -> None:
             "",
         ]
     )
-    write_text_atomic(args.out, text)
+    write_text(args.out, text)
     print(text)
 
 
