@@ -21,7 +21,7 @@ from typing import Any
 import torch
 from tqdm import tqdm
 
-from ddnerf import checkpoint
+from ddnerf import checkpoint, record
 from ddnerf.algorithms import ALGORITHMS, Algorithm
 from ddnerf.algorithms.base import NonFiniteLoss
 from ddnerf.comm import dist
@@ -68,6 +68,8 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
     if start is None:
         return 2
     run.faults.arm(resumed=start > 0)
+    recorder = setup.task.recorder
+    recorder.open(run_dir, info.rank, info.world_size, start)
     if info.is_main:
         algo = run.algo
         log.info(
@@ -78,13 +80,17 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
         )
     try:
         _train(run, start)
+        _finish(run)
     except NonFiniteLoss as e:
         _stop_non_finite(run, e)
         return 4
-    _finish(run)
+    finally:
+        recorder.close()
     # nobody leaves while rank 0 still writes: a peer closing its sockets early can abort
     # the others' gloo transport
     dist.guarded("the end of the run", dist.barrier)
+    if info.is_main:
+        recorder.merge()  # every rank has closed its part
     return 0
 
 
@@ -131,6 +137,7 @@ def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path
     schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
     task = TASKS[cfg.task](cfg, info.rank)
+    task.recorder = record.build_recorder(cfg.train.record_settings())  # a missing extra: exit 2
     mine = task.prepare(train, parts, data_dir)
     return Setup(mine, test, schedule, names, raw_data_cost(train), task)
 
@@ -253,6 +260,8 @@ def _train(run: AgentRun, start: int) -> None:
         last = k == rounds - 1
         logged = (k + 1) % cfg.train.log_every == 0 or last
         stats = algo.round(k, grad_norms=logged)
+        if algo.communicates:
+            _record_links(run, k)
         for key in window:
             window[key] += getattr(stats, key)
         for key in TIMES:
@@ -280,6 +289,7 @@ def _train(run: AgentRun, start: int) -> None:
             run.progress.eval_s += time.perf_counter() - t_eval
         row["train_s"] = run.elapsed() - run.progress.eval_s
         window.update(dict.fromkeys(window, 0))
+        setup.task.recorder.scalars(k, info.rank, record.row_scalars(row))
         rows = dist.guarded(f"round {k + 1}'s metrics", dist.gather_objects, row)
         if metrics is not None:
             metrics.write(rows)
@@ -292,6 +302,14 @@ def _train(run: AgentRun, start: int) -> None:
         _save_checkpoint(run, run.snapshot(rounds))
     run.progress.train_s = run.elapsed()
     run.t_start = time.perf_counter()
+
+
+def _record_links(run: AgentRun, k: int) -> None:
+    """Round k's links, up and down, and the bytes this agent sent on each."""
+    schedule, rank = run.setup.schedule, run.info.rank
+    up, down = record.round_links(schedule, k)
+    sent = record.sent_per_link(run.algo.exchange.ledger, schedule, k, rank)
+    run.setup.task.recorder.graph(k, up, down, sent, record.robot_positions(schedule, k))
 
 
 def _consensus(algo: Algorithm) -> float:

@@ -54,6 +54,11 @@ class TrainConfig:
         keyframe_every: online: every such frame received is a keyframe.
         current_fraction: online: share of each batch's rays drawn from the newest F frames;
             the rest come from the keyframes.
+        record: a visual record of the run, a key of ``record.RECORDERS``: ``none``,
+            ``rerun`` (``record.rrd`` in the run folder; extra ``ddnerf[viz]``) or
+            ``tensorboard`` (extra ``ddnerf[tensorboard]``); docs/watching.md.
+        record_jpeg_quality: rerun: JPEG quality of recorded frames and renders (0: raw).
+        record_world_up: the world axis that points up in the recording's 3-D view.
     """
 
     rounds: int | None = 150
@@ -68,6 +73,9 @@ class TrainConfig:
     frames_per_round: int = 5
     keyframe_every: int = 5
     current_fraction: float = 0.5
+    record: str = "none"
+    record_jpeg_quality: int = 90
+    record_world_up: str = "+z"
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
@@ -90,6 +98,13 @@ class TrainConfig:
                 raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
         if not 0.0 <= self.current_fraction <= 1.0:
             raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
+        self.record_settings()  # checks the names (the package is checked at set-up)
+
+    def record_settings(self):
+        """The recorder's settings (``record.RecordSettings``)."""
+        from ddnerf.record import RecordSettings
+
+        return RecordSettings(self.record, self.record_jpeg_quality, self.record_world_up)
 
 
 DEFAULT_AGENTS = 3

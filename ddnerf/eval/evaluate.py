@@ -28,6 +28,7 @@ class EvalResult:
     ssim: float
     lpips: float | None
     per_view_psnr: dict[str, float] = field(default_factory=dict)
+    images: np.ndarray | None = None  # the renders, float32 [N, H, W, 3]
 
 
 Renderer = Callable[[Tensor, Tensor, Tensor], Tensor]
@@ -62,6 +63,7 @@ def evaluate(
         ssim=float(np.mean(ssims)),
         lpips=lp,
         per_view_psnr=per_view,
+        images=preds,
     )
 
 

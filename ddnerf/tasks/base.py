@@ -29,6 +29,7 @@ from torch import nn
 from ddnerf.config import Config
 from ddnerf.data.views import Views
 from ddnerf.faults import Faults
+from ddnerf.record import Recorder, record_frames
 
 LossFn = Callable[[], torch.Tensor]
 
@@ -48,6 +49,10 @@ class Task:
         self.rank = rank
         self.bounds: torch.Tensor | None = None
         """[2, 3] the scene box the field is built over, or None (the field's own)."""
+        self.recorder: Recorder = Recorder()
+        """Where the task's frames, renders and maps are recorded (``train.record``)."""
+        self.views: Views | None = None
+        """The agent's training views, once prepared."""
 
     def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
         """The views this agent trains on, out of the training split ``train`` whose partition
@@ -57,7 +62,8 @@ class Task:
                 "train.rounds=null derives the round budget from streaming frames (online RGB-D "
                 f"mapping); give model={self.cfg.model.name} a number of rounds"
             )
-        return train.subset(parts[self.rank])
+        self.views = train.subset(parts[self.rank])
+        return self.views
 
     def loss_fn(
         self, model: nn.Module, views: Views, gen: torch.Generator, faults: Faults
@@ -66,7 +72,10 @@ class Task:
         raise NotImplementedError
 
     def start_round(self, k: int) -> None:
-        """Called at the start of every round (e.g. frames arriving)."""
+        """Called at the start of every round (e.g. frames arriving): every view is there from
+        round 0."""
+        if k == 0 and self.views is not None:
+            record_frames(self.recorder, k, self.views, range(len(self.views)), self.rank)
 
     def round_row(self, k: int, model: nn.Module) -> dict[str, Any]:
         """This task's fields of round k's metrics.jsonl row."""

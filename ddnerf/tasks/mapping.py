@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ddnerf import record
 from ddnerf.data import Views
 from ddnerf.data.load import room_root
 from ddnerf.data.partition import agent_parts
@@ -83,7 +84,8 @@ class MappingTask(Task):
                 "train.frames_per_round=%d): the rest are never trained on",
                 t.rounds, need, t.frames_per_round,
             )
-        return train.subset(np.concatenate(mine))
+        self.views = train.subset(np.concatenate(mine))
+        return self.views
 
     def _gt_mesh_path(self, data_dir: Path) -> Path | None:
         """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""
@@ -120,6 +122,9 @@ class MappingTask(Task):
 
     def start_round(self, k: int) -> None:
         self.stream.start_round(k)
+        idx, segment = record.arrivals(self.stream, k)  # the frames that arrive now
+        server = self.cfg.algorithm.name == "centralized"  # holds every robot's trajectory
+        record.record_frames(self.recorder, k, self.views, idx, segment if server else self.rank)
 
     def round_row(self, k: int, model) -> dict[str, Any]:
         return {"frames": self.stream.received(k)}
@@ -135,8 +140,12 @@ class MappingTask(Task):
         depths, images = mapping.render_rgbd(field, cfg.model, test)
         scores = mapping.view_scores(depths, images, test)
         save_images(run_dir / "renders" / f"agent_{rank}", test.names, images)
+        last = cfg.train.rounds - 1
+        for name, image, depth in zip(test.names, images, depths):
+            self.recorder.render(last, rank, name, image, depth)
         mesh_dir = run_dir / "meshes"
         mesh = mapping.agent_mesh(field, cfg.model, mesh_dir / f"agent_{rank}.ply")
+        self.recorder.geometry(last, rank, "mesh", mesh)
         box = field.bounds.numpy()
         mapping.save_overview(mesh, box, mesh_dir / f"agent_{rank}.png", self.cameras)
         scores["lpips"] = None  # not defined for this task's renders: see results["mapping"]

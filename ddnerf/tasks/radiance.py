@@ -90,6 +90,8 @@ class RadianceTask(Task):
         save_dir = run_dir / "renders" / f"agent_{self.rank}"
         with eval_mode(model):
             res = evaluate(self.renderer(model, test), test, save_dir=save_dir)
+        for name, image in zip(test.names, res.images):
+            self.recorder.render(self.cfg.train.rounds - 1, self.rank, name, image)
         scores = {"psnr": res.psnr, "ssim": res.ssim, "lpips": res.lpips}
         return scores | {"per_view_psnr": res.per_view_psnr}
 
