@@ -12,6 +12,7 @@ settings, before any agent starts; every value is validated too.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,7 +51,10 @@ class TrainConfig:
         mode: ``offline``, every agent holds all of its frames from the start, or ``online``,
             frames arrive along each trajectory, ``frames_per_round`` per round
             (``data.stream``; RGB-D mapping with ``model=sdf``).
-        frames_per_round: online: F, frames of each trajectory that arrive per round (paper: 5).
+        frames_per_round: online: F, frames of each trajectory that arrive per round (paper: 5);
+            with ``round_s``, the newest F frames held are the current window.
+        round_s: online, for frames with stamps (bags): one round stands for this many seconds
+            of recording and frames arrive at the pace they were recorded; null: F per round.
         keyframe_every: online: every such frame received is a keyframe.
         current_fraction: online: share of each batch's rays drawn from the newest F frames;
             the rest come from the keyframes.
@@ -71,6 +75,7 @@ class TrainConfig:
     checkpoint_every: int = 50
     mode: str = "offline"
     frames_per_round: int = 5
+    round_s: float | None = None
     keyframe_every: int = 5
     current_fraction: float = 0.5
     record: str = "none"
@@ -96,6 +101,8 @@ class TrainConfig:
         for name in ("frames_per_round", "keyframe_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
+        if self.round_s is not None and not 0.0 < self.round_s < math.inf:
+            raise ValueError(f"train.round_s={self.round_s} must be null or a number > 0")
         if not 0.0 <= self.current_fraction <= 1.0:
             raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
         self.record_settings()  # checks the names (the package is checked at set-up)

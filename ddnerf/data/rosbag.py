@@ -235,8 +235,10 @@ def read_bags(s: RosbagSettings) -> BagScene:
         (int(np.searchsorted(train, a)), int(np.searchsorted(train, b)))
         for a, b in zip(starts[:-1], starts[1:])
     ]
-    rel = np.concatenate([(b.stamps - b.stamps[0]) / 1e9 for b in bags])[train]
-    return BagScene(_views(train, bags, names, s), _views(test, bags, names, s), segments, rel)
+    rel = np.concatenate([(b.stamps - b.stamps[0]) / 1e9 for b in bags])
+    views = _views(train, bags, names, s)
+    views.stamps = rel[train]
+    return BagScene(views, _views(test, bags, names, s), segments, rel[train])
 
 
 def load_rosbag(s: RosbagSettings) -> tuple[Views, Views]:

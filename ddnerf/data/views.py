@@ -68,6 +68,8 @@ class Views:
         source: optional int64 [N], the recording each view comes from (e.g. robot b's bag);
             with several recordings, agent b holds exactly the views of recording b
             (``partition.agent_parts``).
+        stamps: optional float64 [N], seconds of each view since its recording began (bags):
+            online mapping can replay frames at the pace they were recorded (``train.round_s``).
     """
 
     images: np.ndarray
@@ -83,6 +85,7 @@ class Views:
     intrinsics: np.ndarray | None = None
     ndc: bool = False
     source: np.ndarray | None = None
+    stamps: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -136,6 +139,7 @@ class Views:
             intrinsics=None if self.intrinsics is None else self.intrinsics[idx],
             ndc=self.ndc,
             source=None if self.source is None else self.source[idx],
+            stamps=None if self.stamps is None else self.stamps[idx],
         )
 
 

@@ -21,6 +21,7 @@ import torch
 
 from ddnerf import record
 from ddnerf.data import Views
+from ddnerf.data.bag_stream import BagStream
 from ddnerf.data.load import room_root
 from ddnerf.data.partition import agent_parts
 from ddnerf.data.stream import FrameStream, RGBDBatcher
@@ -60,9 +61,8 @@ class MappingTask(Task):
         ends = np.cumsum([len(p) for p in mine])
         self.segments = [(int(e - len(p)), int(e)) for p, e in zip(mine, ends)]
         t = cfg.train
-        self.stream = FrameStream(
-            self.segments, t.mode == "online", t.frames_per_round, t.keyframe_every
-        )
+        views = train.subset(np.concatenate(mine))
+        self.stream = self._stream(views, self.segments)
         self.cameras, self.gt_mesh, self.truth = train, self._gt_mesh_path(data_dir), None
         if self.gt_mesh is not None:
             mesh = mapping.load_gt_mesh(self.gt_mesh)
@@ -73,10 +73,11 @@ class MappingTask(Task):
             pad = 2 * cfg.model.truncation
             self.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
         if t.rounds is None:  # every agent computes the same budget, from every trajectory
-            longest = max(len(p) for p in parts)
-            t.rounds = -(-longest // t.frames_per_round) if self.stream.online else None
-            if t.rounds is None:
+            if not self.stream.online:
                 raise ValueError("train.rounds=null needs train.mode=online (frames that arrive)")
+            ends = np.cumsum([len(p) for p in parts])
+            team = [(int(e - len(p)), int(e)) for p, e in zip(parts, ends)]
+            t.rounds = self._stream(train.subset(np.concatenate(parts)), team).rounds_to_receive()
         need = self.stream.rounds_to_receive()
         if self.rank == 0 and t.rounds < need:
             log.warning(
@@ -84,8 +85,22 @@ class MappingTask(Task):
                 "train.frames_per_round=%d): the rest are never trained on",
                 t.rounds, need, t.frames_per_round,
             )
-        self.views = train.subset(np.concatenate(mine))
-        return self.views
+        self.views = views
+        return views
+
+    def _stream(self, views: Views, segments: list[tuple[int, int]]) -> FrameStream:
+        """The frames held in each round: F per round, or by their stamps (``train.round_s``)."""
+        t = self.cfg.train
+        online = t.mode == "online"
+        if online and t.round_s is not None:
+            if views.stamps is None:
+                raise ValueError(
+                    f"train.round_s={t.round_s}: dataset={self.cfg.dataset.name} has no frame "
+                    "stamps (bags do); use train.frames_per_round"
+                )
+            return BagStream(segments, views.stamps, t.round_s, t.frames_per_round,
+                             t.keyframe_every)
+        return FrameStream(segments, online, t.frames_per_round, t.keyframe_every)
 
     def _gt_mesh_path(self, data_dir: Path) -> Path | None:
         """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""

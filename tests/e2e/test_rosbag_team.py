@@ -49,3 +49,17 @@ def test_bags_and_agents_must_agree(tmp_path):
     assert proc.returncode == 2
     errors = [x for x in proc.stderr.splitlines() if "ddnerf: error:" in x]
     assert len(errors) == 1 and "3 recordings (one per agent)" in errors[0]
+
+
+def test_frames_arrive_at_the_pace_they_were_recorded(tmp_path):
+    room = generate_room(tmp_path / "room", seed=0, width=16, frames=8)
+    bags = write_room_bags(room, tmp_path / "bags")
+    args = [*TINY_SDF, "agents=3", "dataset=rosbag", f"dataset.bags=[{','.join(map(str, bags))}]"]
+    args += ["train.rounds=null", "train.round_s=0.5", "train.log_every=1"]
+    proc = run([*args, *TOPICS], tmp_path / "run")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    frames = [r["frames"] for r in rows if r["agent"] == 0]
+    assert frames == sorted(frames) and frames[-1] == len(results["per_agent"][0]["train_views"])
+    assert results["rounds"] == len(frames)  # the budget: until the last frame has arrived
