@@ -26,7 +26,7 @@ from torch import nn
 from ddnerf.algorithms.config import AlgorithmConfig
 from ddnerf.algorithms.flat import FlatParameters
 from ddnerf.comm.codecs import wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES, Exchange, Pending, Received
+from ddnerf.comm.exchange import Exchange, Pending, Received
 from ddnerf.comm.schedule import CommSchedule
 
 
@@ -173,7 +173,7 @@ class Algorithm:
             payload = self.message_numel * self.flat.data.element_size()
         else:
             payload = wire_bytes(comm.compress, self.message_numel, **comm.codec_options)
-        return payload + HEADER_BYTES
+        return payload + self.exchange.header_bytes
 
     def state_dict(self, into: dict[str, Any] | None = None) -> dict[str, Any]:
         """Everything needed to continue exactly from here: Θ, the step count, the optimiser's

@@ -8,13 +8,19 @@ The collectives here (barrier, gathers, broadcast, mean) are for bookkeeping onl
 metrics, the consensus distance, agreeing on an output folder. The algorithms' own traffic goes
 through :class:`ddnerf.comm.exchange.Exchange`, which counts its bytes; these do not.
 When no group has been initialised, every collective behaves as on a one-rank group.
+
+With the team's key (``comm.secret_file``, ``ddnerf.comm.auth``), every rank proves that it
+holds it through the store before the first message (:func:`authenticate`), and check-ins and
+stop notices are signed: forged entries are ignored, a rank without the key is refused.
 """
 
 from __future__ import annotations
 
+import logging
 import os
 import re
 import shutil
+import socket
 import tempfile
 import time
 from dataclasses import dataclass
@@ -25,12 +31,17 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
-from ddnerf.comm.exchange import PeerError, PeerLost, PeerTimeout
+from ddnerf.comm import auth
+from ddnerf.comm.exchange import PeerError, PeerLost, PeerRefused, PeerTimeout
+
+log = logging.getLogger("ddnerf")
 
 _TORCHRUN_VARS = ("RANK", "WORLD_SIZE", "MASTER_ADDR", "MASTER_PORT")
 _temp_store_dir: str | None = None
 _store: dist.Store | None = None  # the group's store: check-ins and stop notices
 _checkins = 0  # check-ins so far; every rank makes the same calls, so the counts agree
+_signer: auth.Signer | None = None  # the team's key, once every rank proved it holds it
+_forged: set[str] = set()  # store entries already reported as forged (one warning each)
 
 
 @dataclass(frozen=True)
@@ -142,9 +153,11 @@ def _attempt_store(timeout: timedelta) -> dist.Store | None:
 
 
 def _keep(store: dist.Store) -> None:
-    global _store, _checkins
+    global _store, _checkins, _signer
     _store = dist.PrefixStore("ddnerf/", store)
     _checkins = 0
+    _signer = None
+    _forged.clear()
 
 
 def init_group(
@@ -202,8 +215,9 @@ def agree_under_torchrun(key: str, proposal: str, timeout_s: float = 300.0) -> s
 
 def destroy() -> None:
     """Destroys the process group (if any) and removes a temporary store folder."""
-    global _temp_store_dir, _store
+    global _temp_store_dir, _store, _signer
     _store = None
+    _signer = None
     if dist.is_initialized():
         dist.destroy_process_group()
     if _temp_store_dir is not None:
@@ -320,7 +334,9 @@ def checkin(timeout_s: float, what: str) -> None:
     A barrier through the group's store rather than gloo (a gloo wait that times out breaks
     the connections it shares with the others): each rank sets its own key of this check-in
     and polls for the others'. A rank that stopped on purpose (``announce_stop``) makes
-    everyone stop at once, with its reason. Without a group, or with one rank, it returns.
+    everyone stop at once, with its reason. With the team's key (:func:`authenticate`) every
+    entry is signed, and one whose tag does not verify counts as absent (warned about once).
+    Without a group, or with one rank, it returns.
 
     Args:
         timeout_s: Seconds to wait for the other ranks.
@@ -338,16 +354,21 @@ def checkin(timeout_s: float, what: str) -> None:
         return
     _checkins += 1
     keys = [f"checkin/{_checkins}/{r}" for r in range(_world())]
-    _store.set(keys[_rank()], "1")
+    _store.set(keys[_rank()], "1" if _signer is None else _signer.sign_entry(keys[_rank()], "1"))
+    _wait_for(keys, timeout_s, what)
+
+
+def _wait_for(keys: list[str], timeout_s: float, what: str, stops: bool = True) -> None:
+    """Polls until every rank's entry ``keys[r]`` is in the store (and verifies, with a key);
+    with ``stops``, a rank's stop notice ends the wait."""
     deadline = time.monotonic() + timeout_s
     pause = 0.001
-    while not _store.check(keys):
-        if _store.check(["stopped"]):
-            who, _, why = _store.get("stopped").decode().partition(": ")
-            peer = int(who.removeprefix("agent ")) if who.removeprefix("agent ").isdigit() else -1
-            raise PeerLost(f"agent {_rank()}: {who} stopped ({why}) before {what}", peer)
+    while not (_store.check(keys) and not _unverified(keys)):
+        if stops:
+            _raise_if_stopped(what)
         if time.monotonic() > deadline:
             missing = [r for r, key in enumerate(keys) if not _store.check([key])]
+            missing = sorted(set(missing) | set(_unverified(keys, missing)))
             raise PeerTimeout(
                 f"agent {_rank()}: {_names(missing)} did not reach {what} within "
                 f"{timeout_s:g} s (comm.timeout_s): it stalled",
@@ -357,13 +378,121 @@ def checkin(timeout_s: float, what: str) -> None:
         pause = min(2 * pause, 0.05)
 
 
+def _unverified(keys: list[str], skip: list[int] = ()) -> list[int]:
+    """The ranks whose entry in ``keys`` is present but not signed with the team's key."""
+    if _signer is None:
+        return []
+    bad = []
+    for r, key in enumerate(keys):
+        if r in skip or not _store.check([key]):
+            continue
+        if _signer.open_entry(key, _store.get(key).decode(errors="replace")) is None:
+            _warn_forged(key, f"a check-in of agent {r}")
+            bad.append(r)
+    return bad
+
+
+def _warn_forged(key: str, what: str) -> None:
+    if key not in _forged:
+        _forged.add(key)
+        log.warning(
+            "agent %d: ignored %s in the group's store: it is not signed with the team's key "
+            "(comm.secret_file), so some process without the key wrote it", _rank(), what,
+        )  # fmt: skip
+
+
+def _raise_if_stopped(what: str) -> None:
+    """Raises PeerLost when some rank announced its stop (a verified notice, with a key)."""
+    if _signer is None:
+        if _store.check(["stopped"]):
+            _raise_stopped(_store.get("stopped").decode(errors="replace"), what)
+        return
+    for r in range(_world()):
+        key = f"stopped/{r}"
+        if r == _rank() or not _store.check([key]):
+            continue
+        message = _signer.open_entry(key, _store.get(key).decode(errors="replace"))
+        if message is None:
+            _warn_forged(key, f"a stop notice in agent {r}'s name")
+        else:
+            _raise_stopped(message, what)
+
+
+def _raise_stopped(message: str, what: str) -> None:
+    who, _, why = message.partition(": ")
+    peer = int(who.removeprefix("agent ")) if who.removeprefix("agent ").isdigit() else -1
+    raise PeerLost(f"agent {_rank()}: {who} stopped ({why}) before {what}", peer)
+
+
 def announce_stop(message: str) -> None:
-    """Tells every rank's ``checkin`` that this rank stops; ``message`` starts "agent <i>:"."""
+    """Tells every rank's ``checkin`` that this rank stops; ``message`` starts "agent <i>:".
+
+    Without a key the first agent to stop is the cause (one shared entry); with the team's key
+    each rank signs its own entry, so that no forged notice can hold the place of a real one.
+    """
     if _store is not None:
         try:
-            _store.compare_set("stopped", "", message)  # the first agent to stop is the cause
+            if _signer is None:
+                _store.compare_set("stopped", "", message)  # the first agent to stop is the cause
+            else:
+                key = f"stopped/{_rank()}"
+                _store.set(key, _signer.sign_entry(key, message))
         except Exception:  # the store may be gone with the group: stopping anyway
             pass
+
+
+def authenticate(signer: auth.Signer | None, timeout_s: float) -> None:
+    """Every rank proves that it holds the team's key before the first message is exchanged.
+
+    Each rank r publishes ``auth/r = nonce_r host_r HMAC(K, join/N/r ‖ nonce_r host_r)`` (a
+    rank without a key publishes ``nonce_r host_r none``). A rank with the key waits for every
+    entry and verifies it; then the session of the group is ``SHA-256(nonce_0 ‖ … ‖
+    nonce_{N−1})``, and from here on check-ins and stop notices are signed. Nonces are fresh
+    per attempt, so nothing signed in an earlier attempt verifies in this one. Without a group,
+    or with one rank, the signer just gets a fresh session.
+
+    Args:
+        signer: This rank's signer, or None when it has no key (it only publishes that).
+        timeout_s: Seconds to wait for the other ranks' entries.
+
+    Raises:
+        PeerRefused: a rank has no key or a different one (named with the host it gives).
+        PeerTimeout: a rank published nothing within the timeout (named).
+
+    Note:
+        Blocks all ranks (those with a key). Call once per group, before the first exchange.
+    """
+    global _signer
+    nonce = os.urandom(16).hex()
+    if not dist.is_initialized() or _world() == 1 or _store is None:
+        if signer is not None:
+            signer.session = auth.session_of([nonce])
+        _signer = signer
+        return
+    rank, world = _rank(), _world()
+    mine = f"{nonce} {socket.gethostname().replace(' ', '_')}"
+    entry = f"{mine} none" if signer is None else signer.sign_entry(f"join/{world}/{rank}", mine)
+    _store.set(f"auth/{rank}", entry)
+    if signer is None:
+        return
+    keys = [f"auth/{r}" for r in range(world)]
+    # no stop notice can be told from a forged one before the session exists: none ends this wait
+    _wait_for(keys, timeout_s, "the key check at set-up", stops=False)
+    nonces = []
+    for r, key in enumerate(keys):
+        stored = _store.get(key).decode(errors="replace")
+        value = signer.open_entry(f"join/{world}/{r}", stored)
+        if value is None:
+            host = stored.split(" ")[1] if stored.count(" ") >= 2 else "unknown"
+            why = "has no key" if stored.endswith(" none") else "does not hold the key"
+            raise PeerRefused(
+                f"agent {rank}: agent {r} (host {host}) {why} of this team (comm.secret_file): "
+                "refusing to run with it",
+                r,
+            )
+        nonces.append(value.split(" ")[0])
+    signer.session = auth.session_of(nonces)
+    _signer = signer
 
 
 def _names(ranks: list[int]) -> str:

@@ -13,11 +13,13 @@ share these semantics:
 On the way out, each message can be compressed (``comm.compress``, ``ddnerf.comm.codecs``: one
 codec per link and direction, so the stateful ones keep both ends in lock step), and delayed as if
 it crossed a slow link (``comm.bandwidth_mbps``, ``comm.latency_ms``). A message is a 32-byte
-header (format, round, element count, dtype) and the payload. A neighbour is not trusted: a
-payload of the wrong round, size or dtype, with a non-finite value, or that its codec cannot
-decode, is rejected (never returned to the algorithm), logged and counted in the ledger, and the
-round goes on as if that link were down. A neighbour that sends nothing for ``timeout_s`` raises
-:class:`PeerTimeout`, one whose connection closes raises :class:`PeerLost`; both name it.
+header (format, round, element count, dtype), with a shared key (``comm.secret_file``,
+``ddnerf.comm.auth``) a 32-byte HMAC-SHA256 tag, and the payload. A neighbour is not trusted: a
+payload whose tag does not verify, of the wrong round, size or dtype, with a non-finite value, or
+that its codec cannot decode, is rejected (never returned to the algorithm), logged and
+counted in the ledger, and the round goes on as if that link were down. A neighbour that sends
+nothing for ``timeout_s`` raises :class:`PeerTimeout`, one whose connection closes raises
+:class:`PeerLost`; both name it.
 """
 
 # Shapes: P flat buffer elements, K neighbours of this agent
@@ -36,6 +38,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from ddnerf.comm import auth
 from ddnerf.comm.codecs import Codec, CodecError, build_codec
 from ddnerf.comm.ledger import ByteLedger
 from ddnerf.comm.schedule import CommConfig
@@ -52,6 +55,13 @@ DTYPES: tuple[torch.dtype, ...] = (
 )  # fmt: skip
 """Payload dtypes a header can name, by code (the index)."""
 
+FORGED = (
+    "its authentication tag does not verify: it was not signed with the team's key "
+    "(comm.secret_file) or was altered on the way"
+)
+"""Why a message whose tag does not verify is rejected."""
+Arrival = tuple[int, torch.Tensor, bytes | None]
+"""A received message: ``(round its header names, payload, authentication tag or None)``."""
 Outgoing = Callable[[int, int, torch.Tensor], torch.Tensor]
 """``(round, peer, wire) -> what is actually sent to peer``; for fault injection (ddnerf.faults)."""
 
@@ -70,6 +80,11 @@ class PeerTimeout(PeerError):
 
 class PeerLost(PeerError):
     """A neighbour's connection closed: it crashed or stopped."""
+
+
+class PeerRefused(PeerError):
+    """A process cannot prove it holds the team's key (``comm.secret_file``), or this agent's
+    own key file cannot be used (then ``peer`` is this agent)."""
 
 
 def message_problem(
@@ -156,6 +171,8 @@ class Exchange(ABC):
         neighbors: Sorted neighbour ranks.
         ledger: Bytes sent and received so far, and the messages rejected.
         comm: The codec and the emulated link (``configure``); default: no compression, no delay.
+        auth: Signs every message sent and verifies every message received (``configure``
+            with a key); None: messages carry no tag.
         outgoing: Optional ``(round, peer, wire) -> tensor`` applied to what is sent, after the
             codec (fault injection); None sends the wire buffer itself.
     """
@@ -169,6 +186,7 @@ class Exchange(ABC):
         self.ledger = ByteLedger()
         self.comm = CommConfig()
         self.outgoing: Outgoing | None = None
+        self.auth: auth.Signer | None = None
         self._encoders: dict[int, Codec] = {}
         self._decoders: dict[int, Codec] = {}
 
@@ -178,9 +196,22 @@ class Exchange(ABC):
 
         A stateful codec starts each link, at both ends, from the first buffer this agent
         exchanges: every agent starts from the same weights (the same seed), so its first
-        message is every neighbour's first message too.
+        message is every neighbour's first message too. With a key (``comm.secret_file`` or
+        ``$DDNERF_SECRET_FILE``), every message is signed and verified.
+
+        Raises:
+            PeerRefused: the key file cannot be used (one line naming it).
         """
         self.comm = comm
+        try:
+            self.auth = auth.signer_for(comm.secret_file)
+        except auth.KeyFileError as e:
+            raise PeerRefused(f"agent {self.rank}: {e}", self.rank) from None
+
+    @property
+    def header_bytes(self) -> int:
+        """Bytes before each payload: ``HEADER_BYTES``, plus the tag with a key."""
+        return HEADER_BYTES + (auth.TAG_BYTES if self.auth is not None else 0)
 
     @property
     def compressed(self) -> bool:
@@ -236,7 +267,13 @@ class Exchange(ABC):
         for j in peers:
             wire[j], own[j] = self._encode(j, buf)
             wire[j] = self._outgoing(round, j, wire[j])
-        handle = self._start(wire, round)
+        tags = None
+        if self.auth is not None:
+            tags = {}
+            for t in {id(t): t for t in wire.values()}.values():  # one pass per distinct buffer
+                same = [j for j in wire if wire[j] is t]
+                tags.update(self.auth.message_tags(t, self.rank, same, round))
+        handle = self._start(wire, round, tags)
         # the emulated link's clock starts with the call: encoding is part of the transfer
         seconds = time.perf_counter() - t0
         return Pending(round, wire, own, buf.numel(), buf.dtype, t0, seconds, handle)
@@ -246,10 +283,13 @@ class Exchange(ABC):
         t0 = time.perf_counter()
         round = pending.round
         arrived, wait_s = self._finish(pending.handle)
-        incoming = [HEADER_BYTES + _nbytes(t) for _, t in arrived.values()]
+        incoming = [self.header_bytes + _nbytes(t) for _, t, _ in arrived.values()]
         accepted = {}
-        for j, (got_round, got) in arrived.items():
-            value, problem = self._accept(j, got, got_round, pending)
+        for j, (got_round, got, tag) in arrived.items():
+            if self.auth is None or self.auth.message_ok(got, j, self.rank, got_round, tag):
+                value, problem = self._accept(j, got, got_round, pending)
+            else:
+                value, problem = None, FORGED
             if problem is None:
                 accepted[j] = value
                 continue
@@ -263,7 +303,7 @@ class Exchange(ABC):
             time.sleep(max(pending.posted_at + delay - time.perf_counter(), 0.0))
         self.ledger.record(
             round,
-            sent=sum(HEADER_BYTES + _nbytes(t) for t in pending.wire.values()),
+            sent=sum(self.header_bytes + _nbytes(t) for t in pending.wire.values()),
             received=sum(incoming),
             seconds=pending.seconds + time.perf_counter() - t0,
             wait_s=wait_s,
@@ -335,13 +375,16 @@ class Exchange(ABC):
         return sent
 
     @abstractmethod
-    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
-        """Posts ``out[j]`` to each peer j (possibly none); returns what ``_finish`` needs."""
+    def _start(
+        self, out: dict[int, torch.Tensor], round: int, tags: dict[int, bytes] | None
+    ) -> Any:
+        """Posts ``out[j]`` to each peer j (possibly none), with ``tags[j]`` when signed;
+        returns what ``_finish`` needs."""
 
     @abstractmethod
-    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
-        """``({j: (round, payload)} as each peer's header announced them, seconds blocked
-        waiting for them)``."""
+    def _finish(self, handle: Any) -> tuple[dict[int, Arrival], float]:
+        """``({j: (round, payload, tag or None)} as each peer's header announced them, seconds
+        blocked waiting for them)``."""
 
 
 class GlooExchange(Exchange):
@@ -387,6 +430,26 @@ class GlooExchange(Exchange):
         self._turn: dict[tuple[int, torch.dtype], int] = {}
         dist.barrier()
 
+    def configure(self, comm: CommConfig) -> None:
+        """As :meth:`Exchange.configure`; with a key, also proves to the whole group that this
+        agent holds it and checks that every other rank does (``ddnerf.comm.dist.authenticate``).
+
+        Raises:
+            PeerRefused: this agent's key file cannot be used, or a rank has no key or another.
+            PeerTimeout: a rank did not take part in the key check within ``comm.timeout_s``.
+
+        Note:
+            Blocks until every rank with a key has called it.
+        """
+        from ddnerf.comm import dist as ddist  # dist builds on this module
+
+        try:
+            super().configure(comm)
+        except PeerRefused:
+            ddist.authenticate(None, comm.timeout_s)  # the others learn at once: no key here
+            raise
+        ddist.authenticate(self.auth, comm.timeout_s)
+
     def _recv_buffers(self, numel: int, dtype: torch.dtype) -> dict[int, torch.Tensor]:
         key = (numel, dtype)
         if key not in self._buffers:
@@ -397,18 +460,23 @@ class GlooExchange(Exchange):
         self._turn[key] ^= 1
         return self._buffers[key][self._turn[key]]
 
-    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
+    def _start(
+        self, out: dict[int, torch.Tensor], round: int, tags: dict[int, bytes] | None
+    ) -> Any:
         send = {j: t.detach().cpu() for j, t in out.items()}
-        heads = {j: torch.empty(4, dtype=torch.int64) for j in send}
+        head_len = 4 + (auth.TAG_BYTES // 8 if self.auth is not None else 0)
+        heads = {j: torch.empty(head_len, dtype=torch.int64) for j in send}
         send_works = []
         for j, t in send.items():
             head = torch.tensor([FORMAT, round, t.numel(), DTYPES.index(t.dtype)])
+            if tags is not None:  # the tag rides in the header, as four more int64
+                head = torch.cat([head, torch.frombuffer(bytearray(tags[j]), dtype=torch.int64)])
             send_works.append((j, self._post(dist.isend, head, j, self.HEADER_TAG, round)))
             send_works.append((j, self._post(dist.isend, t, j, self.PAYLOAD_TAG, round)))
         works = {j: self._post(dist.irecv, heads[j], j, self.HEADER_TAG, round) for j in send}
         return round, out, heads, works, send_works
 
-    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
+    def _finish(self, handle: Any) -> tuple[dict[int, Arrival], float]:
         round, out, heads, works, send_works = handle
         if not out:
             return {}, 0.0
@@ -430,14 +498,18 @@ class GlooExchange(Exchange):
             waited += self._wait(work, j, round, deadline)
         for j, work in send_works:
             self._wait(work, j, round, deadline)
-        return {j: (int(heads[j][1]), payloads[j].to(own.device)) for j in payloads}, waited
+        got = {}
+        for j, payload in payloads.items():
+            tag = heads[j][4:].numpy().tobytes() if len(heads[j]) > 4 else None
+            got[j] = (int(heads[j][1]), payload.to(own.device), tag)
+        return got, waited
 
     def _read_header(
         self, head: torch.Tensor, peer: int, round: int, expected_bytes: int
     ) -> tuple[int, torch.dtype]:
         """The announced payload (count, dtype). A header that cannot be honoured is fatal:
         the payload that follows it could not be drained."""
-        fmt, _, numel, code = (int(v) for v in head)
+        fmt, _, numel, code = (int(v) for v in head[:4])
         readable = fmt == FORMAT and 0 <= code < len(DTYPES) and numel >= 0
         if readable:
             size = numel * torch.tensor([], dtype=DTYPES[code]).element_size()
@@ -492,11 +564,13 @@ class LoopbackExchange(Exchange):
         super().__init__(hub.graph, rank)
         self._hub = hub
 
-    def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
-        self._hub._post(self.rank, out, round)
+    def _start(
+        self, out: dict[int, torch.Tensor], round: int, tags: dict[int, bytes] | None
+    ) -> Any:
+        self._hub._post(self.rank, out, round, tags)
         return out
 
-    def _finish(self, handle: Any) -> tuple[dict[int, tuple[int, torch.Tensor]], float]:
+    def _finish(self, handle: Any) -> tuple[dict[int, Arrival], float]:
         t0 = time.perf_counter()
         got = self._hub._collect(self.rank, handle)
         return got, time.perf_counter() - t0
@@ -520,29 +594,34 @@ class LoopbackHub:
     def __init__(self, graph: Graph, timeout_s: float = 60.0) -> None:
         self.graph = graph
         self._barrier = threading.Barrier(graph.n, timeout=timeout_s)
-        self._posts: dict[tuple[int, int], tuple[int, torch.Tensor]] = {}
+        self._posts: dict[tuple[int, int], Arrival] = {}
 
     def exchange_for(self, rank: int) -> Exchange:
         """The exchange of agent ``rank``; create one per agent and use it from one thread."""
         return LoopbackExchange(self, rank)
 
-    def _post(self, rank: int, out: dict[int, torch.Tensor], round: int) -> None:
+    def _post(
+        self,
+        rank: int,
+        out: dict[int, torch.Tensor],
+        round: int,
+        tags: dict[int, bytes] | None = None,
+    ) -> None:
         try:
             for j, t in out.items():
-                self._posts[(rank, j)] = (round, t.detach().clone())
+                tag = None if tags is None else tags[j]
+                self._posts[(rank, j)] = (round, t.detach().clone(), tag)
         except BaseException:
             self._barrier.abort()
             raise
 
-    def _collect(
-        self, rank: int, out: dict[int, torch.Tensor]
-    ) -> dict[int, tuple[int, torch.Tensor]]:
+    def _collect(self, rank: int, out: dict[int, torch.Tensor]) -> dict[int, Arrival]:
         try:
             self._barrier.wait()
             got = {}
             for j, t in out.items():
-                sent_round, post = self._posts[(j, rank)]
-                got[j] = (sent_round, post.clone().to(t.device))
+                sent_round, post, tag = self._posts[(j, rank)]
+                got[j] = (sent_round, post.clone().to(t.device), tag)
             self._barrier.wait()
             return got
         except BaseException:

@@ -59,6 +59,12 @@ class CommConfig:
         overlap: send this round's weights while the primal steps run, and use the neighbours'
             weights of the round before (one round old). Hides the link behind the compute;
             for cadmm and dsgd (DSGT's tracking needs this round's values).
+        secret_file: a file holding the team's shared key (at least 16 bytes, e.g. from
+            ``openssl rand -hex 32``); every agent must hold the same one. Every message and
+            every entry in the group's store then carries an HMAC-SHA256 tag, and a process
+            without the key is refused (``ddnerf.comm.auth``, docs/security.md). null: the
+            ``DDNERF_SECRET_FILE`` environment variable, or no key. The path is recorded with
+            the run's config; the key itself never is.
     """
 
     every: int = 1
@@ -70,6 +76,7 @@ class CommConfig:
     bandwidth_mbps: float = 0.0
     latency_ms: float = 0.0
     overlap: bool = False
+    secret_file: str | None = None
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -88,6 +95,8 @@ class CommConfig:
             value = getattr(self, name)
             if not 0.0 <= value < 1e12:
                 raise ValueError(f"comm.{name}={value} must be a finite number >= 0")
+        if self.secret_file is not None and not str(self.secret_file).strip():
+            raise ValueError(f"comm.secret_file={self.secret_file!r} must be a path or null")
 
     @property
     def codec_options(self) -> dict[str, float | int]:
