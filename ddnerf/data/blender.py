@@ -48,16 +48,33 @@ def composite(rgba: np.ndarray, white_background: bool) -> np.ndarray:
     return out.astype(np.float32)
 
 
+def check_downscale(path: Path, shape: tuple[int, ...], factor: int) -> None:
+    """Raise DatasetError naming ``path`` unless shrinking an image of ``shape`` (H, W, ...) by
+    ``factor`` leaves at least one pixel on each side (``factor <= min(H, W)``)."""
+    h, w = shape[:2]
+    if factor > min(h, w):
+        raise DatasetError(
+            f"{path}: downscale {factor} exceeds the image size {h}x{w} (H x W): it "
+            f"would leave no pixel; use at most {min(h, w)}"
+        )
+
+
 def area_downscale(image: np.ndarray, factor: int) -> np.ndarray:
     """Resize by ``1 / factor`` with ``cv2.INTER_AREA`` to ``(H // factor, W // factor)``.
 
     When ``factor`` divides the size this is the mean over each ``factor x factor`` block.
     Otherwise the size is floored and the whole image is area-resampled into it, which
     keeps the field of view but makes pixels very slightly non-square.
+
+    Raises:
+        ValueError: ``factor`` is not in 1..min(H, W) (readers check first, naming the file:
+            ``check_downscale``).
     """
+    h, w = image.shape[:2]
+    if not 1 <= factor <= min(h, w):
+        raise ValueError(f"downscale {factor} must be in 1..{min(h, w)} for a {h}x{w} image")
     if factor == 1:
         return image
-    h, w = image.shape[:2]
     return cv2.resize(image, (w // factor, h // factor), interpolation=cv2.INTER_AREA)
 
 
@@ -316,8 +333,7 @@ def _read_frames(
         rgba = read_rgba(path, named_by)
         if full_shape is None:
             full_shape = rgba.shape[:2]
-            if min(full_shape) < downscale:
-                raise DatasetError(f"{path}: downscale {downscale} exceeds image size {full_shape}")
+            check_downscale(path, full_shape, downscale)
         elif rgba.shape[:2] != full_shape:
             raise DatasetError(f"{path}: image size {rgba.shape[:2]} differs from {full_shape}")
         images.append(area_downscale(composite(rgba, white_background), downscale))

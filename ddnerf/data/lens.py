@@ -27,7 +27,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ddnerf.data.blender import area_downscale, finite_float32
+from ddnerf.data.blender import area_downscale, check_downscale, finite_float32
 from ddnerf.data.views import DatasetError, Views
 
 ASPECT_TOLERANCE = 0.02
@@ -118,8 +118,7 @@ def to_pinhole(
             overflow float32 or have a focal length that is not positive.
     """
     h, w = rgba.shape[:2]
-    if min(h, w) < downscale:
-        raise DatasetError(f"{path}: downscale {downscale} exceeds image size {(h, w)}")
+    check_downscale(path, (h, w), downscale)
     with np.errstate(over="ignore", invalid="ignore"):  # overflows: see _check_camera
         sx, sy = w / np.float64(calib_size[0]), h / np.float64(calib_size[1])
         aspect = sx / sy

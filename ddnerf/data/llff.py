@@ -32,7 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.blender import area_downscale, finite_float32, read_npy, read_rgba, scene_folder
+from ddnerf.data.blender import (
+    area_downscale,
+    finite_float32,
+    read_npy,
+    read_rgba,
+    scene_folder,
+)
 from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
@@ -100,6 +106,14 @@ def read_poses_bounds(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return raw[:, :, :4], hwf, bounds
 
 
+def _folder_factor(name: str) -> int | None:
+    """k of an ``images_{k}/`` folder name (``images`` is 1), None for any other name."""
+    if name == "images":
+        return 1
+    k = name.removeprefix("images_")
+    return int(k) if k.isascii() and k.isdigit() and k == str(int(k)) and int(k) >= 1 else None
+
+
 def find_images(root: Path, downscale: int) -> tuple[Path, int]:
     """The image folder to read for ``downscale`` and the factor still to apply to it.
 
@@ -109,11 +123,12 @@ def find_images(root: Path, downscale: int) -> tuple[Path, int]:
     Raises:
         DatasetError: no usable folder; the message lists the folders there are.
     """
-    for k in sorted((k for k in range(1, downscale + 1) if downscale % k == 0), reverse=True):
-        folder = root / ("images" if k == 1 else f"images_{k}")
-        if folder.is_dir():
-            return folder, downscale // k
     there = sorted(p.name for p in root.glob("images*") if p.is_dir())
+    factors = {k: name for name in there if (k := _folder_factor(name)) is not None}
+    usable = [k for k in factors if downscale % k == 0]
+    if usable:  # only the folders there are: a huge downscale costs nothing to look up
+        k = max(usable)
+        return root / factors[k], downscale // k
     raise DatasetError(
         f"{root}: no image folder for downscale {downscale} (need images_{downscale}/ or "
         f"images_k/ with k dividing {downscale}); found {there or 'none'}"
@@ -197,7 +212,15 @@ def read_images(
         )
     images: list[np.ndarray] = []
     for path in files:
-        rgb = area_downscale(read_rgba(path)[..., :3], extra)
+        rgba = read_rgba(path)
+        h, w = rgba.shape[:2]
+        if extra > min(h, w):
+            raise DatasetError(
+                f"{path}: downscale {downscale} exceeds the image size: it shrinks the {h}x{w} "
+                f"(H x W) images of {folder.name}/ {extra}x more, leaving no pixel; use at most "
+                f"{downscale // extra * min(h, w)}"
+            )
+        rgb = area_downscale(rgba[..., :3], extra)
         if images and rgb.shape != images[0].shape:
             raise DatasetError(
                 f"{path}: image size {rgb.shape[:2]} differs from {images[0].shape[:2]}"

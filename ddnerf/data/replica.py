@@ -38,6 +38,7 @@ import numpy as np
 
 from ddnerf.data.blender import (
     area_downscale,
+    check_downscale,
     finite_float32,
     read_json,
     read_number,
@@ -298,8 +299,7 @@ def _read_frames(
         _check_sizes(colour, depth, rgb, z, first, camera, source)
         if first is None:
             first = (colour, rgb.shape[:2])
-            if min(first[1]) < factor:
-                raise DatasetError(f"{colour}: downscale {factor} exceeds the image size")
+            check_downscale(colour, first[1], factor)
         if not z.any():
             log.warning("%s: depth image is all zero (no measurement); frame skipped", depth)
             continue
