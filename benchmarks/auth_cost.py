@@ -137,14 +137,16 @@ def report(rounds: int) -> str:
     )
 
 
-def write(section: str) -> None:
-    old = RESULTS.read_text() if RESULTS.exists() else "# Trust: authenticated messages\n\n"
-    if SECTION in old:
-        head, _, rest = old.partition(SECTION)
+def write_section(title: str, text: str) -> None:
+    """Puts ``text`` (starting with the heading ``title``) into trust.md, in place of an older
+    section of that title; atomically."""
+    old = RESULTS.read_text() if RESULTS.exists() else "# Trust\n\n"
+    if title in old:
+        head, _, rest = old.partition(title)
         tail = rest[rest.find("\n## ") :] if "\n## " in rest else ""
-        old = head + section.rstrip("\n") + "\n" + tail
+        old = head + text.rstrip("\n") + "\n" + tail
     else:
-        old = old.rstrip("\n") + "\n\n" + section
+        old = old.rstrip("\n") + "\n\n" + text
     tmp = RESULTS.with_suffix(".tmp")
     tmp.write_text(old)
     tmp.replace(RESULTS)
@@ -154,6 +156,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=20)
     section = report(parser.parse_args().rounds)
-    write(section)
+    write_section(SECTION, section)
     print(section)
     print(json.dumps({"written": str(RESULTS.relative_to(REPO))}))

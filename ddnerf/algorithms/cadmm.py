@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import torch
 
+from ddnerf.algorithms import robust
 from ddnerf.algorithms.base import Algorithm
 
 
@@ -58,12 +59,16 @@ class CADMM(Algorithm):
     diverges once robots stay out of range for a few rounds (Θᵀp_i with nothing holding Θ). Between
     communication rounds (``comm.every``) nothing new is heard: the primal steps go on with the
     same subproblem. With ``comm.compress``, Θ_i^k and Θ_j^k of a link are the values as
-    decoded at the other end; with ``comm.overlap``, they are those of round k − 1.
+    decoded at the other end; with ``comm.overlap``, they are those of round k − 1. With
+    ``algorithm.robust``, each message is judged first (``ddnerf.algorithms.robust``): an outlier
+    link counts as down for the round (``drop``) or is pulled in (``clip``).
     """
 
     state_fields = (
         "rho", "link_duals", "link_anchors", "dual", "degree", "anchors", "anchor_sq",
+        "link_history", "links_refused",
     )  # fmt: skip
+    robust_settings = robust.RobustSettings()
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)
@@ -74,6 +79,9 @@ class CADMM(Algorithm):
         self.degree = 0
         self.anchors = torch.zeros_like(self.flat.data)
         self.anchor_sq = 0.0
+        self.rule = robust.resolve(getattr(self.cfg, "robust", "none"))
+        self.link_history: dict[int, list[float]] = {}  # distances used, per link (robust)
+        self.links_refused: list[tuple[int, int]] = []  # (round, neighbour) judged outliers
 
     def communicate(self, k: int) -> None:
         received = self.heard(k, self.flat.data.detach().clone())
@@ -83,6 +91,13 @@ class CADMM(Algorithm):
             # Θ_i as j decoded it: both ends build the link's dual from the same pair, so
             # p_ij = −p_ji holds under a lossy codec and one-round-old weights too
             theta_i = received.own[j]
+            history = self.link_history.get(j, [])
+            theta_j, self.link_history[j] = robust.judge(
+                self.rule, history, theta_i, theta_j, self.robust_settings
+            )
+            if theta_j is None:  # an outlier: the link is down this round, its terms frozen
+                self.links_refused.append((k, j))
+                continue
             p_ij = self.link_duals.get(j, torch.zeros_like(theta_i))
             self.link_duals[j] = dual_update(p_ij, theta_i, theta_j, 1, self.rho)
             self.link_anchors[j] = 0.5 * (theta_i + theta_j)

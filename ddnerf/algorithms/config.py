@@ -31,6 +31,10 @@ class AlgorithmConfig:
         mixing: DSGD/DSGT mixing weights: ``metropolis`` (``W_ij = 1/(1 + max(deg_i, deg_j))``)
             or ``uniform`` (``W_ij = 1/(1 + max degree)``: symmetric, and 1/(1 + deg) on regular
             graphs such as rings and complete graphs).
+        robust: C-ADMM's defence against a neighbour that sends finite but wrong weights
+            (``ddnerf.algorithms.robust``): ``none``, ``drop`` (a link whose consensus distance
+            is over 3x its recent median is down for the round), ``clip`` (pulled in to that
+            distance instead) or ``auto`` (the recommended rule: ``drop``).
     """
 
     name: str = "cadmm"
@@ -42,6 +46,7 @@ class AlgorithmConfig:
     lr_final: float = 5e-4
     reset_optimizer: bool = True
     mixing: str = "metropolis"
+    robust: str = "none"
 
     def __post_init__(self) -> None:
         from ddnerf.algorithms import ALGORITHMS, OPTIMIZERS  # registries live with the classes
@@ -61,6 +66,12 @@ class AlgorithmConfig:
             raise ValueError(
                 f"algorithm.mixing={self.mixing!r} is unknown; "
                 f"valid: {', '.join(sorted(MIXING_WEIGHTS))}"
+            )
+        from ddnerf.algorithms.robust import ROBUST_RULES
+
+        if self.robust not in ROBUST_RULES:
+            raise ValueError(
+                f"algorithm.robust={self.robust!r} is unknown; valid: {', '.join(ROBUST_RULES)}"
             )
         if self.primal_steps < 1:
             raise ValueError(f"algorithm.primal_steps={self.primal_steps} must be >= 1")

@@ -1,0 +1,115 @@
+"""A neighbour that lies: honest agents' PSNR under each attack, with and without the defence.
+
+    python benchmarks/byzantine.py [--rounds 30] [--topologies ring3,complete4]
+
+Every job is a small C-ADMM run of the procedural scene (``model=tiny``); agent 1 lies from
+round ``--attack-round`` on (``fault.byzantine``: scale ×10, random noise of Θ's norm, a stale
+Θ, the change reversed), with ``algorithm.robust=none`` and ``algorithm.robust=auto``. The
+honest agents' mean test PSNR is compared with the clean run without the defence; the clean run
+with the defence shows what the defence costs when nobody lies.
+
+Writes benchmarks/results/trust.md (the "A neighbour that lies" section, replacing it), after
+every job, so an interrupted benchmark leaves the rows it finished. Run folders go to
+benchmarks/runs/trust/byzantine/.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+
+from auth_cost import write_section
+from common import REPO, machine, machine_block, run_job
+
+from ddnerf import checkpoint
+from ddnerf.faults import BYZANTINE
+
+SECTION = "## A neighbour that lies"
+TOPOLOGIES = {
+    "ring3": ["agents=3", "topology=ring"],
+    "complete4": ["agents=4", "topology=complete"],
+}
+LIAR = 1
+
+
+def common(rounds: int) -> list[str]:
+    return [
+        "model=tiny", "dataset.resolution=24", "dataset.train_views=12", "dataset.test_views=3",
+        f"train.rounds={rounds}", "train.batch_rays=256", "train.log_every=1000",
+        "train.checkpoint_every=0", "algorithm.lr=1e-2", "algorithm.lr_final=1e-3",
+    ]  # fmt: skip
+
+
+def honest_psnr(results: dict) -> float:
+    return statistics.mean(a["psnr"] for a in results["per_agent"] if a["rank"] != LIAR)
+
+
+def refused(run_dir: Path, results: dict) -> int:
+    """Messages the honest agents judged outliers (from their final checkpoints)."""
+    total = 0
+    for a in results["per_agent"]:
+        if a["rank"] != LIAR:
+            state = checkpoint.load(checkpoint.agent_path(run_dir, results["rounds"], a["rank"]))
+            total += len(state["algorithm"].get("links_refused", []))
+    return total
+
+
+def section(rows: list[str], args, attack_round: int) -> str:
+    cmd = "python benchmarks/byzantine.py " + f"--rounds {args.rounds} "
+    cmd += f"--attack-round {attack_round} --topologies {args.topologies}"
+    return "\n".join(
+        [
+            SECTION,
+            "",
+            f"Produced by `{cmd}`. The machine was shared with other jobs (2 cores for "
+            "several workers); PSNR does not depend on that.",
+            "",
+            machine_block(machine()),
+            "",
+            "Every job: `python -m ddnerf.train " + " ".join(common(args.rounds)) + " "
+            "<topology> algorithm.robust=<none|auto> [fault.rank=1 fault.byzantine=<attack> "
+            f"fault.byzantine_round={attack_round}]`. Honest PSNR: the mean test PSNR of the "
+            "agents other than agent 1; Δ: against the clean run without the defence; refused: "
+            "messages the honest agents judged outliers (``auto`` = ``drop``).",
+            "",
+            "| topology | attack | honest PSNR, none | Δ none | honest PSNR, auto | Δ auto "
+            "| refused (auto) |",
+            "|---|---|---|---|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=30)
+    parser.add_argument("--attack-round", type=int, default=12)
+    parser.add_argument("--topologies", default="ring3,complete4")
+    args = parser.parse_args()
+    out = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
+    rows = []
+    for topo in args.topologies.split(","):
+        base = common(args.rounds) + TOPOLOGIES[topo]
+        psnr, count = {}, {}
+        for attack in (None, *BYZANTINE):
+            lie = [] if attack is None else [f"fault.rank={LIAR}", f"fault.byzantine={attack}"]
+            lie += [] if attack is None else [f"fault.byzantine_round={args.attack_round}"]
+            for rule in ("none", "auto"):
+                run_dir = out / f"{topo}-{attack or 'clean'}-{rule}"
+                res = run_job(base + lie + [f"algorithm.robust={rule}"], run_dir, reuse=True)
+                psnr[attack, rule] = honest_psnr(res)
+                count[attack, rule] = refused(run_dir, res)
+            clean = psnr[None, "none"]
+            rows.append(
+                f"| {topo} | {attack or 'none (clean)'} | {psnr[attack, 'none']:.2f} | "
+                f"{psnr[attack, 'none'] - clean:+.2f} | {psnr[attack, 'auto']:.2f} | "
+                f"{psnr[attack, 'auto'] - clean:+.2f} | {count[attack, 'auto']} |"
+            )
+            write_section(SECTION, section(rows, args, args.attack_round))
+    print(section(rows, args, args.attack_round))
+
+
+if __name__ == "__main__":
+    main()
