@@ -139,14 +139,15 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_two_nodes_on_one_machine(tmp_path):
-    """launch/multi_node.sh run twice, as nodes 0 and 1 of a c10d rendezvous on 127.0.0.1."""
+def launch_two_nodes(run_dir: Path, args: list[str], max_restarts: int = 0):
+    """launch/multi_node.sh run twice, as nodes 0 and 1 of a c10d rendezvous on 127.0.0.1;
+    returns the two processes and their (stdout, stderr)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo", NNODES="2")
-    env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(tmp_path))
-    env.update(MAX_RESTARTS="0", RDZV_ID=f"test-{os.getpid()}")
+    env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(run_dir))
+    env.update(MAX_RESTARTS=str(max_restarts), RDZV_ID=f"test-{os.getpid()}-{time.time_ns()}")
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
     script = str(REPO / "launch" / "multi_node.sh")
-    args = [a for a in BASE if not a.startswith("agents=")]  # the script sets agents
+    args = [a for a in args if not a.startswith("agents=")]  # the script sets agents
     procs = [
         subprocess.Popen(
             ["bash", script, *args],
@@ -158,7 +159,11 @@ def test_two_nodes_on_one_machine(tmp_path):
         )  # fmt: skip
         for node in (0, 1)
     ]
-    outs = [p.communicate(timeout=300) for p in procs]
+    return procs, [p.communicate(timeout=400) for p in procs]
+
+
+def test_two_nodes_on_one_machine(tmp_path):
+    procs, outs = launch_two_nodes(tmp_path, BASE)
     for p, (_, err) in zip(procs, outs):
         assert p.returncode == 0, err[-3000:]
     res = results(tmp_path)

@@ -136,20 +136,86 @@ def init_from_env(timeout_s: float = 600.0, use_cuda: bool = False) -> DistInfo:
 
 
 def _attempt_store(timeout: timedelta) -> dist.Store | None:
-    """Under torchrun, torchrun's own store with a prefix for this restart attempt.
+    """Under torchrun, torchrun's own store with a prefix for this attempt of the group.
 
     torchrun keeps one store for every attempt of a job; without a prefix, the ranks of a
-    restarted group can read the addresses the killed group left there and fail to connect
-    (pytorch/pytorch#135712). None when torchrun does not share its store (plain ``env://``).
+    restarted group can read the addresses the killed group left there and fail to connect.
+    The attempt is agreed by the whole group through the store (:func:`agree_attempt`), not
+    taken from torchrun's restart count, which differs between machines when only one
+    machine's agents failed (pytorch/pytorch#135712). None when torchrun does not share its
+    store (plain ``env://``).
     """
     if os.environ.get("TORCHELASTIC_USE_AGENT_STORE") != "True":
         return None
-    attempt = os.environ.get("TORCHELASTIC_RESTART_COUNT", "0")
     store = dist.TCPStore(
         os.environ["MASTER_ADDR"], int(os.environ["MASTER_PORT"]), is_master=False,
         timeout=timeout,
     )  # fmt: skip
+    rank, world = int(os.environ["RANK"]), int(os.environ["WORLD_SIZE"])
+    attempt = agree_attempt(store, rank, world, timeout.total_seconds())
     return dist.PrefixStore(f"ddnerf/attempt-{attempt}", store)
+
+
+def agree_attempt(store: dist.Store, rank: int, world: int, timeout_s: float) -> int:
+    """The group-wide number of this attempt (1, 2, ...), the same on every rank.
+
+    Relies on what torchrun guarantees: a new attempt's processes start only after every
+    process of the attempt before stopped, on every machine. Rank 0 opens generation
+    ``G = ++ddnerf/generation``, waits until every other rank joined G, and marks G ready.
+    Rank r waits for a generation newer than the last one it joined (a count kept in the
+    store), joins it and waits until it is ready. If meanwhile a newer one opens, the one it
+    joined was left over from an attempt whose rank 0 is gone (the new rank 0 had not opened
+    its own yet): it joins the newer one.
+
+    Raises:
+        PeerTimeout: the group did not agree within ``timeout_s`` (naming the missing ranks).
+    """
+    deadline = time.monotonic() + timeout_s
+
+    def current() -> int:
+        return int(store.add("ddnerf/generation", 0))
+
+    def joined(gen: int, r: int) -> str:
+        return f"ddnerf/generation-{gen}/joined/{r}"
+
+    if rank == 0:
+        gen = int(store.add("ddnerf/generation", 1))
+        others = range(1, world)
+        missing = lambda: [r for r in others if not store.check([joined(gen, r)])]  # noqa: E731
+        _poll_store(lambda: not missing(), deadline, timeout_s, missing, rank)
+        store.set(f"ddnerf/generation-{gen}/ready", "1")
+        return gen
+
+    def ready(gen: int) -> bool:
+        return store.check([f"ddnerf/generation-{gen}/ready"])
+
+    last = int(store.add(f"ddnerf/last-joined/{rank}", 0))
+    while True:
+        _poll_store(lambda seen=last: current() > seen, deadline, timeout_s, lambda: [0], rank)
+        gen = current()
+        store.add(f"ddnerf/last-joined/{rank}", gen - last)
+        last = gen
+        store.set(joined(gen, rank), "1")
+        settled = lambda g=gen: ready(g) or current() > g  # noqa: E731
+        _poll_store(settled, deadline, timeout_s, lambda: [0], rank)
+        if ready(gen):
+            return gen
+
+
+def _poll_store(ready, deadline: float, timeout_s: float, missing, rank: int) -> None:
+    """Polls ``ready()`` until it holds; past ``deadline`` raises PeerTimeout naming
+    ``missing()``."""
+    pause = 0.001
+    while not ready():
+        if time.monotonic() > deadline:
+            who = missing()
+            raise PeerTimeout(
+                f"agent {rank}: {_names(who)} did not agree on the "
+                f"group's attempt within {timeout_s:g} s",
+                who[0] if who else -1,
+            )
+        time.sleep(pause)
+        pause = min(2 * pause, 0.05)
 
 
 def _keep(store: dist.Store) -> None:
