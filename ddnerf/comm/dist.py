@@ -156,6 +156,9 @@ def _attempt_store(timeout: timedelta) -> dist.Store | None:
     return dist.PrefixStore(f"ddnerf/attempt-{attempt}", store)
 
 
+AGREEMENT = "the agreement on the group's attempt"
+
+
 def agree_attempt(store: dist.Store, rank: int, world: int, timeout_s: float) -> int:
     """The group-wide number of this attempt (1, 2, ...), the same on every rank.
 
@@ -182,7 +185,7 @@ def agree_attempt(store: dist.Store, rank: int, world: int, timeout_s: float) ->
         gen = int(store.add("ddnerf/generation", 1))
         others = range(1, world)
         missing = lambda: [r for r in others if not store.check([joined(gen, r)])]  # noqa: E731
-        _poll_store(lambda: not missing(), deadline, timeout_s, missing, rank)
+        _poll_store(lambda: not missing(), deadline, timeout_s, missing, rank, AGREEMENT)
         store.set(f"ddnerf/generation-{gen}/ready", "1")
         return gen
 
@@ -191,27 +194,29 @@ def agree_attempt(store: dist.Store, rank: int, world: int, timeout_s: float) ->
 
     last = int(store.add(f"ddnerf/last-joined/{rank}", 0))
     while True:
-        _poll_store(lambda seen=last: current() > seen, deadline, timeout_s, lambda: [0], rank)
+        newer = lambda seen=last: current() > seen  # noqa: E731
+        _poll_store(newer, deadline, timeout_s, lambda: [0], rank, AGREEMENT)
         gen = current()
         store.add(f"ddnerf/last-joined/{rank}", gen - last)
         last = gen
         store.set(joined(gen, rank), "1")
         settled = lambda g=gen: ready(g) or current() > g  # noqa: E731
-        _poll_store(settled, deadline, timeout_s, lambda: [0], rank)
+        _poll_store(settled, deadline, timeout_s, lambda: [0], rank, AGREEMENT)
         if ready(gen):
             return gen
 
 
-def _poll_store(ready, deadline: float, timeout_s: float, missing, rank: int) -> None:
-    """Polls ``ready()`` until it holds; past ``deadline`` raises PeerTimeout naming
-    ``missing()``."""
+def _poll_store(
+    ready, deadline: float, timeout_s: float, missing, rank: int, what: str, hint: str = ""
+) -> None:
+    """Polls ``ready()`` (1 ms, doubling to 50 ms) until it holds; past ``deadline`` raises
+    PeerTimeout: ``agent <rank>: <missing()> did not reach <what> within <timeout_s> s<hint>``."""
     pause = 0.001
     while not ready():
         if time.monotonic() > deadline:
             who = missing()
             raise PeerTimeout(
-                f"agent {rank}: {_names(who)} did not agree on the "
-                f"group's attempt within {timeout_s:g} s",
+                f"agent {rank}: {_names(who)} did not reach {what} within {timeout_s:g} s{hint}",
                 who[0] if who else -1,
             )
         time.sleep(pause)
@@ -427,21 +432,21 @@ def checkin(timeout_s: float, what: str) -> None:
 def _wait_for(keys: list[str], timeout_s: float, what: str, stops: bool = True) -> None:
     """Polls until every rank's entry ``keys[r]`` is in the store (and verifies, with a key);
     with ``stops``, a rank's stop notice ends the wait."""
-    deadline = time.monotonic() + timeout_s
-    pause = 0.001
-    while not (_store.check(keys) and not _unverified(keys)):
+
+    def ready() -> bool:
+        if _store.check(keys) and not _unverified(keys):
+            return True
         if stops:
             _raise_if_stopped(what)
-        if time.monotonic() > deadline:
-            missing = [r for r, key in enumerate(keys) if not _store.check([key])]
-            missing = sorted(set(missing) | set(_unverified(keys, missing)))
-            raise PeerTimeout(
-                f"agent {_rank()}: {_names(missing)} did not reach {what} within "
-                f"{timeout_s:g} s (comm.timeout_s): it stalled",
-                missing[0] if missing else -1,
-            )
-        time.sleep(pause)
-        pause = min(2 * pause, 0.05)
+        return False
+
+    def missing() -> list[int]:
+        absent = [r for r, key in enumerate(keys) if not _store.check([key])]
+        return sorted(set(absent) | set(_unverified(keys, absent)))
+
+    deadline = time.monotonic() + timeout_s
+    hint = " (comm.timeout_s): it stalled"
+    _poll_store(ready, deadline, timeout_s, missing, _rank(), what, hint)
 
 
 def _unverified(keys: list[str], skip: list[int] = ()) -> list[int]:

@@ -44,5 +44,7 @@ def test_a_rank_that_died_before_it_joined_catches_up_in_the_next_attempt():
     store = dist.HashStore()
     assert attempt(store, [0, 1, 2]) == {0: 1, 1: 1, 2: 1}
     broken = attempt(store, [0, 1], timeout_s=0.5)
-    assert broken[0] == "agent 0: agent 2 did not agree on the group's attempt within 0.5 s"
+    assert broken[0] == (
+        "agent 0: agent 2 did not reach the agreement on the group's attempt within 0.5 s"
+    )
     assert attempt(store, [0, 1, 2], delays={0: 0.5, 1: 0.5}) == {0: 3, 1: 3, 2: 3}
