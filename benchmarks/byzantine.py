@@ -55,7 +55,26 @@ def refused(run_dir: Path, results: dict) -> int:
     return total
 
 
-def section(rows: list[str], args, attack_round: int) -> str:
+def goals(deltas: dict[tuple[str, str | None], float]) -> list[str]:
+    """One generated line per topology: the goals (≤ 0.5 dB lost under each attack with the
+    defence, ≤ 0.1 dB cost without an attack) against the measured Δ."""
+    lines = []
+    for topo in dict.fromkeys(t for t, _ in deltas):
+        attacks = {a: d for (t, a), d in deltas.items() if t == topo and a is not None}
+        if not attacks or (topo, None) not in deltas:
+            continue
+        worst = min(attacks, key=attacks.get)
+        cost = deltas[topo, None]
+        lines.append(
+            f"- {topo}: with the defence the worst attack is {worst} ({attacks[worst]:+.2f} dB; "
+            f"goal ≥ −0.50: {'met' if attacks[worst] >= -0.5 else 'NOT met'}); without an "
+            f"attack the defence costs {cost:+.2f} dB (goal ≥ −0.10: "
+            f"{'met' if cost >= -0.1 else 'NOT met'})."
+        )
+    return lines
+
+
+def section(rows: list[str], args, attack_round: int, deltas: dict | None = None) -> str:
     cmd = "python benchmarks/byzantine.py " + f"--rounds {args.rounds} "
     cmd += f"--attack-round {attack_round} --topologies {args.topologies}"
     return "\n".join(
@@ -78,6 +97,8 @@ def section(rows: list[str], args, attack_round: int) -> str:
             "|---|---|---|---|---|---|---|",
             *rows,
             "",
+            *goals(deltas or {}),
+            "",
         ]
     )
 
@@ -89,7 +110,7 @@ def main() -> None:
     parser.add_argument("--topologies", default="ring3,complete4")
     args = parser.parse_args()
     out = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
-    rows = []
+    rows, deltas = [], {}
     for topo in args.topologies.split(","):
         base = common(args.rounds) + TOPOLOGIES[topo]
         psnr, count = {}, {}
@@ -102,13 +123,14 @@ def main() -> None:
                 psnr[attack, rule] = honest_psnr(res)
                 count[attack, rule] = refused(run_dir, res)
             clean = psnr[None, "none"]
+            deltas[topo, attack] = psnr[attack, "auto"] - clean
             rows.append(
                 f"| {topo} | {attack or 'none (clean)'} | {psnr[attack, 'none']:.2f} | "
                 f"{psnr[attack, 'none'] - clean:+.2f} | {psnr[attack, 'auto']:.2f} | "
                 f"{psnr[attack, 'auto'] - clean:+.2f} | {count[attack, 'auto']} |"
             )
-            write_section(SECTION, section(rows, args, args.attack_round))
-    print(section(rows, args, args.attack_round))
+            write_section(SECTION, section(rows, args, args.attack_round, deltas))
+    print(section(rows, args, args.attack_round, deltas))
 
 
 if __name__ == "__main__":
