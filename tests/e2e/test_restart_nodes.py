@@ -1,7 +1,8 @@
 """Restarts across machines: two launches on localhost stand in for two nodes; only one node's
-agent is killed, its torchrun restarts it (restart count 1) while the other node's restarts its
-agent for the new membership (restart count 0). The group agrees on one attempt id through the
-store and resumes bit-identically."""
+agent is killed, and both torchruns restart their agents. The group agrees on one attempt id
+through the store (``dist.agree_attempt``) and resumes bit-identically. (Under torch 2.13 on one
+machine the test also passes with per-machine restart counts as keys: it guards the restart,
+while tests/unit/test_attempt.py checks the agreement itself.)"""
 
 from __future__ import annotations
 
