@@ -7,15 +7,23 @@ import dataclasses
 import pytest
 import torch
 
-from ddnerf.models import ModelConfig, build_model
+from ddnerf.models import FastFieldConfig, NeRFConfig, build_model
 from ddnerf.rendering import marching, render
 from ddnerf.rendering.marching import packed_composite, segment_exclusive_sum
 
-FAST = ModelConfig(
-    name="fast", kind="hashgrid", width=16, dir_freqs=2, n_coarse=32, n_fine=0, fine=False,
+FAST = FastFieldConfig(
+    name="fast", kind="hashgrid", width=16, dir_freqs=2, n_coarse=32,
     hash_levels=4, hash_log2_table=10, hash_base_res=4, hash_max_res=32, geo_features=7,
     bound=1.0, occ_resolution=8, occ_threshold=0.5, occ_every=4,
-)  # fmt: skip
+)
+
+
+def passes(model, white: bool, train: bool, gen=None) -> dict:  # noqa: ANN001
+    """``render_rays``' keyword arguments of the fast field's one pass over [0.5, 4.5]."""
+    return {
+        "field": model.coarse, "near": 0.5, "far": 4.5, "n_samples": FAST.n_coarse,
+        "perturb": train, "white_background": white, "generator": gen,
+    }
 
 
 def trained_like_model(seed: int = 0):
@@ -48,7 +56,7 @@ def both(model, train: bool, white: bool) -> tuple[dict, dict]:  # noqa: ANN001
         gen = torch.Generator().manual_seed(7)
         with pytest.MonkeyPatch.context() as mp:
             mp.setattr(render, "marching_applies", lambda *a, applies=applies: applies)
-            out[name] = render.render_rays(origins, dirs, model, FAST, 0.5, 4.5, white, train, gen)
+            out[name] = render.render_rays(origins, dirs, **passes(model, white, train, gen))
     return out["packed"], out["dense"]
 
 
@@ -110,7 +118,7 @@ def test_dense_path_where_packing_does_not_apply() -> None:
     assert not marching.marching_applies(field, 16, 0.0)
     field.march = False
     assert not marching.marching_applies(field, 0, 0.0)
-    nerf = build_model(dataclasses.replace(ModelConfig(), fine=False, n_fine=0)).coarse
+    nerf = build_model(dataclasses.replace(NeRFConfig(), fine=False, n_fine=0)).coarse
     assert not marching.marching_applies(nerf, 0, 0.0)
 
 
@@ -119,5 +127,5 @@ def test_no_occupied_sample_renders_the_background() -> None:
     model.coarse.occupancy.density.zero_()  # every cell at the cut-off 0: all skipped
     model.coarse.occupancy.cutoff.zero_()
     origins, dirs = rays(8)
-    out = render.render_rays(origins, dirs, model, FAST, 0.5, 4.5, True, True)
+    out = render.render_rays(origins, dirs, **passes(model, True, True))
     assert torch.equal(out["rgb"], torch.ones(8, 3)) and torch.equal(out["acc"], torch.zeros(8))

@@ -24,7 +24,7 @@ from test_data_llff import _cameras, _llff_row
 from test_data_nerfstudio import _make_scene as make_nerfstudio
 from test_replica import make_replica
 
-from ddnerf.data import DatasetConfig, DatasetError, load_dataset, load_replica
+from ddnerf.data import DatasetError, ProceduralConfig, RoomConfig, load_dataset, load_replica
 from ddnerf.data.blender import load_blender
 from ddnerf.data.eyeful import load_eyeful
 from ddnerf.data.llff import load_llff
@@ -136,15 +136,15 @@ def cache(tmp_path_factory) -> Path:
 @FEW
 @given(side=st.sampled_from([8, 11, 16]), factor=FACTORS)
 def test_procedural(cache, side, factor):
-    cfg = DatasetConfig(resolution=side, downscale=factor, train_views=2, test_views=1)
+    cfg = ProceduralConfig(resolution=side, downscale=factor, train_views=2, test_views=1)
     expect(lambda: load_dataset(cfg, cache), cache, factor, side, side, factor <= side)
 
 
 @FEW
 @given(width=st.sampled_from([16, 21]), factor=FACTORS)
 def test_room(cache, width, factor):
-    cfg = DatasetConfig(
-        name="room", resolution=width, downscale=factor, frames=2, trajectories=1, test_views=1
+    cfg = RoomConfig(
+        resolution=width, downscale=factor, frames=2, trajectories=1, test_views=1
     )
     height = int(0.75 * width + 0.5)
     expect(lambda: load_dataset(cfg, cache), cache, factor, height, width, factor <= height)
