@@ -165,11 +165,12 @@ class Algorithm:
 
     @property
     def message_bytes(self) -> int:
-        """Bytes of one message to one neighbour as sent (``comm.compress``), header included."""
+        """Bytes of one message to one neighbour as sent (``comm.compress``), header included;
+        with ``comm.entropy`` or ``comm.trigger``, the most one message can take."""
         if not self.communicates:
             return 0
         comm = self.exchange.comm
-        if comm.compress == "none":
+        if not comm.encoded:
             payload = self.message_numel * self.flat.data.element_size()
         else:
             payload = wire_bytes(comm.compress, self.message_numel, **comm.codec_options)

@@ -13,6 +13,16 @@ and goes out in later rounds (error feedback).
 - ``int4``: the same with ``s = max|d| / 7``, two 4-bit values per byte.
 - ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
   ``r[idx] ← r[idx] + d[idx]``.
+
+Two stages can wrap any of them (:func:`build_codec`), outermost first:
+
+- a trigger (``comm.trigger``): the link sends only when the change since the last value sent
+  exceeds ``comm.trigger_threshold``; otherwise a one-byte "skip" message, and both ends keep
+  the last value. The sender decides, the byte tells the receiver: no extra round trip.
+- an entropy coder (``comm.entropy=zstd``): the inner codec's wire bytes compressed losslessly,
+  or sent as they are when that would not be smaller.
+
+Such wires have a variable length (``Codec.variable``), at most ``wire_numel`` bytes.
 """
 
 # Shapes: P flat buffer elements, C = ⌈P / chunk⌉ int8 chunks, k top-k entries sent
@@ -20,9 +30,11 @@ and goes out in later rounds (error feedback).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import ClassVar
 
 import torch
+import zstandard
 
 FLOAT_DTYPES = (torch.float32, torch.float64, torch.float16, torch.bfloat16)
 
@@ -107,6 +119,7 @@ class Codec:
 
     name: ClassVar[str]
     lossless: ClassVar[bool]
+    variable: ClassVar[bool] = False  # wires of any length in [1, wire_numel]
 
     def __init__(
         self,
@@ -175,10 +188,19 @@ class Codec:
                 f"got {list(x.shape)} of {x.dtype}"
             )
 
+    def accepts_numel(self, numel: int) -> int:
+        """The element count a wire of ``numel`` elements must have: ``wire_numel``, or for
+        variable-length codecs ``numel`` itself when it lies in ``[1, wire_numel]``."""
+        if self.variable and 1 <= numel <= self.wire_numel:
+            return numel
+        return self.wire_numel
+
     def _check_wire(self, wire: torch.Tensor) -> None:
-        if wire.dim() != 1 or wire.numel() != self.wire_numel or wire.dtype != self.wire_dtype:
+        want = self.accepts_numel(wire.numel())
+        if wire.dim() != 1 or wire.numel() != want or wire.dtype != self.wire_dtype:
             raise CodecError(
-                f"{self.name} wire: expected {self.wire_numel} values of {self.wire_dtype}, "
+                f"{self.name} wire: expected {'at most ' if self.variable else ''}"
+                f"{self.wire_numel} values of {self.wire_dtype}, "
                 f"got shape {list(wire.shape)} of {wire.dtype}"
             )
 
@@ -419,6 +441,225 @@ CODECS: dict[str, type[Codec]] = {
 """Codecs by their ``comm.compress`` name."""
 
 
+def wire_as_bytes(wire: torch.Tensor) -> torch.Tensor:
+    """Any 1-D contiguous wire tensor as its raw bytes (uint8), without a copy for uint8."""
+    return wire if wire.dtype == torch.uint8 else as_bytes(wire)
+
+
+def bytes_to_wire(raw: torch.Tensor, codec: Codec) -> torch.Tensor:
+    """Raw bytes back to ``codec``'s wire tensor (its dtype), or CodecError when the byte count
+    does not make a wire it accepts."""
+    size = torch.empty((), dtype=codec.wire_dtype).element_size()
+    numel = raw.numel() // size
+    if raw.numel() % size or codec.accepts_numel(numel) != numel:
+        raise CodecError(
+            f"{codec.name} wire: {raw.numel()} bytes do not make a wire of "
+            f"{codec.wire_numel} {codec.wire_dtype} values"
+        )
+    return raw if codec.wire_dtype == torch.uint8 else from_bytes(raw, 0, numel, codec.wire_dtype)
+
+
+class _Stage(Codec):
+    """A stage around an inner codec: same buffers, a uint8 wire of variable length that starts
+    with one flag byte."""
+
+    variable = True
+
+    def __init__(self, inner: Codec) -> None:  # the inner codec has checked the options
+        self.inner = inner
+        self.numel, self.dtype = inner.numel, inner.dtype
+        self.fraction, self.chunk = inner.fraction, inner.chunk
+        self.lossless = inner.lossless
+        inner_bytes = inner.wire_numel * torch.empty((), dtype=inner.wire_dtype).element_size()
+        self.wire_dtype, self.wire_numel = torch.uint8, 1 + inner_bytes
+
+    @property
+    def inner_bytes(self) -> int:
+        """The inner codec's longest wire, in bytes."""
+        return self.wire_numel - 1
+
+    def _flagged(self, flag: int, body: torch.Tensor | None = None) -> torch.Tensor:
+        head = torch.tensor([flag], dtype=torch.uint8)
+        return head if body is None else torch.cat([head, body])
+
+    def _split(self, wire: torch.Tensor) -> tuple[int, torch.Tensor]:
+        """``(flag, body bytes)`` of a checked wire."""
+        self._check_wire(wire)
+        return int(wire[0]), wire[1:]
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {f"inner.{k}": v for k, v in self.inner.state_dict().items()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        inner = {k.removeprefix("inner."): v for k, v in state.items() if k.startswith("inner.")}
+        self.inner.load_state_dict(inner)
+
+
+class ZstdCodec(_Stage):
+    """The inner codec's wire bytes, compressed with zstd (lossless).
+
+    Wire: flag 1 then one zstd frame that declares its content size, or flag 0 then the inner
+    bytes as they are when the frame would not be shorter; at most ``1 + inner bytes``. A frame
+    is checked to declare exactly the inner wire's size before it is decompressed, so a forged
+    frame cannot make the receiver allocate more.
+    """
+
+    name = "zstd"
+    RAW, PACKED = 0, 1
+
+    def __init__(self, inner: Codec, level: int = 3) -> None:
+        super().__init__(inner)
+        self.name = f"{inner.name}+zstd"
+        self.level = level
+        self._compressor = zstandard.ZstdCompressor(level=level, write_content_size=True)
+        self._decompressor = zstandard.ZstdDecompressor()
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        inner_wire, decoded = self.inner.encode(x)
+        raw = wire_as_bytes(inner_wire)
+        packed = self._compressor.compress(raw.numpy().tobytes())
+        if len(packed) < raw.numel():
+            body = torch.frombuffer(bytearray(packed), dtype=torch.uint8)
+            return self._flagged(self.PACKED, body), decoded
+        return self._flagged(self.RAW, raw), decoded
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        flag, body = self._split(wire)
+        if flag == self.RAW:
+            raw = body
+        elif flag == self.PACKED:
+            raw = self._unpack(body.numpy().tobytes())
+        else:
+            raise CodecError(f"{self.name} wire: unknown flag {flag}")
+        return self.inner.decode(bytes_to_wire(raw, self.inner))
+
+    def _unpack(self, frame: bytes) -> torch.Tensor:
+        try:
+            size = zstandard.get_frame_parameters(frame).content_size
+        except zstandard.ZstdError as e:
+            raise CodecError(f"{self.name} wire: not a zstd frame ({e})") from None
+        if not 0 < size <= self.inner_bytes:
+            raise CodecError(
+                f"{self.name} wire: the frame declares {size} bytes, not 1..{self.inner_bytes}"
+            )
+        try:
+            out = self._decompressor.decompress(frame, max_output_size=size)
+        except zstandard.ZstdError as e:
+            raise CodecError(f"{self.name} wire: the frame cannot be decompressed ({e})") from None
+        if len(out) != size:
+            raise CodecError(f"{self.name} wire: the frame held {len(out)} bytes, not {size}")
+        return torch.frombuffer(bytearray(out), dtype=torch.uint8)
+
+
+def relative_change(x: torch.Tensor, last: torch.Tensor) -> float:
+    """``||x − x̂||₂ / ||x̂||₂`` (float64), with ``x̂`` the last value sent; ``inf`` when
+    ``x̂ = 0`` and ``x ≠ x̂``, 0 when both are 0."""
+    diff = float(torch.linalg.vector_norm(x.double() - last.double()))
+    base = float(torch.linalg.vector_norm(last.double()))
+    if base > 0:
+        return diff / base
+    return 0.0 if diff == 0 else math.inf
+
+
+def max_change(x: torch.Tensor, last: torch.Tensor) -> float:
+    """``max_i |x_i − x̂_i|`` (float64), with ``x̂`` the last value sent."""
+    return float((x.double() - last.double()).abs().max()) if x.numel() else 0.0
+
+
+TRIGGERS: dict[str, Callable[[torch.Tensor, torch.Tensor], float] | None] = {
+    "none": None,
+    "relative": relative_change,
+    "max": max_change,
+}
+"""Event triggers by their ``comm.trigger`` name: the change a link compares with
+``comm.trigger_threshold`` (None: send every round)."""
+
+ENTROPY_CODERS = ("none", "zstd")
+"""``comm.entropy`` choices."""
+
+
+class TriggeredCodec(_Stage):
+    """Sends only when ``change(x, x̂) > threshold``, with ``x̂`` the value both ends last agreed
+    on (the first buffer before any message).
+
+    Wire: flag 1 then the inner wire's bytes (a message), or the single byte 0 (a skip: both
+    ends keep ``x̂``, and the inner codec's state does not move). What a skipped round left out
+    stays in ``x − x̂`` and is sent once it has grown past the threshold.
+    """
+
+    name = "trigger"
+    SKIP, SEND = 0, 1
+
+    def __init__(
+        self,
+        inner: Codec,
+        change: Callable[[torch.Tensor, torch.Tensor], float],
+        threshold: float,
+        initial: torch.Tensor | None = None,
+    ) -> None:
+        super().__init__(inner)
+        check_threshold(threshold)
+        self.name = f"{inner.name}+trigger"
+        self.change, self.threshold = change, threshold
+        self.lossless = inner.lossless and threshold == 0  # 0 skips only exact repeats
+        start = torch.zeros(self.numel) if initial is None else initial.detach()
+        self._last = start.to(self.dtype, copy=True).contiguous()
+        self.skipped = 0  # messages this end skipped (sender) or saw skipped (receiver)
+
+    def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        self._check_input(x)
+        if self.change(x, self._last) <= self.threshold:
+            self.skipped += 1
+            return self._flagged(self.SKIP), self._last.clone()
+        inner_wire, decoded = self.inner.encode(x)
+        self._last = decoded.to(self.dtype, copy=True)
+        return self._flagged(self.SEND, wire_as_bytes(inner_wire)), decoded
+
+    def decode(self, wire: torch.Tensor) -> torch.Tensor:
+        flag, body = self._split(wire)
+        if flag == self.SKIP and body.numel() == 0:
+            self.skipped += 1
+            return self._last.clone()
+        if flag != self.SEND:
+            raise CodecError(f"{self.name} wire: flag {flag} with {body.numel()} bytes after it")
+        decoded = self.inner.decode(bytes_to_wire(body, self.inner))
+        self._last = decoded.to(self.dtype, copy=True)
+        return decoded
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {
+            **super().state_dict(),
+            "last": self._last.clone(),
+            "skipped": torch.tensor(self.skipped),
+        }
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        last = state.get("last")
+        if last is None or last.shape != self._last.shape or "skipped" not in state:
+            raise ValueError(f"{self.name} codec: expected a [{self.numel}] 'last' state")
+        super().load_state_dict(state)
+        self._last = last.to(self.dtype, copy=True).contiguous()
+        self.skipped = int(state["skipped"])
+
+
+def check_threshold(threshold: float) -> None:
+    """Raises ValueError naming ``comm.trigger_threshold`` unless it is finite and >= 0."""
+    if isinstance(threshold, bool) or not 0.0 <= threshold < math.inf:
+        raise ValueError(f"comm.trigger_threshold={threshold!r} must be a finite number >= 0")
+
+
+def check_stages(entropy: str, level: int, trigger: str, threshold: float) -> None:
+    """Raises ValueError naming the config key of a bad stage setting."""
+    if entropy not in ENTROPY_CODERS:
+        raise ValueError(f"comm.entropy={entropy!r} is not one of {', '.join(ENTROPY_CODERS)}")
+    lo, hi = 1, zstandard.MAX_COMPRESSION_LEVEL
+    if isinstance(level, bool) or not isinstance(level, int) or not lo <= level <= hi:
+        raise ValueError(f"comm.zstd_level={level!r} must be an integer in [{lo}, {hi}]")
+    if trigger not in TRIGGERS:
+        raise ValueError(f"comm.trigger={trigger!r} is not one of {', '.join(TRIGGERS)}")
+    check_threshold(threshold)
+
+
 def _lookup(name: str) -> type[Codec]:
     if name not in CODECS:
         raise ValueError(f"comm.compress={name!r} is not one of {', '.join(CODECS)}")
@@ -432,17 +673,39 @@ def build_codec(
     *,
     fraction: float = 0.1,
     chunk: int = 1024,
+    entropy: str = "none",
+    level: int = 3,
+    trigger: str = "none",
+    threshold: float = 0.0,
 ) -> Codec:
-    """One end of one link direction, for ``comm.compress=name``; see :class:`Codec`.
+    """One end of one link direction: ``comm.compress=name``, then the entropy coder, then the
+    trigger around both; see :class:`Codec`.
 
     Raises:
         ValueError: Unknown name (the message lists the valid ones) or an option out of range.
     """
-    return _lookup(name)(numel, initial, fraction=fraction, chunk=chunk)
+    check_stages(entropy, level, trigger, threshold)
+    codec = _lookup(name)(numel, initial, fraction=fraction, chunk=chunk)
+    if entropy == "zstd":
+        codec = ZstdCodec(codec, level)
+    change = TRIGGERS[trigger]
+    if change is not None:
+        codec = TriggeredCodec(codec, change, threshold, initial)
+    return codec
 
 
-def wire_bytes(name: str, numel: int, *, fraction: float = 0.1, chunk: int = 1024) -> int:
-    """Payload bytes of one message of ``numel`` float32 values, without the header.
+def wire_bytes(
+    name: str,
+    numel: int,
+    *,
+    fraction: float = 0.1,
+    chunk: int = 1024,
+    entropy: str = "none",
+    trigger: str = "none",
+    **_stage_options: float,
+) -> int:
+    """Payload bytes of one message of ``numel`` float32 values, without the header; with an
+    entropy coder or a trigger, the most a message can take (one flag byte per stage more).
 
     ``none``: 4P; ``fp16``/``bf16``: 2P; ``int8``: 4⌈P / chunk⌉ + P; ``int4``:
     4⌈P / chunk⌉ + ⌈P / 2⌉; ``topk``: 8⌈f P⌉.
@@ -450,4 +713,5 @@ def wire_bytes(name: str, numel: int, *, fraction: float = 0.1, chunk: int = 102
     cls = _lookup(name)
     check_options(numel, fraction, chunk)
     dtype, count = cls.wire_spec(numel, torch.float32, fraction=fraction, chunk=chunk)
-    return count * torch.empty((), dtype=dtype).element_size()
+    stages = (entropy != "none") + (trigger != "none")
+    return count * torch.empty((), dtype=dtype).element_size() + stages

@@ -184,7 +184,21 @@ class Exchange(ABC):
 
     @property
     def compressed(self) -> bool:
-        return self.comm.compress != "none"
+        """Whether messages go through codecs (``comm.compress``, ``entropy`` or ``trigger``)."""
+        return self.comm.encoded
+
+    def longest_wire_bytes(self, own: torch.Tensor) -> int:
+        """The longest payload a neighbour may announce, for a buffer like ``own`` (what this
+        agent sends): its own size, or a variable-length codec's bound."""
+        if not self.variable_wires:
+            return _nbytes(own)
+        codec = next(iter(self._decoders.values()))
+        return max(_nbytes(own), codec.wire_numel * codec.wire_dtype.itemsize)
+
+    @property
+    def variable_wires(self) -> bool:
+        """Whether messages have a variable length (an entropy coder or a trigger)."""
+        return any(c.variable for c in self._decoders.values())
 
     def exchange(self, buf: torch.Tensor, round: int, peers: list[int] | None = None) -> Received:
         """Sends ``buf`` (P,) to every peer and returns each peer's (P,) buffer.
@@ -297,7 +311,7 @@ class Exchange(ABC):
         codec = self._decoders.get(peer) if self.compressed else None
         if self.compressed and codec is None:
             return None, "it arrived before this agent's first message set up the codec"
-        want_numel = pending.numel if codec is None else codec.wire_numel
+        want_numel = pending.numel if codec is None else codec.accepts_numel(got.numel())
         want_dtype = pending.dtype if codec is None else codec.wire_dtype
         problem = message_problem(got, got_round, want_numel, want_dtype, pending.round)
         if problem is not None or codec is None:
@@ -419,11 +433,12 @@ class GlooExchange(Exchange):
         # the expected shape is what this agent sends itself (the same for every peer unless
         # a fault injection tampers with it)
         own = next(iter(out.values()))
-        expected = self._recv_buffers(own.numel(), own.dtype)
+        # variable-length wires are received into new tensors: a buffer per length would pile up
+        expected = {} if self.variable_wires else self._recv_buffers(own.numel(), own.dtype)
         payloads, works = {}, {}
         for j, head in heads.items():
-            numel, dtype = self._read_header(head, j, round, _nbytes(own))
-            fits = numel == own.numel() and dtype == own.dtype
+            numel, dtype = self._read_header(head, j, round, self.longest_wire_bytes(own))
+            fits = j in expected and numel == own.numel() and dtype == own.dtype
             payloads[j] = expected[j] if fits else torch.empty(numel, dtype=dtype)
             works[j] = self._post(dist.irecv, payloads[j], j, self.PAYLOAD_TAG, round)
         for j, work in works.items():

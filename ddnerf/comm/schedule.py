@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddnerf.comm.codecs import CODECS
+from ddnerf.comm.codecs import CODECS, check_stages
 from ddnerf.comm.topology import (
     Graph,
     TopologyConfig,
@@ -52,6 +52,18 @@ class CommConfig:
             into later rounds (error feedback), so nothing is lost over time (int4 too).
         topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
         int8_chunk: values per float32 scale of ``int8`` and ``int4``.
+        entropy: lossless coding of what ``compress`` produced: ``none``, or ``zstd`` (each
+            message's bytes as one zstd frame, or as they are when that is not shorter; one
+            flag byte more). Pays where the values are skewed: int4/int8 changes that are
+            mostly near zero.
+        zstd_level: zstd's compression level, 1 (fastest) to 22 (smallest).
+        trigger: event-triggered sending: ``none`` (every communication round), ``relative``
+            (a link sends only when ``||x − x̂||₂ / ||x̂||₂ > trigger_threshold``, x̂ the value
+            both ends last agreed on), ``max`` (only when ``max |x − x̂| >
+            trigger_threshold``). A round that does not send costs the header and one byte,
+            and both ends use x̂; the change left out is sent once it grows past the threshold.
+        trigger_threshold: the change a link must exceed to send, >= 0 (0: send every round
+            in which anything changed).
         bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
             ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
             (0: no emulation). For showing the effect of a robot's radio on one machine.
@@ -70,6 +82,10 @@ class CommConfig:
     bandwidth_mbps: float = 0.0
     latency_ms: float = 0.0
     overlap: bool = False
+    entropy: str = "none"
+    zstd_level: int = 3
+    trigger: str = "none"
+    trigger_threshold: float = 0.0
 
     def __post_init__(self) -> None:
         if self.every < 1:
@@ -88,11 +104,27 @@ class CommConfig:
             value = getattr(self, name)
             if not 0.0 <= value < 1e12:
                 raise ValueError(f"comm.{name}={value} must be a finite number >= 0")
+        check_stages(self.entropy, self.zstd_level, self.trigger, self.trigger_threshold)
 
     @property
-    def codec_options(self) -> dict[str, float | int]:
-        """The codec options: ``{"fraction": topk_fraction, "chunk": int8_chunk}``."""
-        return {"fraction": self.topk_fraction, "chunk": self.int8_chunk}
+    def encoded(self) -> bool:
+        """Whether messages go through a codec at all (``compress``, ``entropy`` or
+        ``trigger`` set), rather than as the buffer itself."""
+        return (self.compress, self.entropy, self.trigger) != ("none", "none", "none")
+
+    @property
+    def codec_options(self) -> dict[str, float | int | str]:
+        """The options of ``codecs.build_codec``: ``fraction`` (topk_fraction), ``chunk``
+        (int8_chunk), ``entropy``, ``level`` (zstd_level), ``trigger``, ``threshold``
+        (trigger_threshold)."""
+        return {
+            "fraction": self.topk_fraction,
+            "chunk": self.int8_chunk,
+            "entropy": self.entropy,
+            "level": self.zstd_level,
+            "trigger": self.trigger,
+            "threshold": self.trigger_threshold,
+        }
 
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:
