@@ -52,6 +52,13 @@ class CommConfig:
             into later rounds (error feedback), so nothing is lost over time (int4 too).
         topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
         int8_chunk: values per float32 scale of ``int8`` and ``int4``.
+        bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
+            ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
+            (0: no emulation). For showing the effect of a robot's radio on one machine.
+        latency_ms: the emulated link's latency per message (ms; 0: none).
+        overlap: send this round's weights while the primal steps run, and use the neighbours'
+            weights of the round before (one round old). Hides the link behind the compute;
+            for cadmm and dsgd (DSGT's tracking needs this round's values).
         entropy: lossless coding of what ``compress`` produced: ``none``, or ``zstd`` (each
             message's bytes as one zstd frame, or as they are when that is not shorter; one
             flag byte more). Pays where the values are skewed: int4/int8 changes that are
@@ -64,13 +71,6 @@ class CommConfig:
             and both ends use x̂; the change left out is sent once it grows past the threshold.
         trigger_threshold: the change a link must exceed to send, >= 0 (0: send every round
             in which anything changed).
-        bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
-            ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
-            (0: no emulation). For showing the effect of a robot's radio on one machine.
-        latency_ms: the emulated link's latency per message (ms; 0: none).
-        overlap: send this round's weights while the primal steps run, and use the neighbours'
-            weights of the round before (one round old). Hides the link behind the compute;
-            for cadmm and dsgd (DSGT's tracking needs this round's values).
     """
 
     every: int = 1
