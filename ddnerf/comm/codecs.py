@@ -461,12 +461,15 @@ def bytes_to_wire(raw: torch.Tensor, codec: Codec) -> torch.Tensor:
 
 class _Stage(Codec):
     """A stage around an inner codec: same buffers, a uint8 wire of variable length that starts
-    with one flag byte."""
+    with one flag byte. Stage wires are host memory (what gloo sends); the inner codec's wires
+    and the decoded values are on ``device``, that of the first buffer."""
 
     variable = True
 
-    def __init__(self, inner: Codec) -> None:  # the inner codec has checked the options
+    def __init__(self, inner: Codec, device: torch.device | None = None) -> None:
+        # the inner codec has checked the options
         self.inner = inner
+        self.device = torch.device("cpu") if device is None else device
         self.numel, self.dtype = inner.numel, inner.dtype
         self.fraction, self.chunk = inner.fraction, inner.chunk
         self.lossless = inner.lossless
@@ -480,12 +483,16 @@ class _Stage(Codec):
 
     def _flagged(self, flag: int, body: torch.Tensor | None = None) -> torch.Tensor:
         head = torch.tensor([flag], dtype=torch.uint8)
-        return head if body is None else torch.cat([head, body])
+        return head if body is None else torch.cat([head, body.cpu()])
 
     def _split(self, wire: torch.Tensor) -> tuple[int, torch.Tensor]:
-        """``(flag, body bytes)`` of a checked wire."""
+        """``(flag, body bytes in host memory)`` of a checked wire."""
         self._check_wire(wire)
-        return int(wire[0]), wire[1:]
+        return int(wire[0]), wire[1:].cpu()
+
+    def _inner_decode(self, raw: torch.Tensor) -> torch.Tensor:
+        """The inner codec's decoding of its wire's bytes ``raw``."""
+        return self.inner.decode(bytes_to_wire(raw, self.inner).to(self.device))
 
     def state_dict(self) -> dict[str, torch.Tensor]:
         return {f"inner.{k}": v for k, v in self.inner.state_dict().items()}
@@ -507,8 +514,8 @@ class ZstdCodec(_Stage):
     name = "zstd"
     RAW, PACKED = 0, 1
 
-    def __init__(self, inner: Codec, level: int = 3) -> None:
-        super().__init__(inner)
+    def __init__(self, inner: Codec, level: int = 3, device: torch.device | None = None) -> None:
+        super().__init__(inner, device)
         self.name = f"{inner.name}+zstd"
         self.level = level
         self._compressor = zstandard.ZstdCompressor(level=level, write_content_size=True)
@@ -516,7 +523,7 @@ class ZstdCodec(_Stage):
 
     def encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         inner_wire, decoded = self.inner.encode(x)
-        raw = wire_as_bytes(inner_wire)
+        raw = wire_as_bytes(inner_wire).cpu()
         packed = self._compressor.compress(raw.numpy().tobytes())
         if len(packed) < raw.numel():
             body = torch.frombuffer(bytearray(packed), dtype=torch.uint8)
@@ -531,7 +538,7 @@ class ZstdCodec(_Stage):
             raw = self._unpack(body.numpy().tobytes())
         else:
             raise CodecError(f"{self.name} wire: unknown flag {flag}")
-        return self.inner.decode(bytes_to_wire(raw, self.inner))
+        return self._inner_decode(raw)
 
     def _unpack(self, frame: bytes) -> torch.Tensor:
         try:
@@ -597,7 +604,7 @@ class TriggeredCodec(_Stage):
         threshold: float,
         initial: torch.Tensor | None = None,
     ) -> None:
-        super().__init__(inner)
+        super().__init__(inner, None if initial is None else initial.device)
         check_threshold(threshold)
         self.name = f"{inner.name}+trigger"
         self.change, self.threshold = change, threshold
@@ -622,7 +629,7 @@ class TriggeredCodec(_Stage):
             return self._last.clone()
         if flag != self.SEND:
             raise CodecError(f"{self.name} wire: flag {flag} with {body.numel()} bytes after it")
-        decoded = self.inner.decode(bytes_to_wire(body, self.inner))
+        decoded = self._inner_decode(body)
         self._last = decoded.to(self.dtype, copy=True)
         return decoded
 
@@ -687,7 +694,7 @@ def build_codec(
     check_stages(entropy, level, trigger, threshold)
     codec = _lookup(name)(numel, initial, fraction=fraction, chunk=chunk)
     if entropy == "zstd":
-        codec = ZstdCodec(codec, level)
+        codec = ZstdCodec(codec, level, None if initial is None else initial.device)
     change = TRIGGERS[trigger]
     if change is not None:
         codec = TriggeredCodec(codec, change, threshold, initial)
