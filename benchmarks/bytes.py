@@ -34,11 +34,14 @@ TARGET_RATIO, TARGET_DB = 16.0, 0.3
 
 CONFIGS = {
     "float32": [],
-    "int4+zstd": ["comm.compress=int4", "comm.entropy=zstd"],
     "lean": ["comm=lean"],
+    "int4+zstd": ["comm.compress=int4", "comm.entropy=zstd"],
+    "lean@0.3": ["comm=lean", "comm.trigger_threshold=0.3"],
 }
-"""Each wire setting by name; ``float32`` and ``lean`` run on every seed, the others on the
-first seed only (each stage's share)."""
+"""Each wire setting by name; ``float32`` and ``lean`` run on every seed, ``int4+zstd`` on the
+first seed only (each stage's share). ``lean@0.3`` is comm=lean's first threshold: its runs are
+reported where their folders exist, and never started (0.3 cost more than 0.3 dB)."""
+KEPT_ONLY = {"lean@0.3"}
 
 MODELS = {"fast": ["+experiment=fast"], "small": ["model=small"]}
 
@@ -52,15 +55,18 @@ def scene_overrides(scene: str, data: Path) -> list[str]:
 
 
 def jobs(scenes: list[str], models: list[str], seeds: list[int], common: list[str], data: Path):
-    """``(name, scene, model, config, seed, overrides)`` of every run, the first seed first."""
+    """``(name, scene, model, config, seed, overrides)`` of every run: model by model, scene by
+    scene, seed by seed, so that the first model's table is whole first."""
     out = []
-    for seed in seeds:
+    for model in models:
         for scene in scenes:
-            for model in models:
+            for seed in seeds:
                 for config, extra in CONFIGS.items():
-                    if seed != seeds[0] and config not in ("float32", "lean"):
-                        continue
                     name = f"{scene}-{model}-{config}-s{seed}"
+                    if config == "int4+zstd" and seed != seeds[0]:
+                        continue
+                    if config in KEPT_ONLY and not (RUNS / name / "results.json").exists():
+                        continue
                     overrides = [
                         *MODELS[model], *scene_overrides(scene, data), *common, *extra,
                         f"seed={seed}",
@@ -201,7 +207,7 @@ def main() -> int:
     todo = jobs(scenes, models, seeds, common, args.data)
     for i, (name, scene, model, config, seed, overrides) in enumerate(todo):
         print(f"[{i + 1}/{len(todo)}] {name}", flush=True)
-        res = run_job(overrides, RUNS / name, reuse=args.reuse)
+        res = run_job(overrides, RUNS / name, reuse=args.reuse or config in KEPT_ONLY)
         rows.append((scene, model, config, seed, res))
         commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
         text = report(rows, summarise(rows), commands, machine(), common)

@@ -10,4 +10,4 @@ compress: int4
 entropy: zstd
 zstd_level: 3
 trigger: relative
-trigger_threshold: 0.3
+trigger_threshold: 0.25
