@@ -3,6 +3,8 @@
     python benchmarks/bytes.py                                   # procedural scene, fast + small
     python benchmarks/bytes.py --scenes procedural,lego --data PATH
     python benchmarks/bytes.py --reuse                           # keep finished runs
+    python benchmarks/bytes.py --report-only --scenes procedural,lego   # rewrite the report from
+                                                                 # finished runs, list the rest
 
 Per scene and model, 3-agent C-ADMM on a ring, the same seeds with float32 messages and with
 ``comm=lean`` (int4 changes with error feedback, then zstd, then the event trigger); on the
@@ -141,7 +143,15 @@ def shares(summary: list[dict[str, Any]], scene: str, model: str, params: int) -
     ]
 
 
-def report(rows, summary, commands: list[str], info: dict[str, str], common: list[str]) -> str:
+def report(
+    rows,
+    summary,
+    commands: list[str],
+    info: dict[str, str],
+    common: list[str],
+    missing: list[str] = (),
+    invocation: str = "",
+) -> str:
     lines = [
         "# Fewer bytes: the wire stages against float32 C-ADMM",
         "",
@@ -184,7 +194,15 @@ def report(rows, summary, commands: list[str], info: dict[str, str], common: lis
             comm = {**res["communication"], "float32_ratio": ratio}
             comm["paper_scale"] = paper_scale(res["rounds"], ratio)
             lines += [f"{scene}, {model}:", "", "```", *format_break_even(comm), "```", ""]
-    lines += ["## Commands", "", "```", *commands, "```", ""]
+    lines += ["## Not measured", ""]
+    lines += [f"- {name}: not run yet" for name in missing] or ["- nothing: every job ran"]
+    reused = sorted({res["reused"] for *_, res in rows if "reused" in res})
+    lines += ["", "## Commands", ""]
+    if invocation:
+        lines += [f"This report: `{invocation}`.", ""]
+    if reused:
+        lines += [f"Runs kept from earlier calls finished at {', '.join(reused)}.", ""]
+    lines += ["```", *commands, "```", ""]
     return "\n".join(lines)
 
 
@@ -196,6 +214,9 @@ def main() -> int:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--reuse", action="store_true", help="keep finished runs, same config")
+    parser.add_argument(
+        "--report-only", action="store_true", help="start no run: report the finished ones"
+    )
     args = parser.parse_args()
     scenes, models = scenes_of(args), args.models.split(",")
     unknown = [m for m in models if m not in MODELS]
@@ -203,14 +224,21 @@ def main() -> int:
         sys.exit(f"--models: {unknown[0]!r} is not one of {', '.join(MODELS)}")
     seeds = [int(s) for s in args.seeds.split(",")]
     common = [f"train.rounds={args.rounds}", "train.log_every=10"]
-    rows, commands = [], []
+    rows, commands, missing = [], [], []
+    invocation = shlex.join(["python", "benchmarks/bytes.py", *sys.argv[1:]])
     todo = jobs(scenes, models, seeds, common, args.data)
     for i, (name, scene, model, config, seed, overrides) in enumerate(todo):
         print(f"[{i + 1}/{len(todo)}] {name}", flush=True)
-        res = run_job(overrides, RUNS / name, reuse=args.reuse or config in KEPT_ONLY)
+        if args.report_only and not (RUNS / name / "results.json").exists():
+            missing.append(name)
+            continue
+        reuse = args.reuse or args.report_only or config in KEPT_ONLY
+        res = run_job(overrides, RUNS / name, reuse=reuse)
         rows.append((scene, model, config, seed, res))
         commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
-        text = report(rows, summarise(rows), commands, machine(), common)
+        done = [n for n, *_ in todo[: i + 1]]
+        left = missing + [n for n, *_ in todo if n not in done]
+        text = report(rows, summarise(rows), commands, machine(), common, left, invocation)
         write_text_atomic(OUT, text.replace(str(args.data), "PATH"))  # after every run
     print(f"wrote {OUT}")
     return 0
