@@ -17,13 +17,22 @@ benchmarks/results/bytes.md; run folders go under benchmarks/runs/bytes/.
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from pathlib import Path
 from statistics import mean
 from typing import Any
 
-from common import REPO, default_data_root, machine, machine_block, run_job, scenes_of
+from common import (
+    REPO,
+    default_data_root,
+    machine,
+    machine_block,
+    resolved,
+    run_job,
+    scenes_of,
+)
 
 from ddnerf.comm.codecs import wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES
@@ -206,6 +215,13 @@ def report(
     return "\n".join(lines)
 
 
+def finished(run_dir: Path, overrides: list[str]) -> bool:
+    """Whether ``run_dir`` holds a finished run of exactly this job's config."""
+    done = run_dir / "results.json"
+    config = resolved([*overrides, "train.progress=false"])
+    return done.exists() and json.loads(done.read_text())["config"] == config
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=default_data_root())
@@ -229,17 +245,18 @@ def main() -> int:
     todo = jobs(scenes, models, seeds, common, args.data)
     for i, (name, scene, model, config, seed, overrides) in enumerate(todo):
         print(f"[{i + 1}/{len(todo)}] {name}", flush=True)
-        if args.report_only and not (RUNS / name / "results.json").exists():
+        if args.report_only and not finished(RUNS / name, overrides):
             missing.append(name)
             continue
         reuse = args.reuse or args.report_only or config in KEPT_ONLY
         res = run_job(overrides, RUNS / name, reuse=reuse)
         rows.append((scene, model, config, seed, res))
         commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
-        done = [n for n, *_ in todo[: i + 1]]
-        left = missing + [n for n, *_ in todo if n not in done]
+        left = missing + [n for n, *_ in todo[i + 1 :]]
         text = report(rows, summarise(rows), commands, machine(), common, left, invocation)
         write_text_atomic(OUT, text.replace(str(args.data), "PATH"))  # after every run
+    text = report(rows, summarise(rows), commands, machine(), common, missing, invocation)
+    write_text_atomic(OUT, text.replace(str(args.data), "PATH"))
     print(f"wrote {OUT}")
     return 0
 
