@@ -88,6 +88,9 @@ def check_identity(path: Path, stored: dict[str, Any], expected: dict[str, Any])
         "model": "model config",
         "parameters": "model parameters",
         "compress": "comm.compress",
+        "entropy": "comm.entropy",
+        "trigger": "comm.trigger",
+        "trigger_threshold": "comm.trigger_threshold",
     }
     for key, label in labels.items():
         if stored.get(key) != expected.get(key):

@@ -61,5 +61,7 @@ def results(run: AgentRun, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
             algo.message_bytes,
             [a["bytes_received"] for a in per_agent],
             setup.raw,
+            # what one message would have cost as float32, without codecs
+            float32_bytes=algo.exchange.header_bytes + 4 * algo.message_numel,
         ),
     }

@@ -98,6 +98,9 @@ class AgentRun:
             # the kernel computes the same values: a run may resume with the other one
             "model": {k: v for k, v in self.config["model"].items() if k != "kernel"},
             "compress": self.cfg.comm.compress,
+            "entropy": self.cfg.comm.entropy,
+            "trigger": self.cfg.comm.trigger,
+            "trigger_threshold": self.cfg.comm.trigger_threshold,
         }
 
     def elapsed(self) -> float:
