@@ -49,6 +49,10 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     """
     t_start = time.perf_counter()
     dist.set_threads(cfg.train.threads or dist.cpu_share(info.local_world_size))
+    on_device = TASKS[cfg.task].on_device
+    info = dist.use_device(info, cfg.train.device if on_device else "cpu")
+    if info.is_main and not on_device and cfg.train.device == "cuda":
+        log.warning("model=%s trains on the CPU: train.device=cuda is ignored", cfg.model.name)
     try:
         return _run(cfg, info, run_dir, t_start)
     except PeerError as e:  # a neighbour stalled or left, or the group broke
@@ -61,8 +65,9 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
     setup = _agreed_setup(cfg, info, run_dir)
     if setup is None:
         return 2
-    torch.manual_seed(cfg.seed)  # the same Θ⁰ on every agent
-    run = _build(cfg, info, run_dir, setup, build_model(cfg.model, setup.task.bounds), t_start)
+    torch.manual_seed(cfg.seed)  # the same Θ⁰ on every agent (drawn on the CPU, then moved)
+    model = build_model(cfg.model, setup.task.bounds).to(info.device)
+    run = _build(cfg, info, run_dir, setup, model, t_start)
     start = _agreed_resume(run)
     if start is None:
         return 2
@@ -129,7 +134,7 @@ def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     talks = ALGORITHMS[cfg.algorithm.name].communicates
     trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path
     schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
-    task = TASKS[cfg.task](cfg, info.rank)
+    task = TASKS[cfg.task](cfg, info.rank, info.device)
     mine = task.prepare(train, parts, data_dir)
     return Setup(mine, test, schedule, names, raw_data_cost(train), task)
 
@@ -141,7 +146,7 @@ def _topology_name(cfg: Config, algo: Algorithm) -> str:
 def _build(
     cfg: Config, info: dist.DistInfo, run_dir: Path, setup: Setup, model, t_start: float
 ) -> AgentRun:
-    gen = torch.Generator().manual_seed(cfg.seed * 7919 + info.rank + 1)
+    gen = torch.Generator(info.device).manual_seed(cfg.seed * 7919 + info.rank + 1)
     faults = Faults(cfg.fault, info.rank)
     loss_fn = setup.task.loss_fn(model, setup.train, gen, faults)
     exchange = GlooExchange(setup.schedule.potential, info.rank, timeout_s=cfg.comm.timeout_s)

@@ -15,6 +15,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
@@ -53,6 +54,10 @@ class TrainConfig:
         keyframe_every: online: every such frame received is a keyframe.
         current_fraction: online: share of each batch's rays drawn from the newest F frames;
             the rest come from the keyframes.
+        device: where each agent's model, rays, samplers and occupancy grid live: ``auto``
+            (``cuda:<local_rank mod GPUs>`` where CUDA is available, else the CPU), ``cpu``, or
+            ``cuda`` (refused, before any agent starts, on a machine without CUDA). Messages
+            always travel through host memory, as gloo sends from there.
     """
 
     rounds: int = 150
@@ -67,6 +72,7 @@ class TrainConfig:
     frames_per_round: int = 5
     keyframe_every: int = 5
     current_fraction: float = 0.5
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
@@ -87,6 +93,26 @@ class TrainConfig:
                 raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
         if not 0.0 <= self.current_fraction <= 1.0:
             raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
+        check_device(self.device, torch.cuda.is_available())
+
+
+DEVICES = ("auto", "cpu", "cuda")
+"""The choices of ``train.device``."""
+
+
+def check_device(device: str, cuda_available: bool) -> None:
+    """Refuses a ``train.device`` that is not one of ``DEVICES``, or ``cuda`` without CUDA.
+
+    Raises:
+        ValueError: one line naming the setting and its value.
+    """
+    if device not in DEVICES:
+        raise ValueError(f"train.device={device!r} must be one of {', '.join(DEVICES)}")
+    if device == "cuda" and not cuda_available:
+        raise ValueError(
+            f"train.device=cuda but CUDA is not available here (torch {torch.__version__}); "
+            "use train.device=auto or train.device=cpu"
+        )
 
 
 DEFAULT_AGENTS = 3

@@ -12,6 +12,7 @@ When no group has been initialised, every collective behaves as on a one-rank gr
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
@@ -60,6 +61,31 @@ class DistInfo:
 def launched_by_torchrun() -> bool:
     """True when torchrun (or a launcher setting the same ``env://`` variables) started us."""
     return "TORCHELASTIC_RUN_ID" in os.environ or all(v in os.environ for v in _TORCHRUN_VARS)
+
+
+def choose_device(setting: str, local_rank: int, cuda_devices: int) -> torch.device:
+    """The device of an agent for ``train.device=setting`` on a machine with ``cuda_devices``
+    GPUs: ``cuda:<local_rank mod cuda_devices>`` for ``cuda``, and for ``auto`` when there is a
+    GPU; else the CPU. Agents sharing a machine thus spread over its GPUs, round robin.
+
+    Raises:
+        ValueError: ``cuda`` with no GPU (``config.check_device`` refuses it earlier).
+    """
+    if setting == "cpu" or (setting == "auto" and cuda_devices == 0):
+        return torch.device("cpu")
+    if cuda_devices == 0:
+        raise ValueError(f"train.device={setting} but CUDA is not available here")
+    return torch.device("cuda", local_rank % cuda_devices)
+
+
+def use_device(info: DistInfo, setting: str) -> DistInfo:
+    """``info`` with the device that ``train.device=setting`` gives this agent (made the current
+    CUDA device when it is a GPU)."""
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    device = choose_device(setting, info.local_rank, count)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return dataclasses.replace(info, device=device)
 
 
 def _device(local_rank: int, use_cuda: bool) -> torch.device:

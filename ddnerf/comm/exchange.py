@@ -143,6 +143,20 @@ def _check_buffer(buf: torch.Tensor, what: str = "exchange buffer") -> None:
         raise ValueError(f"{what} has dtype {buf.dtype}; the wire format carries {DTYPES}")
 
 
+def to_host(t: torch.Tensor) -> torch.Tensor:
+    """``t`` in host memory for gloo: itself when it is already there, else a copy into pinned
+    (page-locked) memory, which the GPU copies to directly. Bytes and values are unchanged."""
+    if t.device.type == "cpu":
+        return t.detach()
+    host = torch.empty(t.shape, dtype=t.dtype, pin_memory=True)
+    return host.copy_(t.detach())
+
+
+def host_empty(numel: int, dtype: torch.dtype, pinned: bool) -> torch.Tensor:
+    """An uninitialised host buffer for a received payload, pinned when it goes on to a GPU."""
+    return torch.empty(numel, dtype=dtype, pin_memory=pinned)
+
+
 def _nbytes(t: torch.Tensor) -> int:
     return t.numel() * t.element_size()
 
@@ -387,18 +401,20 @@ class GlooExchange(Exchange):
         self._turn: dict[tuple[int, torch.dtype], int] = {}
         dist.barrier()
 
-    def _recv_buffers(self, numel: int, dtype: torch.dtype) -> dict[int, torch.Tensor]:
+    def _recv_buffers(
+        self, numel: int, dtype: torch.dtype, pinned: bool = False
+    ) -> dict[int, torch.Tensor]:
         key = (numel, dtype)
         if key not in self._buffers:
             self._buffers[key] = [
-                {j: torch.empty(numel, dtype=dtype) for j in self.neighbors} for _ in range(2)
+                {j: host_empty(numel, dtype, pinned) for j in self.neighbors} for _ in range(2)
             ]
             self._turn[key] = 0
         self._turn[key] ^= 1
         return self._buffers[key][self._turn[key]]
 
     def _start(self, out: dict[int, torch.Tensor], round: int) -> Any:
-        send = {j: t.detach().cpu() for j, t in out.items()}
+        send = {j: to_host(t) for j, t in out.items()}
         heads = {j: torch.empty(4, dtype=torch.int64) for j in send}
         send_works = []
         for j, t in send.items():
@@ -419,12 +435,13 @@ class GlooExchange(Exchange):
         # the expected shape is what this agent sends itself (the same for every peer unless
         # a fault injection tampers with it)
         own = next(iter(out.values()))
-        expected = self._recv_buffers(own.numel(), own.dtype)
+        pinned = own.device.type == "cuda"
+        expected = self._recv_buffers(own.numel(), own.dtype, pinned)
         payloads, works = {}, {}
         for j, head in heads.items():
             numel, dtype = self._read_header(head, j, round, _nbytes(own))
             fits = numel == own.numel() and dtype == own.dtype
-            payloads[j] = expected[j] if fits else torch.empty(numel, dtype=dtype)
+            payloads[j] = expected[j] if fits else host_empty(numel, dtype, pinned)
             works[j] = self._post(dist.irecv, payloads[j], j, self.PAYLOAD_TAG, round)
         for j, work in works.items():
             waited += self._wait(work, j, round, deadline)

@@ -145,17 +145,34 @@ class RayBatcher:
         num_rays: M, the number of pixels of all views together.
     """
 
-    def __init__(self, views: Views, batch_size: int, generator: torch.Generator) -> None:
+    def __init__(
+        self,
+        views: Views,
+        batch_size: int,
+        generator: torch.Generator,
+        device: torch.device | str | None = None,
+    ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        self.rays, self.rgb = views_rays(views)
+        self.device = torch.device(device) if device is not None else generator.device
+        if self.device != generator.device:
+            raise ValueError(
+                f"the batcher's generator is on {generator.device}, its rays on {self.device}"
+            )
+        rays, rgb = views_rays(views)
+        same = rays.viewdirs is rays.dirs
+        o, d = rays.origins.to(self.device), rays.dirs.to(self.device)
+        self.rays = Rays(o, d, d if same else rays.viewdirs.to(self.device))
+        self.rgb = rgb.to(self.device)
         self.num_rays = int(self.rgb.shape[0])
         self.batch_size = int(batch_size)
         self.generator = generator
 
     def next(self) -> RayBatch:
         """The next batch of B rays."""
-        idx = torch.randint(self.num_rays, (self.batch_size,), generator=self.generator)
+        idx = torch.randint(
+            self.num_rays, (self.batch_size,), generator=self.generator, device=self.device
+        )
         o, d = self.rays.origins[idx], self.rays.dirs[idx]
         same = self.rays.viewdirs is self.rays.dirs
         return RayBatch(o, d, self.rgb[idx], d if same else self.rays.viewdirs[idx])

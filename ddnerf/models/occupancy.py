@@ -82,7 +82,7 @@ class OccupancyGrid(nn.Module):
     def cell_centers(self) -> Tensor:
         """Centre of every cell, [R³, 3], in flat-index order."""
         r = self.resolution
-        i = torch.arange(r, dtype=torch.float32)
+        i = torch.arange(r, dtype=torch.float32, device=self.density.device)
         z, y, x = torch.meshgrid(i, i, i, indexing="ij")
         ijk = torch.stack((x, y, z), dim=-1).reshape(-1, 3)
         return (ijk + 0.5) / r * (2 * self.bound) - self.bound
@@ -95,7 +95,8 @@ class OccupancyGrid(nn.Module):
         points = self.cell_centers()
         if jitter:
             cell = 2 * self.bound / self.resolution
-            points = points + (torch.rand(points.shape) - 0.5) * cell
+            # drawn on the CPU, so an agent on a GPU draws the same offsets
+            points = points + (torch.rand(points.shape) - 0.5).to(points.device) * cell
         new = torch.cat([density_fn(p) for p in points.split(self.chunk)]).float()
         if int(self.updates) == 0:
             self.density.copy_(new)

@@ -152,7 +152,7 @@ def surface_render(
     """
     depth_out, rgb_out = [], []
     for o, d in zip(origins.split(chunk), dirs.split(chunk)):
-        lo = torch.full((o.shape[0],), near)
+        lo = torch.full((o.shape[0],), near, dtype=o.dtype, device=o.device)
         hi = torch.full_like(lo, far)
         if bounds is not None:
             hi = torch.maximum(torch.minimum(hi, box_exit(o, d, bounds)), lo + 1e-6)

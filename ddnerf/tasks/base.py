@@ -39,13 +39,17 @@ class Task:
     Args:
         cfg: the run's config.
         rank: this agent's rank.
+        device: where the agent's model and training rays live (``train.device``).
     """
 
     name: ClassVar[str] = ""
+    on_device: ClassVar[bool] = True
+    """Whether this task trains on ``train.device``; False keeps its agents on the CPU."""
 
-    def __init__(self, cfg: Config, rank: int) -> None:
+    def __init__(self, cfg: Config, rank: int, device: torch.device | str = "cpu") -> None:
         self.cfg = cfg
         self.rank = rank
+        self.device = torch.device(device)
         self.bounds: torch.Tensor | None = None
         """[2, 3] the scene box the field is built over, or None (the field's own)."""
 

@@ -45,6 +45,7 @@ class MappingTask(Task):
     """
 
     name = "mapping"
+    on_device = False  # its batcher and depth-guided sampler draw on the CPU
 
     def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
         cfg = self.cfg

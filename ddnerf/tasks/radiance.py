@@ -50,7 +50,7 @@ class RadianceTask(Task):
         """Each call draws ``train.batch_rays`` rays (from ``gen``) and returns their mean
         squared colour error (coarse + fine pass). Fields with a ``before_step`` hook (the
         occupancy grid) get it first."""
-        batcher = RayBatcher(views, self.cfg.train.batch_rays, gen)
+        batcher = RayBatcher(views, self.cfg.train.batch_rays, gen, device=self.device)
         rendering = self.rendering(model, views, train=True) | {"generator": gen}
         hooks = [f.before_step for f in (model.coarse, model.fine) if hasattr(f, "before_step")]
 
@@ -71,14 +71,17 @@ class RadianceTask(Task):
         return {} if occupancy is None else {"occupied": occupancy.fraction()}
 
     def renderer(self, model: NeRF, views: Views):
-        """``(origins, dirs, viewdirs) -> rgb`` of whole views, deterministic."""
+        """``(origins, dirs, viewdirs) -> rgb`` of whole views, deterministic; rays are moved to
+        the agent's device and colours come back on the CPU."""
         rendering = self.rendering(model, views, train=False)
+        dev = self.device
 
         def render(origins, dirs, viewdirs):
             out = render_image(
-                origins, dirs, chunk=self.cfg.model.chunk, viewdirs=viewdirs, **rendering
+                origins.to(dev), dirs.to(dev), chunk=self.cfg.model.chunk,
+                viewdirs=None if viewdirs is None else viewdirs.to(dev), **rendering,
             )
-            return out["rgb"]
+            return out["rgb"].cpu()
 
         return render
 
