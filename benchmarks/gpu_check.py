@@ -36,7 +36,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 
 def agent_psnrs(results: dict) -> list[float]:
     """Each agent's held-out PSNR, in rank order, from a run's results.json."""
-    return [float(a["psnr"]) for a in sorted(results["agents"], key=lambda a: a["rank"])]
+    return [float(a["psnr"]) for a in sorted(results["per_agent"], key=lambda a: a["rank"])]
 
 
 def compare(gpu: list[float], cpu: list[float], tolerance: float) -> tuple[bool, float]:
@@ -64,9 +64,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"machine: {info['cpu']} ({info['cores']} cores), {torch.cuda.get_device_name(0)}")
     print(f"torch {info['torch']}, python {info['python']}, commit {info['commit']}")
     for device, (results, wall) in runs.items():
-        train_s = max(float(a.get("train_s", float("nan"))) for a in results["agents"])
+        compute_s = max(float(a["compute_s"]) for a in results["per_agent"])
         psnrs = ", ".join(f"{p:.2f}" for p in agent_psnrs(results))
-        print(f"{device:>4}: {wall:7.1f} s end to end, {train_s:7.1f} s training, PSNR {psnrs} dB")
+        print(
+            f"{device:>4}: {wall:7.1f} s end to end, {results['wall_s']:7.1f} s in the run, "
+            f"{compute_s:7.1f} s computing (slowest agent), PSNR {psnrs} dB"
+        )
     ok, gap = compare(agent_psnrs(runs["cuda"][0]), agent_psnrs(runs["cpu"][0]), args.tolerance)
     verdict = "passed" if ok else "FAILED"
     print(f"{verdict}: largest PSNR gap {gap:.2f} dB (tolerance {args.tolerance} dB)")

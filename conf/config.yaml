@@ -1,9 +1,10 @@
-# ddnerf: three agents learn one NeRF of the built-in procedural scene with C-ADMM on a ring.
+# ddnerf: three agents learn one hash-grid NeRF of the built-in procedural scene with C-ADMM on
+# a ring.
 defaults:
   - base_config
   - dataset: procedural
-  - model: small
   - algorithm: cadmm
+  - model: fast  # after algorithm: the field's step sizes replace the algorithm's
   - topology: ring
   - comm: default
   - _self_

@@ -101,7 +101,7 @@ def test_presets_keep_their_values():
     room = composed("+experiment=room")
     assert (room.model.hash_levels, room.model.chunk, room.algorithm.primal_steps) == (8, 4096, 20)
     assert room.algorithm.rho == 1e-2 and room.dataset.frames == 80
-    small = composed()
+    small = composed("model=small")
     assert (small.model.depth, small.model.width, small.model.n_fine) == (4, 64, 32)
     assert small.algorithm.rho == 1e-3 and not small.model.fine
     assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
