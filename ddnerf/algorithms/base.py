@@ -63,6 +63,18 @@ def clone_state(value: Any, into: Any = None) -> Any:
     return value
 
 
+def to_device(value: Any, device: torch.device | str) -> Any:
+    """Nested dicts, lists and tuples of tensors and numbers with every tensor on ``device``
+    (a checkpoint read onto the CPU, restored into an agent on a GPU)."""
+    if isinstance(value, torch.Tensor):
+        return value.to(device)
+    if isinstance(value, dict):
+        return {k: to_device(v, device) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(to_device(v, device) for v in value)
+    return value
+
+
 LossFn = Callable[[], torch.Tensor]
 """Samples a fresh batch and returns the (differentiable) data loss L_i on it."""
 
@@ -202,8 +214,8 @@ class Algorithm:
         self.step_count = int(state["step_count"])
         self.optimizer = self._new_optimizer()
         self.optimizer.load_state_dict(clone_state(state["optimizer"]))
-        for name in self.state_fields:
-            setattr(self, name, clone_state(state[name]))
+        for name in self.state_fields:  # on the parameters' device, whatever the file's
+            setattr(self, name, to_device(clone_state(state[name]), self.flat.data.device))
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
         lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)

@@ -119,3 +119,13 @@ def test_default_run_is_the_fast_field_with_its_step_sizes():
 )
 def test_step_sizes_follow_the_field_unless_overridden(overrides, lr):
     assert composed(*overrides).algorithm.lr == lr
+
+
+def test_restored_algorithm_state_follows_the_parameters_device():
+    from ddnerf.algorithms.base import to_device
+
+    state = {"dual": torch.ones(3), "links": {1: torch.zeros(2)}, "pair": (torch.ones(1), 4)}
+    moved = to_device(state, "meta")
+    assert moved["dual"].device.type == "meta" and moved["links"][1].device.type == "meta"
+    assert moved["pair"][0].device.type == "meta" and moved["pair"][1] == 4
+    assert to_device(state, "cpu")["dual"].device.type == "cpu"
