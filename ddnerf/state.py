@@ -7,6 +7,7 @@ buffers, the random generators, the byte ledger, the codecs' state and the progr
 
 from __future__ import annotations
 
+import logging
 import time
 from dataclasses import asdict, dataclass, field
 from functools import cached_property
@@ -29,6 +30,8 @@ from ddnerf.tasks import Task
 TIMES = ("compute_s", "comm_s", "wait_s")
 WINDOW = (*TIMES, "bytes_sent", "bytes_received")
 
+
+log = logging.getLogger("ddnerf")
 
 @dataclass
 class Setup:
@@ -65,6 +68,19 @@ class Progress:
     train_s: float = 0.0
     eval_s: float = 0.0
     resumed_from: list[int] = field(default_factory=list)
+
+
+def set_generator_state(gen: torch.Generator, state: torch.Tensor, fallback_seed: int) -> bool:
+    """Restores ``gen`` to ``state``; True if it could. A state saved by a generator of another
+    device kind (a CUDA generator's Philox state on a CPU one, or the other way round: a run
+    resumed on another device) does not fit: ``gen`` is then seeded with ``fallback_seed``
+    and the result is False."""
+    try:
+        gen.set_state(state)
+        return True
+    except RuntimeError:
+        gen.manual_seed(fallback_seed)
+        return False
 
 
 @dataclass
@@ -126,7 +142,12 @@ class AgentRun:
         """Continues from a ``snapshot``."""
         self.algo.load_state_dict(state["algorithm"])
         checkpoint.load_buffers(self.algo.model, state.get("buffers", {}))
-        self.gen.set_state(state["rng"]["batches"])
+        seed = self.cfg.seed * 7919 + self.info.rank + 1 + 1_000_003 * int(state["round"])
+        if not set_generator_state(self.gen, state["rng"]["batches"], seed):
+            log.warning(
+                "agent %d: the checkpoint's batch generator is another device's; batches are "
+                "drawn from a fresh seed from here on", self.info.rank,
+            )
         torch.set_rng_state(state["rng"]["torch"])
         self.algo.exchange.ledger.load_state_dict(state["ledger"])
         self.algo.exchange.load_codec_state(state.get("codecs", {}))

@@ -129,3 +129,18 @@ def test_restored_algorithm_state_follows_the_parameters_device():
     assert moved["dual"].device.type == "meta" and moved["links"][1].device.type == "meta"
     assert moved["pair"][0].device.type == "meta" and moved["pair"][1] == 4
     assert to_device(state, "cpu")["dual"].device.type == "cpu"
+
+
+def test_a_generator_state_of_another_device_kind_reseeds():
+    from ddnerf.state import set_generator_state
+
+    gen = torch.Generator().manual_seed(5)
+    saved = gen.get_state()
+    first = torch.rand(3, generator=gen)
+    assert set_generator_state(gen, saved, fallback_seed=9)
+    assert torch.equal(torch.rand(3, generator=gen), first)  # restored exactly
+    philox = torch.zeros(16, dtype=torch.uint8)  # the size of a CUDA generator's state
+    assert not set_generator_state(gen, philox, fallback_seed=9)
+    assert torch.equal(
+        torch.rand(3, generator=gen), torch.rand(3, generator=torch.Generator().manual_seed(9))
+    )
