@@ -74,7 +74,12 @@ def run_seed(seed: int, work: Path) -> dict:
 def read_seed(run_dir: Path) -> dict:
     """A finished seed's results.json with its timing.json (``--report-only``)."""
     timing = json.loads((run_dir / "timing.json").read_text())
-    return {**timing, **json.loads((run_dir / "results.json").read_text())}
+    return {**json.loads((run_dir / "results.json").read_text()), **timing}  # timing: end to end
+
+
+def public_command(cmd: str) -> str:
+    """The command as a user types it: without the run folder, which is this machine's."""
+    return shlex.join(a for a in shlex.split(cmd) if not a.startswith("hydra.run.dir="))
 
 
 def agents_of(run: dict) -> list[dict]:
@@ -115,7 +120,7 @@ def report(runs: list[dict], info: dict[str, str], locked: bool) -> str:
             else ", not under the timing lock (other timed jobs may have run too). Each seed ran"
         ),
         "",
-        f"    {runs[0]['cmd']}",
+        f"    {public_command(runs[0]['cmd'])}",
         "",
         "with the seed changed. The machine was shared with other jobs the whole time, so the",
         "wall-clock times are upper bounds of what 2 free cores give; the CPU seconds (all",
