@@ -81,7 +81,7 @@ def jobs(scenes: list[str], models: list[str], seeds: list[int], common: list[st
                     overrides = [
                         *MODELS[model], *scene_overrides(scene, data), *common, *extra,
                         f"seed={seed}",
-                    ]  # fmt: skip
+                    ]
                     out.append((name, scene, model, config, seed, overrides))
     return out
 

@@ -38,7 +38,7 @@ def common(rounds: int) -> list[str]:
         "model=tiny", "dataset.resolution=24", "dataset.train_views=12", "dataset.test_views=3",
         f"train.rounds={rounds}", "train.batch_rays=256", "train.log_every=1000",
         "train.checkpoint_every=0", "algorithm.lr=1e-2", "algorithm.lr_final=1e-3",
-    ]  # fmt: skip
+    ]
 
 
 def honest_psnr(results: dict) -> float:

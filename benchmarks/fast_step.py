@@ -44,7 +44,7 @@ def overrides(data: Path) -> list[str]:
     return [
         "+experiment=fast", "dataset=blender", f"dataset.root={data / 'nerf_synthetic/lego'}",
         "dataset.downscale=2", "algorithm=centralized", "agents=1",
-    ]  # fmt: skip
+    ]
 
 
 def stepper(cfg, model, views, seed: int):  # noqa: ANN001

@@ -49,7 +49,7 @@ def generate(root: Path, frames: int) -> Path:
         units[(v // 68 == i % 10) & (u < 300)] = 0  # a hole without depth
         cv2.imwrite(str(root / "results" / f"frame{i:06d}.jpg"), bgr.astype(np.uint8))
         cv2.imwrite(str(root / "results" / f"depth{i:06d}.png"), units,
-                    [cv2.IMWRITE_PNG_COMPRESSION, 1])  # fmt: skip
+                    [cv2.IMWRITE_PNG_COMPRESSION, 1])
         pose = np.eye(4)
         pose[:3, 3] = [0.01 * i, 0.0, 0.0]
         lines.append(" ".join(f"{x:.9g}" for x in pose.reshape(-1)))

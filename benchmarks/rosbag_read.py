@@ -78,14 +78,14 @@ def main() -> None:
         t_replica, (train, test) = timed(lambda: load_replica(room, hold_every=8), args.repeats)
         peak = peak_mb(lambda: load_replica(room, hold_every=8))
         rows = [f"| Replica layout (JPEG + 16-bit PNG files) | {size_mb(room / 'results'):.1f} | "
-                f"{t_replica:.2f} | {n / t_replica:.0f} | {peak:.0f} | (reference) |"]  # fmt: skip
+                f"{t_replica:.2f} | {n / t_replica:.0f} | {peak:.0f} | (reference) |"]
         for name, spec in FORMS.items():
             suffix = ".bag" if spec.storage == "ros1" else ""
             bag = write_room_bag(Path(tmp) / f"{len(rows)}{suffix}", room, range(n), spec)
             s = RosbagSettings(
                 bags=[str(bag)], color_topic=COLOR, info_topic=INFO, depth_topic=DEPTH,
                 pose_topic=POSE, hold_every=8,
-            )  # fmt: skip
+            )
             seconds, scene = timed(lambda s=s: read_bags(s), args.repeats)
             peak = peak_mb(lambda s=s: read_bags(s))
             same = all(
@@ -93,10 +93,10 @@ def main() -> None:
                 for a, b in ((scene.train, train), (scene.test, test))
             )
             dpose = max(float(np.abs(scene.train.poses - train.poses).max()),
-                        float(np.abs(scene.test.poses - test.poses).max()))  # fmt: skip
+                        float(np.abs(scene.test.poses - test.poses).max()))
             check = f"pixels, depths {'equal' if same else 'DIFFER'}; poses within {dpose:.1e}"
             rows.append(f"| {name} | {size_mb(bag):.1f} | {seconds:.2f} | {n / seconds:.0f} | "
-                        f"{peak:.0f} | {check} |")  # fmt: skip
+                        f"{peak:.0f} | {check} |")
             print(rows[-1], flush=True)
     height = int(0.75 * args.width + 0.5)
     text = "\n".join([
@@ -122,7 +122,7 @@ def main() -> None:
         "",
         machine_block(machine()),
         "",
-    ])  # fmt: skip
+    ])
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = args.out.with_name(f".{args.out.name}.tmp")
     tmp_out.write_text(text)

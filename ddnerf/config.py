@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
@@ -63,6 +64,10 @@ class TrainConfig:
             ``tensorboard`` (extra ``ddnerf[tensorboard]``); docs/watching.md.
         record_jpeg_quality: rerun: JPEG quality of recorded frames and renders (0: raw).
         record_world_up: the world axis that points up in the recording's 3-D view.
+        device: where each agent's model, rays, samplers and occupancy grid live: ``auto``
+            (``cuda:<local_rank mod GPUs>`` where CUDA is available, else the CPU), ``cpu``, or
+            ``cuda`` (refused, before any agent starts, on a machine without CUDA). Messages
+            always travel through host memory, as gloo sends from there.
     """
 
     rounds: int | None = 150
@@ -81,6 +86,7 @@ class TrainConfig:
     record: str = "none"
     record_jpeg_quality: int = 90
     record_world_up: str = "+z"
+    device: str = "auto"
 
     def __post_init__(self) -> None:
         for name in ("rounds", "batch_rays", "log_every"):
@@ -106,12 +112,32 @@ class TrainConfig:
         if not 0.0 <= self.current_fraction <= 1.0:
             raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
         self.record_settings()  # checks the names (the package is checked at set-up)
+        check_device(self.device, torch.cuda.is_available())
 
     def record_settings(self):
         """The recorder's settings (``record.RecordSettings``)."""
         from ddnerf.record import RecordSettings
 
         return RecordSettings(self.record, self.record_jpeg_quality, self.record_world_up)
+
+
+DEVICES = ("auto", "cpu", "cuda")
+"""The choices of ``train.device``."""
+
+
+def check_device(device: str, cuda_available: bool) -> None:
+    """Refuses a ``train.device`` that is not one of ``DEVICES``, or ``cuda`` without CUDA.
+
+    Raises:
+        ValueError: one line naming the setting and its value.
+    """
+    if device not in DEVICES:
+        raise ValueError(f"train.device={device!r} must be one of {', '.join(DEVICES)}")
+    if device == "cuda" and not cuda_available:
+        raise ValueError(
+            f"train.device=cuda but CUDA is not available here (torch {torch.__version__}); "
+            "use train.device=auto or train.device=cpu"
+        )
 
 
 DEFAULT_AGENTS = 3

@@ -77,7 +77,7 @@ def load_key(path: Path, what: str = "comm.secret_file") -> bytes:
         log.warning(
             "%s=%s can be read by other users (mode %s); `chmod 600 %s`",
             what, path, oct(mode & 0o777), path,
-        )  # fmt: skip
+        )
     return key
 
 

@@ -16,6 +16,7 @@ stop notices are signed: forged entries are ignored, a rank without the key is r
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import re
@@ -71,6 +72,31 @@ class DistInfo:
 def launched_by_torchrun() -> bool:
     """True when torchrun (or a launcher setting the same ``env://`` variables) started us."""
     return "TORCHELASTIC_RUN_ID" in os.environ or all(v in os.environ for v in _TORCHRUN_VARS)
+
+
+def choose_device(setting: str, local_rank: int, cuda_devices: int) -> torch.device:
+    """The device of an agent for ``train.device=setting`` on a machine with ``cuda_devices``
+    GPUs: ``cuda:<local_rank mod cuda_devices>`` for ``cuda``, and for ``auto`` when there is a
+    GPU; else the CPU. Agents sharing a machine thus spread over its GPUs, round robin.
+
+    Raises:
+        ValueError: ``cuda`` with no GPU (``config.check_device`` refuses it earlier).
+    """
+    if setting == "cpu" or (setting == "auto" and cuda_devices == 0):
+        return torch.device("cpu")
+    if cuda_devices == 0:
+        raise ValueError(f"train.device={setting} but CUDA is not available here")
+    return torch.device("cuda", local_rank % cuda_devices)
+
+
+def use_device(info: DistInfo, setting: str) -> DistInfo:
+    """``info`` with the device that ``train.device=setting`` gives this agent (made the current
+    CUDA device when it is a GPU)."""
+    count = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    device = choose_device(setting, info.local_rank, count)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    return dataclasses.replace(info, device=device)
 
 
 def _device(local_rank: int, use_cuda: bool) -> torch.device:

@@ -186,7 +186,7 @@ def draw_layout(
             for k in OUTLINES
             if k == "rect" or (rooms > arms[k] and size_x >= (arms[k] + 1) * min_side
                                and size_y >= 2 * min_side)
-        ]  # fmt: skip
+        ]
         outline = str(rng.choice(kinds))
     return outline, rooms, (round(size_x, 2), round(size_y, 2))
 

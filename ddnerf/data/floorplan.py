@@ -154,7 +154,7 @@ def shared_walls(rooms: list[Rect], door_width: float) -> list[tuple]:
             for axis in (0, 1):
                 lo_k, hi_k = (1, 3) if axis == 0 else (0, 2)
                 touch = [s for s in ((a[axis + 2], b[axis]), (b[axis + 2], a[axis])) if
-                         abs(s[0] - s[1]) < 1e-6]  # fmt: skip
+                         abs(s[0] - s[1]) < 1e-6]
                 lo, hi = max(a[lo_k], b[lo_k]) + margin, min(a[hi_k], b[hi_k]) - margin
                 if touch and hi - lo >= door_width:
                     out.append((i, j, axis, touch[0][0], lo, hi))
@@ -225,7 +225,7 @@ def grow_zones(rooms: list[Rect], doors: list[Door], count: int, rng) -> list[li
     while len(owner) < len(rooms):
         for z in sorted(range(count), key=lambda z: sum(area[i] for i in zones[z])):
             free = sorted({j for d in doors for j in d.rooms if j not in owner and
-                           any(i in d.rooms for i in zones[z])})  # fmt: skip
+                           any(i in d.rooms for i in zones[z])})
             if free:
                 owner[free[0]] = z
                 zones[z].append(free[0])

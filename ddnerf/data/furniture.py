@@ -189,6 +189,6 @@ def _solid(kind: str, got: tuple, colors, pattern: str, freq: float) -> Primitiv
     (x, y), half = got
     if kind == "box":
         return corner_box((x - half[0], y - half[1], 0.0), (x + half[0], y + half[1], 2 * half[2]),
-                          colors, pattern, freq)  # fmt: skip
+                          colors, pattern, freq)
     return Primitive("cylinder", _r((x, y, half[2])), _r((half[0], half[2])), colors, pattern,
-                     round(freq, 6))  # fmt: skip
+                     round(freq, 6))

@@ -101,7 +101,7 @@ class Messages:
         return self.t["sensor_msgs/msg/Image"](
             header=self.header(stamp), height=h, width=w, encoding=encoding, is_bigendian=0,
             step=data.size // h, data=data,
-        )  # fmt: skip
+        )
 
     def compressed(self, stamp: int, payload: bytes, fmt: str):
         data = np.frombuffer(payload, dtype=np.uint8)
@@ -119,7 +119,7 @@ class Messages:
         fields = dict(
             header=self.header(stamp), height=cam["h"], width=cam["w"], distortion_model=model,
             binning_x=0, binning_y=0, roi=roi,
-        )  # fmt: skip
+        )
         keys = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
         values = (np.array(d, dtype=np.float64), k, np.eye(3).reshape(-1), p)
         return self.t["sensor_msgs/msg/CameraInfo"](**fields, **dict(zip(keys, values)))

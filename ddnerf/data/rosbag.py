@@ -137,7 +137,7 @@ class RosbagSettings:
              "a fraction in [0, 1]"),
             ("downscale", _integer(self.downscale) and self.downscale >= 1, "an integer >= 1"),
             ("hold_every", _integer(self.hold_every) and self.hold_every >= 2, "an integer >= 2"),
-        ):  # fmt: skip
+        ):
             if not ok:
                 raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be {need}")
         if not (_number(self.near) and _number(self.far) and 0.0 < self.near < self.far < math.inf):

@@ -215,7 +215,7 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
             raise DatasetError(f"{msgs.path}: {s.depth_topic}: every depth image is all zero")
         if not keep.all():  # as the Replica reader does
             log.warning("%s: %d depth image(s) all zero (no measurement); frames skipped",
-                        f"{msgs.path}: {s.depth_topic}", int((~keep).sum()))  # fmt: skip
+                        f"{msgs.path}: {s.depth_topic}", int((~keep).sum()))
     keep = slice(None) if keep.all() else keep  # a view, not a copy, when every frame stays
     k = np.array(calib.camera) / s.downscale
     position = {id(ref): i for i, ref in enumerate(colour)}

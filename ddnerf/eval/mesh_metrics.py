@@ -106,7 +106,7 @@ def in_any_frustum(points: np.ndarray, views: Views) -> np.ndarray:
             (depth > 0)
             & (uv[:, 0] > 0.5) & (uv[:, 0] < views.width + 0.5)
             & (uv[:, 1] > 0.5) & (uv[:, 1] < views.height + 0.5)
-        )  # fmt: skip
+        )
     return inside
 
 

@@ -40,7 +40,7 @@ PALETTE = np.array(
         (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
     ],
     dtype=np.uint8,
-)  # fmt: skip
+)
 
 
 class Recorder:

@@ -153,7 +153,7 @@ class RerunRecorder(Recorder):
                 focal_length=[fx, fy], principal_point=[cx, cy], resolution=[w, h],
                 camera_xyz=rr.ViewCoordinates.RUB,
             ),
-        )  # fmt: skip
+        )
         rec.log(f"{camera}/rgb", self._image(image, f"frame {name!r}"))
         if depth is not None:
             rec.log(f"{camera}/depth", rr.DepthImage(_depth16(depth, (h, w)), meter=1.0))
@@ -231,7 +231,7 @@ class RerunRecorder(Recorder):
                 vertex_normals=_normals(geometry, vertices),
                 albedo_factor=None if colors is not None else PALETTE[agent % len(PALETTE)],
             ),
-        )  # fmt: skip
+        )
 
     def close(self) -> None:
         if self.rec is not None:

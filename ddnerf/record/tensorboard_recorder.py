@@ -86,7 +86,7 @@ class TensorBoardRecorder(Recorder):
         self._own(agent)
         writer = self._writer(f"agent_{agent}")
         writer.add_image(f"render/{name}", to_uint8(image, f"render {name!r}"), int(k),
-                         dataformats="HWC")  # fmt: skip
+                         dataformats="HWC")
         if depth is not None:
             d = np.asarray(depth, dtype=np.float32)
             scale = float(d.max()) if d.size and d.max() > 0 else 1.0

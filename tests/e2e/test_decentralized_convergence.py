@@ -32,7 +32,7 @@ def test_dsgd_with_a_constant_step_stalls_and_dsgt_does_not() -> None:
 def test_dsgt_with_several_steps_per_round_and_adam() -> None:
     _, _, optimum = problem(3)
     cfg = DSGTConfig(name="dsgt", primal_steps=5, lr=0.05, lr_final=1e-4, optimizer="adam",
-                          reset_optimizer=False)  # fmt: skip
+                          reset_optimizer=False)
     trajs = loopback_run(3, cfg, 400, schedule(3))
     assert worst_error([t[-1] for t in trajs], optimum) < 1e-3
 

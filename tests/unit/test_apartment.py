@@ -113,7 +113,7 @@ def test_ground_truth_mesh_agrees_with_the_depth_maps_within_2mm(scene, frames):
         # neighbour), where the polygonal mesh and the exact surface may see different objects
         pad = np.pad(z, 1, mode="edge")
         jump = np.max([np.abs(pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w] - z)
-                       for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)  # fmt: skip
+                       for dy in (-1, 0, 1) for dx in (-1, 0, 1)], axis=0)
         assert (close | (jump > 0.05)).all(), n
         agree.append(close.mean())
     assert np.mean(agree) > 0.97, agree

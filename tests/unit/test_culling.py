@@ -15,7 +15,7 @@ def one_camera() -> Views:
         images=np.zeros((1, 16, 16, 3), np.float32), poses=np.eye(4, dtype=np.float32)[None],
         focal=8.0, height=16, width=16, near=0.1, far=5.0, names=["v0"],
         depths=np.full((1, 16, 16), 2.0, np.float32),
-    )  # fmt: skip
+    )
 
 
 def square(z: float, half: float = 1.0) -> trimesh.Trimesh:

@@ -183,7 +183,7 @@ def lean_agent(ex, comm: CommConfig, rounds: int) -> dict:
 
 def test_both_ends_agree_under_triggering_and_the_ledger_counts_the_wire():
     comm = CommConfig(compress="int4", int8_chunk=CHUNK, entropy="zstd", trigger="relative",
-                      trigger_threshold=0.02)  # fmt: skip
+                      trigger_threshold=0.02)
     runs = LoopbackHub(LINE).run(lean_agent, comm, 10)
     for rank, other in ((0, 1), (1, 0)):
         me, them = runs[rank], runs[other]
@@ -200,7 +200,7 @@ def test_both_ends_agree_under_triggering_and_the_ledger_counts_the_wire():
 def _cadmm(ex, comm: CommConfig, rounds: int):
     ex.configure(comm)
     cfg = AlgorithmConfig(name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05,
-                          lr_final=0.05)  # fmt: skip
+                          lr_final=0.05)
     algo = quadratic.make_agent(ex.rank, ex.graph.n, ex, cfg, rounds, CommSchedule(ex.graph, comm))
     traj = quadratic.trajectory(algo, rounds)
     skipped = sum(c.skipped for c in ex._encoders.values())
@@ -211,7 +211,7 @@ def _cadmm(ex, comm: CommConfig, rounds: int):
 def test_cadmm_duals_stay_antisymmetric_and_reach_the_optimum_under_triggering(compress):
     n, rounds = 3, 400
     comm = CommConfig(compress=compress, int8_chunk=2, entropy="zstd", trigger="relative",
-                      trigger_threshold=1e-3)  # fmt: skip
+                      trigger_threshold=1e-3)
     ring = build_graph(TopologyConfig(name="ring"), n)
     runs = LoopbackHub(ring).run(_cadmm, comm, rounds)
     for i, (_, duals, _) in enumerate(runs):
@@ -240,7 +240,7 @@ def _restarted(ex, comm: CommConfig, rounds: int, cut: int) -> dict:
 
 def test_a_restart_from_the_codec_state_is_bit_identical():
     comm = CommConfig(compress="int4", int8_chunk=CHUNK, entropy="zstd", trigger="relative",
-                      trigger_threshold=0.02)  # fmt: skip
+                      trigger_threshold=0.02)
     straight = LoopbackHub(LINE).run(_restarted, comm, 8, -1)
     resumed = LoopbackHub(LINE).run(_restarted, comm, 8, 4)
     for a, b in zip(straight, resumed):
@@ -277,7 +277,7 @@ def test_break_even_point():
     assert point["frames"] == 100
     assert (point["width"], point["height"]) == (317, 159)  # √10 = 3.16 times each side
     raw = {"raw_views": 10, "raw_height": 50, "raw_width": 100, "raw_files_bytes": 100_000,
-           "raw_float32_bytes": 600_000}  # fmt: skip
+           "raw_float32_bytes": 600_000}
     table = break_even_table([600_000, 400_000], raw)
     assert table["files"]["team_over_raw"] == pytest.approx(10.0)
     assert table["float32"]["frames"] == math.ceil(1e6 / (12 * 5000))
@@ -285,5 +285,5 @@ def test_break_even_point():
     files = 100 * 800 * 800 * 1.2
     assert paper["break_even_rounds"] == pytest.approx(files * 16 / (3 * 2 * 6.6e6))
     text = "\n".join(format_break_even({**raw, "break_even": table, "paper_scale": paper,
-                                        "float32_ratio": 16.0}))  # fmt: skip
+                                        "float32_ratio": 16.0}))
     assert "paper scale (a calculation, not a run)" in text and "10.00× them (more)" in text

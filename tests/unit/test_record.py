@@ -71,7 +71,7 @@ def record_run(kind: str, run_dir, start: int = 0, jpeg_quality: int = 0, offset
             for i in range(PER_ROUND * k, PER_ROUND * (k + 1)):
                 depth = np.full((H, W), 1.0 + i, dtype=np.float32)
                 rec.frame(k, rank, f"f{i}", frame_pose(rank, i), INTRINSICS,
-                          frame_image(rank, i), depth)  # fmt: skip
+                          frame_image(rank, i), depth)
         up, down = links(k)
         positions = np.array([frame_pose(a, PER_ROUND * k + 1)[:3, 3] for a in range(AGENTS)])
         for rank, rec in enumerate(recorders):
@@ -84,7 +84,7 @@ def record_run(kind: str, run_dir, start: int = 0, jpeg_quality: int = 0, offset
                 "connected": True,
                 "grad_data": [1.0],
             }
-            rec.scalars(k, rank, row_scalars(row))  # fmt: skip
+            rec.scalars(k, rank, row_scalars(row))
     for rank, rec in enumerate(recorders):
         rec.render(ROUNDS - 1, rank, "r_0", frame_image(9, rank), np.ones((H, W)))
         rec.geometry(ROUNDS - 1, rank, "mesh", trimesh.creation.box())
@@ -134,7 +134,7 @@ def test_rerun_recording_has_every_entity_with_its_counts(tmp_path):
         rgb = rows[f"/world/agent_{a}/camera/rgb"]["Image:buffer"]
         assert len(rgb) == frames
         assert np.array_equal(np.array(rgb[-1], np.uint8).reshape(H, W, 3),
-                              frame_image(a, frames - 1))  # fmt: skip
+                              frame_image(a, frames - 1))
         depth = rows[f"/world/agent_{a}/camera/depth"]["DepthImage:buffer"]
         assert np.array(depth[2], np.uint8).view(np.float16).ravel().tolist() == [3.0] * (H * W)
         track = rows[f"/world/agent_{a}/trajectory"]["LineStrips3D:strips"]
@@ -188,7 +188,7 @@ def test_rerun_resumed_run_adds_a_part_and_a_missing_agent_keeps_the_parts(tmp_p
     record_run("rerun", tmp_path, start=2, offset=1.0)  # the resumed attempt
     assert sorted(p.name for p in parts.iterdir()) == [
         "agent_0.0.rrd", "agent_0.1.rrd", "agent_1.0.rrd"
-    ]  # fmt: skip
+    ]
     merge_parts(tmp_path, AGENTS)
     rows = rrd_rows(tmp_path / "record.rrd")
     assert len(rows["/metrics/loss/agent_0"]["Scalars:scalars"]) == ROUNDS + 1  # 0, 1, 2, 2
@@ -220,7 +220,7 @@ def test_tensorboard_events_have_every_series_with_its_counts(tmp_path):
     assert rec.merge() is None
     assert sorted(p.name for p in (tmp_path / "tensorboard").iterdir()) == [
         "agent_0", "agent_1", "team"
-    ]  # fmt: skip
+    ]
     for a in range(AGENTS):
         acc = events(tmp_path, f"agent_{a}")
         tags = acc.Tags()
@@ -235,7 +235,7 @@ def test_tensorboard_events_have_every_series_with_its_counts(tmp_path):
         assert sorted(mesh) == ["mesh_FACE", "mesh_VERTEX"]
         assert [d.size for d in acc.Tensors("mesh_FACE")[0].tensor_proto.tensor_shape.dim] == [
             1, 12, 3
-        ]  # fmt: skip
+        ]
         assert "points_VERTEX" in tags["tensors"] and "points_FACE" not in tags["tensors"]
     sent = events(tmp_path, "agent_1").Scalars("comm/bytes_to/0")  # by agent 1's process
     assert [(e.step, e.value) for e in sent] == [(0, 1000.0), (2, 1002.0)]

@@ -23,7 +23,7 @@ def image(array: np.ndarray, encoding: str, pad: int = 0, big: bool = False) -> 
     rows = array.astype(array.dtype.newbyteorder(">" if big else "<")).reshape(h, -1).view(np.uint8)
     rows = np.concatenate([rows, np.full((h, pad), 7, np.uint8)], axis=1)
     return NS(height=h, width=w, encoding=encoding, is_bigendian=int(big), step=rows.shape[1],
-              data=rows.reshape(-1))  # fmt: skip
+              data=rows.reshape(-1))
 
 
 def test_row_padding_and_channel_orders():
@@ -72,7 +72,7 @@ def test_compressed_png_is_exact_and_other_formats_are_refused():
 
 def info(model: str, d: list, **kw) -> NS:
     fields = dict(width=640, height=480, distortion_model=model, binning_x=0, binning_y=0,
-                  roi=NS(x_offset=0, y_offset=0, width=0, height=0))  # fmt: skip
+                  roi=NS(x_offset=0, y_offset=0, width=0, height=0))
     fields.update(kw)
     return NS(k=[500.0, 0, 319.5, 0, 501.0, 239.5, 0, 0, 1], d=d, **fields)
 
@@ -113,7 +113,7 @@ def tf_message(parent: str, child: str, t: np.ndarray, stamp: int = 0) -> NS:
     q = Rotation.from_matrix(t[:3, :3]).as_quat()
     header = NS(frame_id=parent, stamp=NS(sec=0, nanosec=stamp))
     transform = NS(translation=NS(x=t[0, 3], y=t[1, 3], z=t[2, 3]),
-                   rotation=NS(x=q[0], y=q[1], z=q[2], w=q[3]))  # fmt: skip
+                   rotation=NS(x=q[0], y=q[1], z=q[2], w=q[3]))
     return NS(transforms=[NS(header=header, child_frame_id=child, transform=transform)])
 
 
