@@ -118,7 +118,8 @@ def render_marched(
     """
     n_rays = origins.shape[0]
     t = stratified_samples(
-        near, far, n_rays, n_samples, perturb, generator, origins.device, origins.dtype
+        near, far, n_samples, n_rays=n_rays, perturb=perturb, generator=generator,
+        device=origins.device, dtype=origins.dtype,
     )
     points = points_along_rays(origins, dirs, t).reshape(-1, 3)
     keep = field.occupancy.occupied(points).nonzero().squeeze(-1)

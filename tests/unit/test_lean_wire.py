@@ -12,7 +12,7 @@ import quadratic
 import torch
 import zstandard
 
-from ddnerf.algorithms import AlgorithmConfig
+from ddnerf.algorithms import CADMMConfig
 from ddnerf.comm.codecs import (
     CodecError,
     TriggeredCodec,
@@ -168,9 +168,9 @@ def lean_agent(ex, comm: CommConfig, rounds: int) -> dict:
     got, seen, wires = [], [], []
     orig = ex._start
 
-    def spy(out, rnd):  # what this agent actually put on the wire
+    def spy(out, rnd, tags=None):  # what this agent actually put on the wire
         wires.append(sum(t.numel() * t.element_size() for t in out.values()))
-        return orig(out, rnd)
+        return orig(out, rnd, tags)
 
     ex._start = spy
     for rnd in range(rounds):
@@ -199,8 +199,8 @@ def test_both_ends_agree_under_triggering_and_the_ledger_counts_the_wire():
 
 def _cadmm(ex, comm: CommConfig, rounds: int):
     ex.configure(comm)
-    cfg = AlgorithmConfig(name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05,
-                          lr_final=0.05)
+    cfg = CADMMConfig(name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05,
+                      lr_final=0.05)
     algo = quadratic.make_agent(ex.rank, ex.graph.n, ex, cfg, rounds, CommSchedule(ex.graph, comm))
     traj = quadratic.trajectory(algo, rounds)
     skipped = sum(c.skipped for c in ex._encoders.values())

@@ -301,6 +301,8 @@ def merged(flat: dict[str, object]) -> dict:
 def test_every_kind_is_accepted_with_its_own_settings(group: str) -> None:
     for kind in sorted(CHOICES[f"{group}.name"]):
         settings = {"name": kind, "root": "x"} if group == "dataset" else {"name": kind}
+        if kind == "rosbag":  # a bag and where its poses come from
+            settings = {"name": kind, "bags": ["robot0.bag"], "pose_topic": "/pose"}
         assert getattr(to_config({group: settings}), group).name == kind
     for mixing in sorted(MIXING_WEIGHTS):
         assert to_config(nested("algorithm.mixing", mixing)).algorithm.mixing == mixing
