@@ -84,7 +84,8 @@ def test_forged_store_entries_are_ignored_with_the_key_and_stop_the_team_without
     unsigned = run_group(_forged_entries, 3, tmp_path, None, timeout_s=90)
     # without a key the forged notice is believed: agent 2 stops at whichever of its meetings
     # it reaches first after the notice was written (as the processes are scheduled)
-    assert re.search(r"agent 1 stopped \(forged stop\) before meeting [123]\b", unsigned[2]["error"])
+    stopped = r"agent 1 stopped \(forged stop\) before meeting [123]\b"
+    assert re.search(stopped, unsigned[2]["error"])
 
 
 def _forged_messages(rank: int, world_size: int, key: str) -> dict:
