@@ -55,28 +55,28 @@ def refused(run_dir: Path, results: dict) -> int:
     return total
 
 
-def goals(deltas: dict[tuple[str, str | None], float]) -> list[str]:
+def goals(deltas: dict[tuple[str, str | None], list[float]]) -> list[str]:
     """One generated line per topology: the goals (≤ 0.5 dB lost under each attack with the
-    defence, ≤ 0.1 dB cost without an attack) against the measured Δ."""
+    defence, ≤ 0.1 dB cost without an attack) against the measured Δ, worst seed."""
     lines = []
     for topo in dict.fromkeys(t for t, _ in deltas):
-        attacks = {a: d for (t, a), d in deltas.items() if t == topo and a is not None}
+        attacks = {a: min(d) for (t, a), d in deltas.items() if t == topo and a is not None}
         if not attacks or (topo, None) not in deltas:
             continue
         worst = min(attacks, key=attacks.get)
-        cost = deltas[topo, None]
+        cost = min(deltas[topo, None])
         lines.append(
-            f"- {topo}: with the defence the worst attack is {worst} ({attacks[worst]:+.2f} dB; "
-            f"goal ≥ −0.50: {'met' if attacks[worst] >= -0.5 else 'NOT met'}); without an "
-            f"attack the defence costs {cost:+.2f} dB (goal ≥ −0.10: "
-            f"{'met' if cost >= -0.1 else 'NOT met'})."
+            f"- {topo}: with the defence the worst attack is {worst} ({attacks[worst]:+.2f} dB at "
+            f"the worst seed; goal ≥ −0.50: {'met' if attacks[worst] >= -0.5 else 'NOT met'}); "
+            f"without an attack the defence costs {cost:+.2f} dB at the worst seed (goal "
+            f"≥ −0.10: {'met' if cost >= -0.1 else 'NOT met'})."
         )
     return lines
 
 
-def section(rows: list[str], args, attack_round: int, deltas: dict | None = None) -> str:
-    cmd = "python benchmarks/byzantine.py " + f"--rounds {args.rounds} "
-    cmd += f"--attack-round {attack_round} --topologies {args.topologies}"
+def section(rows: list[str], args, deltas: dict | None = None) -> str:
+    cmd = f"python benchmarks/byzantine.py --rounds {args.rounds} "
+    cmd += f"--attack-round {args.attack_round} --topologies {args.topologies} --seeds {args.seeds}"
     return "\n".join(
         [
             SECTION,
@@ -87,13 +87,15 @@ def section(rows: list[str], args, attack_round: int, deltas: dict | None = None
             machine_block(machine()),
             "",
             "Every job: `python -m ddnerf.train " + " ".join(common(args.rounds)) + " "
-            "<topology> algorithm.robust=<none|auto> [fault.rank=1 fault.byzantine=<attack> "
-            f"fault.byzantine_round={attack_round}]`. Honest PSNR: the mean test PSNR of the "
-            "agents other than agent 1; Δ: against the clean run without the defence; refused: "
-            "messages the honest agents judged outliers (``auto`` = ``drop``).",
+            "<topology> seed=<seed> algorithm.robust=<none|auto> [fault.rank=1 "
+            f"fault.byzantine=<attack> fault.byzantine_round={args.attack_round}]`. Honest PSNR: "
+            "the mean test PSNR of the agents other than agent 1, averaged over the seeds "
+            f"({args.seeds}); Δ: against the clean run without the defence of the same seed, "
+            "as the mean and the worst seed; refused: messages the honest agents judged "
+            "outliers, summed over the seeds (``auto`` = ``drop``).",
             "",
-            "| topology | attack | honest PSNR, none | Δ none | honest PSNR, auto | Δ auto "
-            "| refused (auto) |",
+            "| topology | attack | honest PSNR, none | Δ none (mean / worst) | honest PSNR, auto "
+            "| Δ auto (mean / worst) | refused (auto) |",
             "|---|---|---|---|---|---|---|",
             *rows,
             "",
@@ -108,29 +110,38 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=30)
     parser.add_argument("--attack-round", type=int, default=12)
     parser.add_argument("--topologies", default="ring3,complete4")
+    parser.add_argument("--seeds", default="0,1,2", help="comma-separated; mean and worst")
     args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
     out = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
     rows, deltas = [], {}
     for topo in args.topologies.split(","):
-        base = common(args.rounds) + TOPOLOGIES[topo]
         psnr, count = {}, {}
         for attack in (None, *BYZANTINE):
             lie = [] if attack is None else [f"fault.rank={LIAR}", f"fault.byzantine={attack}"]
             lie += [] if attack is None else [f"fault.byzantine_round={args.attack_round}"]
-            for rule in ("none", "auto"):
-                run_dir = out / f"{topo}-{attack or 'clean'}-{rule}"
-                res = run_job(base + lie + [f"algorithm.robust={rule}"], run_dir, reuse=True)
-                psnr[attack, rule] = honest_psnr(res)
-                count[attack, rule] = refused(run_dir, res)
-            clean = psnr[None, "none"]
-            deltas[topo, attack] = psnr[attack, "auto"] - clean
-            rows.append(
-                f"| {topo} | {attack or 'none (clean)'} | {psnr[attack, 'none']:.2f} | "
-                f"{psnr[attack, 'none'] - clean:+.2f} | {psnr[attack, 'auto']:.2f} | "
-                f"{psnr[attack, 'auto'] - clean:+.2f} | {count[attack, 'auto']} |"
-            )
-            write_section(SECTION, section(rows, args, args.attack_round, deltas))
-    print(section(rows, args, args.attack_round, deltas))
+            for seed in seeds:
+                base = common(args.rounds) + TOPOLOGIES[topo] + [f"seed={seed}"]
+                for rule in ("none", "auto"):
+                    run_dir = out / f"{topo}-{attack or 'clean'}-{rule}-seed{seed}"
+                    res = run_job(base + lie + [f"algorithm.robust={rule}"], run_dir, reuse=True)
+                    psnr[attack, rule, seed] = honest_psnr(res)
+                    count[attack, rule, seed] = refused(run_dir, res)
+            delta = {
+                rule: [psnr[attack, rule, s] - psnr[None, "none", s] for s in seeds]
+                for rule in ("none", "auto")
+            }
+            deltas[topo, attack] = delta["auto"]
+            mean = {r: statistics.mean(psnr[attack, r, s] for s in seeds) for r in delta}
+            cells = [
+                f"{mean[r]:.2f} | {statistics.mean(delta[r]):+.2f} / {min(delta[r]):+.2f}"
+                for r in ("none", "auto")
+            ]
+            total = sum(count[attack, "auto", s] for s in seeds)
+            name = attack or "none (clean)"
+            rows.append(f"| {topo} | {name} | {cells[0]} | {cells[1]} | {total} |")
+            write_section(SECTION, section(rows, args, deltas))
+    print(section(rows, args, deltas))
 
 
 if __name__ == "__main__":

@@ -35,9 +35,9 @@ class CADMMConfig(AlgorithmConfig):
         rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
         robust: the defence against a neighbour that sends finite but wrong weights
             (``algorithms.robust``), one of ``robust.ROBUST_RULES``: ``none``, ``drop`` (a link
-            whose consensus distance is over 3x its recent median is down for the round),
-            ``clip`` (pulled in to that distance instead) or ``auto`` (the recommended rule:
-            ``drop``).
+            whose consensus distance jumps over 3x its recent median, or climbs back over its
+            recent peak, is down for the round), ``clip`` (pulled in to that limit instead) or
+            ``auto`` (the recommended rule: ``drop``).
     """
 
     name: str = "cadmm"
@@ -95,13 +95,18 @@ class CADMM(Algorithm):
     same subproblem. With ``comm.compress``, Θ_i^k and Θ_j^k of a link are the values as
     decoded at the other end; with ``comm.overlap``, they are those of round k − 1. With
     ``algorithm.robust``, each message is judged first (``ddnerf.algorithms.robust``): an outlier
-    link counts as down for the round (``drop``) or is pulled in (``clip``).
+    is pulled in (``clip``) or refused (``drop``). A refused link counts as down, but its terms
+    are frozen at their values of the last round its distance fell (``link_settled``), not at
+    the last message used: a lie that grows slowly is used for a few rounds before its
+    distance gives it away, and frozen in, those rounds' terms would go on pulling Θ_i towards
+    it. Both ends of a link see the same distances, so they roll back to the same round and
+    ``p_ij = −p_ji`` still holds.
     """
 
     Config = CADMMConfig
     state_fields = (
         "rho", "link_duals", "link_anchors", "dual", "degree", "anchors", "anchor_sq",
-        "link_history", "links_refused",
+        "link_history", "links_refused", "link_settled",
     )
     robust_settings = robust.RobustSettings()
 
@@ -119,6 +124,8 @@ class CADMM(Algorithm):
         self.rule = robust.resolve(self.cfg.robust)
         self.link_history: dict[int, list[float]] = {}  # distances used, per link (robust)
         self.links_refused: list[tuple[int, int]] = []  # (round, neighbour) judged outliers
+        # (p_ij, m_ij) of the last round the link's distance fell: what a refusal freezes
+        self.link_settled: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
 
     def communicate(self, k: int) -> None:
         received = self.heard(k, self.flat.data.detach().clone())
@@ -132,12 +139,18 @@ class CADMM(Algorithm):
             theta_j, self.link_history[j] = robust.judge(
                 self.rule, history, theta_i, theta_j, self.robust_settings
             )
-            if theta_j is None:  # an outlier: the link is down this round, its terms frozen
+            if theta_j is None:  # an outlier: the link is down, frozen where it last settled
                 self.links_refused.append((k, j))
+                if j in self.link_settled:
+                    p_ij, m_ij = self.link_settled[j]
+                    self.link_duals[j], self.link_anchors[j] = p_ij.clone(), m_ij.clone()
                 continue
             p_ij = self.link_duals.get(j, torch.zeros_like(theta_i))
             self.link_duals[j] = dual_update(p_ij, theta_i, theta_j, 1, self.rho)
             self.link_anchors[j] = 0.5 * (theta_i + theta_j)
+            used = self.link_history[j]
+            if self.rule != "none" and len(used) >= 2 and used[-1] < used[-2]:
+                self.link_settled[j] = (self.link_duals[j].clone(), self.link_anchors[j].clone())
         self.degree = len(self.link_duals)
         if self.degree:
             self.dual = torch.stack(list(self.link_duals.values())).sum(0)

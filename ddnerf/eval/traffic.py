@@ -200,6 +200,8 @@ def format_break_even(comm: dict[str, Any]) -> list[str]:
     if not table:
         return []
     mb, team = 1e6, table["team_received_bytes"]
+    if team == 0:  # a centralised or independent run: nothing to weigh against the images
+        return ["break-even: no weights crossed between agents in this run"]
     lines = [f"break-even: the team received {team / mb:.4f} MB in all"]
     if comm.get("float32_ratio"):
         lines[0] += f", {comm['float32_ratio']:.1f}× fewer bytes than float32 messages"

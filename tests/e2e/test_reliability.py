@@ -139,26 +139,33 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def launch_two_nodes(run_dir: Path, args: list[str], max_restarts: int = 0):
-    """launch/multi_node.sh run twice, as nodes 0 and 1 of a c10d rendezvous on 127.0.0.1;
-    returns the two processes and their (stdout, stderr)."""
+def node_env(run_dir: Path, max_restarts: int = 0) -> dict:
+    """The environment of launch/multi_node.sh for two nodes of a c10d rendezvous on
+    127.0.0.1 (NODE_RANK is added per node)."""
     env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo", NNODES="2")
     env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(run_dir))
     env.update(MAX_RESTARTS=str(max_restarts), RDZV_ID=f"test-{os.getpid()}-{time.time_ns()}")
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
-    script = str(REPO / "launch" / "multi_node.sh")
+    return env
+
+
+def start_node(env: dict, node: int, args: list[str]) -> subprocess.Popen:
+    """launch/multi_node.sh as node ``node``."""
     args = [a for a in args if not a.startswith("agents=")]  # the script sets agents
-    procs = [
-        subprocess.Popen(
-            ["bash", script, *args],
-            cwd=REPO,
-            env=dict(env, NODE_RANK=str(node)),
-            text=True,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-        )
-        for node in (0, 1)
-    ]
+    return subprocess.Popen(
+        ["bash", str(REPO / "launch" / "multi_node.sh"), *args],
+        cwd=REPO,
+        env=dict(env, NODE_RANK=str(node)),
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+
+
+def launch_two_nodes(run_dir: Path, args: list[str], max_restarts: int = 0):
+    """Nodes 0 and 1 launched together; returns the two processes and their (stdout, stderr)."""
+    env = node_env(run_dir, max_restarts)
+    procs = [start_node(env, node, args) for node in (0, 1)]
     return procs, [p.communicate(timeout=400) for p in procs]
 
 

@@ -1,28 +1,58 @@
-"""Restarts across machines: two launches on localhost stand in for two nodes; only one node's
-agent is killed, and both torchruns restart their agents. The group agrees on one attempt id
-through the store (``dist.agree_attempt``) and resumes bit-identically. (Under torch 2.13 on one
-machine the test also passes with per-machine restart counts as keys: it guards the restart,
-while tests/unit/test_attempt.py checks the agreement itself.)"""
+"""Restarts across machines: two launches on localhost stand in for two nodes.
+
+Node 0's agent is busy (stalled in round 7) when node 1's agent is killed. Node 1's torchrun
+restarts its agent and counts a restart; node 0's torchrun restarts its healthy agent to let
+node 1 back in and does not count one, since torchrun counts only the restarts a machine's own
+agents caused (pytorch/pytorch#108158, #135712). The two agents of the new attempt thus see
+restart counts 0 and 1. Keyed by that count, node 0 would read the addresses the old group left
+in the store and fail to connect; the attempt id the group agrees on through the store
+(``dist.agree_attempt``) brings both into one group, and the team resumes bit-identically.
+tests/unit/test_attempt.py checks the agreement itself.
+"""
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import time
+
 import pytest
-from test_reliability import BASE, KILL, assert_same_run, launch_two_nodes, results
+from test_reliability import BASE, assert_same_run, node_env, results, start_node
 from test_train import run
+
+from ddnerf import checkpoint
 
 pytestmark = pytest.mark.slow
 SAME = BASE + ["train.threads=1"]  # one node's agent alone would take every core: other sums
+BUSY = ["fault.stall_round=7", "fault.rank=0", "fault.stall_s=60"]  # node 0, in round 7
+
+
+def wait_for(done, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not done():
+        assert time.monotonic() < deadline, f"no {what} within {timeout_s} s"
+        time.sleep(0.2)
 
 
 def test_one_node_restarted_and_the_team_resumes_bit_identically(tmp_path):
     clean = tmp_path / "clean"
     proc = run(SAME, clean)
     assert proc.returncode == 0, proc.stderr[-3000:]
+
     killed = tmp_path / "killed"
-    procs, outs = launch_two_nodes(killed, SAME + KILL, max_restarts=1)
-    for p, (_, err) in zip(procs, outs):
+    env = node_env(killed, max_restarts=1)
+    nodes = [start_node(env, node, SAME + BUSY) for node in (0, 1)]
+    ckpt = [checkpoint.agent_path(killed, 5, r) for r in (0, 1)]
+    wait_for(lambda: all(p.exists() for p in ckpt), 300, "checkpoint of round 5")
+    time.sleep(5)  # node 0's agent is in its stall by now; node 1's waits for it
+    agents = subprocess.run(["pgrep", "-P", str(nodes[1].pid)], capture_output=True, text=True)
+    for pid in agents.stdout.split():  # node 1's agent, not its torchrun
+        os.kill(int(pid), signal.SIGKILL)
+    outs = [p.communicate(timeout=400) for p in nodes]
+    for p, (_, err) in zip(nodes, outs):
         assert p.returncode == 0, err[-3000:]
-    errs = [err for _, err in outs]
-    assert sum("exitcode: -9" in err for err in errs) == 1  # one node saw its agent killed
+    assert "exitcode: -9" in outs[1][1]  # node 1 saw its agent killed ...
+    assert "exitcode" not in outs[0][1]  # ... node 0's agent never failed
     assert results(killed)["resumed_from"] == [5]
     assert_same_run(killed, clean)

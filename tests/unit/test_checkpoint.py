@@ -148,10 +148,11 @@ def _run(cfg, stop_at: int | None, restore: dict | None, start: int):
     "cfg",
     [
         CADMMConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01),
+        CADMMConfig(name="cadmm", rho=0.1, lr=0.05, lr_final=0.01, robust="auto"),
         DSGDConfig(name="dsgd", lr=0.05, lr_final=0.01, reset_optimizer=False),
         DSGTConfig(name="dsgt", lr=0.05, lr_final=0.01, reset_optimizer=False),
     ],
-    ids=["cadmm", "dsgd", "dsgt"],
+    ids=["cadmm", "cadmm-robust", "dsgd", "dsgt"],
 )
 def test_state_dict_continues_bit_for_bit(cfg):
     straight = _run(cfg, None, None, 0)

@@ -287,3 +287,10 @@ def test_break_even_point():
     text = "\n".join(format_break_even({**raw, "break_even": table, "paper_scale": paper,
                                         "float32_ratio": 16.0}))
     assert "paper scale (a calculation, not a run)" in text and "10.00× them (more)" in text
+
+
+def test_a_run_without_traffic_says_so_instead_of_a_break_even_point():
+    raw = {"raw_views": 10, "raw_height": 50, "raw_width": 100, "raw_files_bytes": 100_000,
+           "raw_float32_bytes": 600_000}
+    lines = format_break_even({**raw, "break_even": break_even_table([0, 0], raw)})
+    assert lines == ["break-even: no weights crossed between agents in this run"]

@@ -14,7 +14,7 @@ from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 from ddnerf.faults import BYZANTINE, FaultConfig, Faults, byzantine_message
 
-SETTINGS = rb.RobustSettings(tau=3.0, window=4, warmup=2)
+SETTINGS = rb.RobustSettings(tau=3.0, window=4, settle=2, warmup=2)
 
 
 def test_each_lie_by_hand():
@@ -57,6 +57,8 @@ def test_bad_robust_settings_are_refused_naming_the_field():
         CADMMConfig(robust="median")
     with pytest.raises(ValueError, match="tau=1"):
         rb.RobustSettings(tau=1.0)
+    with pytest.raises(ValueError, match="settle=20"):
+        rb.RobustSettings(window=20, settle=20)
     assert rb.resolve("auto") == "drop"
 
 
@@ -74,6 +76,23 @@ def test_drop_uses_warmup_then_refuses_an_outlier_and_keeps_its_history():
     for d in (1.0, 1.0, 1.0):  # the window keeps the last 4
         _, after = rb.judge("drop", after, a, torch.tensor([d, 0.0]), SETTINGS)
     assert after == [4.0, 1.0, 1.0, 1.0]
+
+
+def test_past_its_peak_a_link_refuses_a_rise_above_the_peak():
+    """A slow liar stays under 3x the median but climbs over the link's peak; a link whose
+    distances still grow (peak among the last ``settle``) is judged by the median alone."""
+    settings = rb.RobustSettings(tau=3.0, window=6, settle=2, warmup=2)
+    a = torch.zeros(2)
+    past_peak = [1.0, 2.0, 1.5, 1.2, 1.1]  # peak 2.0, older than the last 2
+    assert rb.threshold(past_peak, settings) == 2.0
+    used, after = rb.judge("drop", past_peak, a, torch.tensor([2.1, 0.0]), settings)
+    assert used is None and after == past_peak  # a refused distance never raises the peak
+    used, _ = rb.judge("drop", past_peak, a, torch.tensor([1.9, 0.0]), settings)
+    assert used is not None
+    growing = [1.0, 1.2, 1.5, 2.0]
+    assert rb.threshold(growing, settings) == pytest.approx(3.0 * 1.35)
+    used, _ = rb.judge("drop", growing, a, torch.tensor([2.5, 0.0]), settings)
+    assert used is not None
 
 
 def test_clip_pulls_an_outlier_to_the_threshold():
