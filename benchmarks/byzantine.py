@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import statistics
+from datetime import datetime, timezone
 from pathlib import Path
 
 from auth_cost import write_section
@@ -31,6 +32,7 @@ TOPOLOGIES = {
     "complete4": ["agents=4", "topology=complete"],
 }
 LIAR = 1
+OUT = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
 
 
 def common(rounds: int) -> list[str]:
@@ -74,6 +76,19 @@ def goals(deltas: dict[tuple[str, str | None], list[float]]) -> list[str]:
     return lines
 
 
+def job_times(out: Path) -> str:
+    """When the jobs behind the table ran: the first and last results.json times (a finished
+    job whose config matches is reused, not run again)."""
+    stamps = sorted(p.stat().st_mtime for p in out.glob("*/results.json"))
+    if not stamps:
+        return ""
+    first, last = (
+        datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+        for t in (stamps[0], stamps[-1])
+    )
+    return f"The jobs ran between {first} and {last} (their results.json times). "
+
+
 def section(rows: list[str], args, deltas: dict | None = None) -> str:
     cmd = f"python benchmarks/byzantine.py --rounds {args.rounds} "
     cmd += f"--attack-round {args.attack_round} --topologies {args.topologies} --seeds {args.seeds}"
@@ -81,8 +96,8 @@ def section(rows: list[str], args, deltas: dict | None = None) -> str:
         [
             SECTION,
             "",
-            f"Produced by `{cmd}`. The machine was shared with other jobs (2 cores for "
-            "several workers); PSNR does not depend on that.",
+            f"Produced by `{cmd}`. {job_times(OUT)}The machine was shared with other jobs (2 "
+            "cores for several workers); PSNR does not depend on that.",
             "",
             machine_block(machine()),
             "",
@@ -113,7 +128,7 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated; mean and worst")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
-    out = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
+    out = OUT
     rows, deltas = [], {}
     for topo in args.topologies.split(","):
         psnr, count = {}, {}
