@@ -12,6 +12,7 @@ tests/unit/test_attempt.py checks the agreement itself.
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -26,6 +27,15 @@ from ddnerf import checkpoint
 pytestmark = pytest.mark.slow
 SAME = BASE + ["train.threads=1"]  # one node's agent alone would take every core: other sums
 BUSY = ["fault.stall_round=7", "fault.rank=0", "fault.stall_s=60"]  # node 0, in round 7
+
+
+def logged_round(run_dir) -> int:
+    """The last round in the run's metrics (both agents' lines are written together)."""
+    try:
+        lines = (run_dir / "metrics.jsonl").read_text().splitlines()
+        return max((json.loads(x)["round"] for x in lines if x.strip()), default=-1)
+    except (OSError, json.JSONDecodeError):  # not there yet, or being written
+        return -1
 
 
 def wait_for(done, timeout_s: float, what: str) -> None:
@@ -45,7 +55,8 @@ def test_one_node_restarted_and_the_team_resumes_bit_identically(tmp_path):
     nodes = [start_node(env, node, SAME + BUSY) for node in (0, 1)]
     ckpt = [checkpoint.agent_path(killed, 5, r) for r in (0, 1)]
     wait_for(lambda: all(p.exists() for p in ckpt), 300, "checkpoint of round 5")
-    time.sleep(5)  # node 0's agent is in its stall by now; node 1's waits for it
+    wait_for(lambda: logged_round(killed) >= 6, 300, "metrics of round 6")
+    time.sleep(3)  # node 0's agent is in its stall by now; node 1's waits for it
     agents = subprocess.run(["pgrep", "-P", str(nodes[1].pid)], capture_output=True, text=True)
     for pid in agents.stdout.split():  # node 1's agent, not its torchrun
         os.kill(int(pid), signal.SIGKILL)
