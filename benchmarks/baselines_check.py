@@ -18,6 +18,11 @@ be read.
 compares two reports of the sweep instead: everything below the header (from the
 ``N runs, K scene(s).`` line on) must be the same, except that the run list at the end may
 name other folders for the same runs (the folders are compared by what each run is).
+
+    python benchmarks/baselines_check.py --runs OLD_RUN NEW_RUN
+
+compares two run folders of one job (e.g. an old commit's and today's): their per-agent
+results and every metrics row, wall-clock fields aside, must be bit-identical.
 """
 
 from __future__ import annotations
@@ -120,13 +125,34 @@ def report_body(text: str) -> tuple[list[str], Counter]:
     return lines[start:end], runs
 
 
+NUMBER = re.compile(r"[-+]?\d+\.\d+")
+
+
+def largest_change(old: list[str], new: list[str]) -> tuple[int, float]:
+    """How many lines differ, and the largest change of a decimal number between lines that
+    differ only in their numbers (a line whose words changed counts as differing, at 0)."""
+    lines, largest = 0, 0.0
+    for a, b in zip(old, new):
+        if a == b:
+            continue
+        lines += 1
+        xs, ys = NUMBER.findall(a), NUMBER.findall(b)
+        if NUMBER.sub("#", a) == NUMBER.sub("#", b) and len(xs) == len(ys):
+            largest = max(largest, *(abs(float(x) - float(y)) for x, y in zip(xs, ys)))
+    return lines, largest
+
+
 def compare_reports(old_path: Path, new_path: Path) -> None:
-    """Exits 1 naming the first difference of the two reports' bodies, else prints that they
-    match."""
+    """Exits 1 naming the first difference of the two reports' bodies (with how many lines
+    differ and the largest change of a number), else prints that they match."""
     (old, old_runs), (new, new_runs) = (report_body(p.read_text()) for p in (old_path, new_path))
     for n, (a, b) in enumerate(zip(old, new)):
         if a != b:
-            sys.exit(f"line {n + 1} below the header differs:\n  {a}\n  {b}")
+            count, largest = largest_change(old, new)
+            sys.exit(
+                f"line {n + 1} below the header differs:\n  {a}\n  {b}\n{count} of {len(old)} "
+                f"lines differ; the largest change of a number: {largest:g}"
+            )
     if len(old) != len(new):
         sys.exit(f"the bodies differ in length: {len(old)} and {len(new)} lines")
     if old_runs != new_runs:
@@ -136,15 +162,51 @@ def compare_reports(old_path: Path, new_path: Path) -> None:
     )
 
 
+TIMINGS = re.compile(r".*_s$|.*_s_.*|reused|date|time.*")
+
+
+def without_timings(value):
+    """``value`` (results.json or a metrics row) less every wall-clock field."""
+    if isinstance(value, dict):
+        return {k: without_timings(v) for k, v in value.items() if not TIMINGS.fullmatch(k)}
+    if isinstance(value, list):
+        return [without_timings(v) for v in value]
+    return value
+
+
+def compare_runs(old_dir: Path, new_dir: Path) -> None:
+    """Exits 1 naming the first difference between two run folders' per-agent results and
+    metrics rows (timings aside), else prints that they are bit-identical."""
+    old, new = (json.loads((d / "results.json").read_text()) for d in (old_dir, new_dir))
+    for key in ("per_agent", "consensus_distance"):
+        if without_timings(old.get(key)) != without_timings(new.get(key)):
+            sys.exit(f"{key} differs between {old_dir} and {new_dir}")
+    rows = [
+        [json.loads(x) for x in (d / "metrics.jsonl").read_text().splitlines() if x.strip()]
+        for d in (old_dir, new_dir)
+    ]
+    if len(rows[0]) != len(rows[1]):
+        sys.exit(f"{len(rows[0])} and {len(rows[1])} metrics rows")
+    for a, b in zip(*rows):
+        if without_timings(a) != without_timings(b):
+            sys.exit(f"metrics of round {a.get('round')}, agent {a.get('agent')} differ")
+    psnr = " / ".join(f"{a['psnr']:.4f}" for a in new["per_agent"])
+    print(f"bit-identical: {len(rows[1])} metrics rows, per-agent PSNR {psnr} dB")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--against", help="the commit of the old sweep")
     mode.add_argument("--reports", nargs=2, type=Path, metavar=("OLD", "NEW"))
+    mode.add_argument("--runs", nargs=2, type=Path, metavar=("OLD", "NEW"))
     parser.add_argument("--data", type=Path, default=default_data_root())
     args = parser.parse_args()
     if args.reports:
         compare_reports(*args.reports)
+        return
+    if args.runs:
+        compare_runs(*args.runs)
         return
     old, new = compare(args.against, args.data)
     print(f"{args.against}: {len(old)} jobs; now: {len(new)} jobs over {len(SCENES)} scenes")

@@ -143,7 +143,7 @@ def test_large_tables_hash_in_int64() -> None:
 
 def test_gradcheck_table_and_points() -> None:
     torch.manual_seed(2)
-    grid = HashGrid(levels=2, features=2, log2_table=6, base_res=2, max_res=4, init_scale=1.0)
+    grid = HashGrid(levels=2, features=2, log2_table=5, base_res=2, max_res=4, init_scale=1.0)
     grid = grid.double()
     assert grid.dense == [True, False]
     # x = (k + u) / 4 with u in [0.15, 0.85] keeps x · 4 and x · 2 away from cell faces.
