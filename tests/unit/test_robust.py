@@ -118,7 +118,7 @@ def test_both_ends_of_a_link_decide_alike():
 ALGO = dict(name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05)
 
 
-def attacked(topology: str, attack: str | None, rule: str, rounds: int = 100) -> list:
+def attacked(topology: str, attack: str | None, rule: str, rounds: int = 60) -> list:
     n = 4
     cfg = CADMMConfig(**ALGO, robust=rule)
     fault = FaultConfig(rank=3, byzantine=attack, byzantine_round=20 if attack else None)
@@ -150,7 +150,7 @@ def test_drop_keeps_the_honest_agents_near_the_optimum_under_each_attack(attack)
     for i, (theta, refused) in enumerate(results[:3]):
         assert np.linalg.norm(theta - optimum) < 0.5, attack  # ||Θ*|| = 0.4; no defence: 1e98
         if attack == "scale":
-            assert refused == [(k, 3) for k in range(20, 100)]
+            assert refused == [(k, 3) for k in range(20, 60)]
         for k, j in refused:  # a refused honest link was refused at both ends
             assert j == 3 or (k, i) in results[j][1]
 

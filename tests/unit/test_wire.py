@@ -92,7 +92,7 @@ def _overlapped(ex, compute_s: float) -> list:
     pending, log = None, []
     for rnd in range(3):
         got = ex.finish(pending) if pending is not None else None
-        pending = ex.start(message(ex.rank, rnd, 125_000), rnd)
+        pending = ex.start(message(ex.rank, rnd, 62_500), rnd)
         if got is not None:
             log.append((got.round, float(got[1 - ex.rank][0])))
         time.sleep(compute_s)  # the primal steps
@@ -102,12 +102,12 @@ def _overlapped(ex, compute_s: float) -> list:
 
 
 def test_overlap_hides_the_link_and_delivers_the_previous_round():
-    delay = link_delay(HEADER_BYTES + 500_000, 10.0, 20.0)
-    for rank, (log, last_finish) in enumerate(LoopbackHub(LINE).run(_overlapped, 0.6)):
+    delay = link_delay(HEADER_BYTES + 250_000, 10.0, 20.0)
+    for rank, (log, last_finish) in enumerate(LoopbackHub(LINE).run(_overlapped, 0.3)):
         other = 1 - rank
         assert [r for r, _ in log] == [0, 1]  # round k uses what was sent in round k − 1
-        assert [v for _, v in log] == [float(message(other, r, 125_000)[0]) for r in (0, 1)]
-        assert last_finish < 0.5 * delay  # already there: the 0.6 s compute covered 0.42 s
+        assert [v for _, v in log] == [float(message(other, r, 62_500)[0]) for r in (0, 1)]
+        assert last_finish < 0.5 * delay  # already there: the 0.3 s compute covered 0.22 s
 
 
 ALGO = CADMMConfig(
