@@ -209,7 +209,7 @@ def _cadmm(ex, comm: CommConfig, rounds: int):
 
 @pytest.mark.parametrize("compress", ["none", "int8"])
 def test_cadmm_duals_stay_antisymmetric_and_reach_the_optimum_under_triggering(compress):
-    n, rounds = 3, 250
+    n, rounds = 3, 180
     comm = CommConfig(compress=compress, int8_chunk=2, entropy="zstd", trigger="relative",
                       trigger_threshold=1e-3)
     ring = build_graph(TopologyConfig(name="ring"), n)
