@@ -20,10 +20,21 @@ import shlex
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 from common import REPO, machine, machine_block
 
 from ddnerf.io import write_text
+
+
+def data_line() -> str:
+    """Whether the tests on the real scenes ran: they read DDNERF_DATA, else the folder
+    ../shared/data beside the repository, and skip when neither holds the scenes."""
+    root = Path(os.environ.get("DDNERF_DATA", REPO.parent / "shared" / "data"))
+    found = (root / "nerf_synthetic" / "lego").is_dir()
+    where = "DDNERF_DATA" if os.environ.get("DDNERF_DATA") else "../shared/data"
+    state = "found, the tests on the real scenes ran" if found else "absent, those tests skipped"
+    return f"the real scenes ({where}): {state}"
 
 
 def cpu_s() -> float:
@@ -55,8 +66,7 @@ def main() -> None:
             "(do not edit by hand).",
             "",
             machine_block(info),
-            f"- data: DDNERF_DATA={'set' if os.environ.get('DDNERF_DATA') else 'unset'} "
-            "(the tests on the real scenes skip without it)",
+            f"- data: {data_line()}",
             "",
             f"    python -m pytest -q {args.args}",
             "",
