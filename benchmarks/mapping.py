@@ -1,21 +1,23 @@
-"""Room-scale RGB-D mapping (paper Figs. 1, 4, 7, Table II): C-ADMM vs centralised vs independent.
+"""Apartment-scale RGB-D mapping over a family of generated apartments (paper Figs. 1, 4, 7).
 
-Three robots explore the three zones of the procedural room (``dataset=room``), frames arriving
-online, ``train.frames_per_round`` per round. The benchmark trains
+Every job is ``python -m ddnerf.train +experiment=apartment`` on one apartment of the family
+(``dataset.scene_seed=s seed=s``, s in ``--seeds``): a seeded floor plan, three robots each
+exploring one zone, frames arriving online. For each apartment the benchmark trains
 
-- ``cadmm`` (3 agents on a ring), ``centralized`` (one server with every robot's frames, each at
-  its robot's pace) and ``independent`` (3 agents, no communication);
-- ``cadmm`` with ``comm.every`` 2 and 4 (communication every 2nd / 4th round);
-- ``cadmm`` with ρ = 1e-4, 1e-3 and 1e-1 (the experiment's ρ is 1e-2);
-- the three main jobs again on another room (``dataset.scene_seed=1``), ρ unchanged;
+- ``centralized``: one server with every robot's frames, each at its robot's pace;
+- ``cadmm``: 3 agents on a ring, and ``cadmm_every2`` / ``cadmm_every4``, communicating every
+  2nd / 4th round (the paper's Fig. 7);
+- ``independent``: 3 agents, no communication;
+- the ablation: the server again with each of the preset's choices undone (keyframes every
+  5th frame, a 10 cm truncation, no rounds after the last frame arrives);
 
-then writes benchmarks/results/mapping/report.md with the per-agent mesh metrics, the
-completion ratio of each agent on the surface only the others saw, the communication table
-(raw RGB-D tensors and files against weights) and the ``comm.every`` sweep, and PNGs: every
-agent's mesh from a fixed viewpoint beside the ground truth, and the unseen-part completion.
+then writes benchmarks/results/mapping/report.md: the mean and the worst apartment of every
+number, the issue's targets against them, a row per apartment, the ``comm.every`` sweep, the
+communication table, and one picture per apartment of every map beside the ground truth.
 
-    python benchmarks/mapping.py                 # all runs (about 35 min on 2 cores)
-    python benchmarks/mapping.py --reuse         # rebuild the report from finished runs
+    python benchmarks/mapping.py                       # 5 apartments x 8 jobs (about 2 h)
+    python benchmarks/mapping.py --methods centralized,cadmm,independent
+    python benchmarks/mapping.py --reuse               # rebuild the report from finished runs
 """
 
 from __future__ import annotations
@@ -32,61 +34,68 @@ from common import REPO, machine, machine_block, run_job  # noqa: E402
 RUNS = REPO / "benchmarks" / "runs" / "mapping"
 RESULTS = REPO / "benchmarks" / "results" / "mapping"
 
-SETTING = ["+experiment=room"]
-"""Every job's overrides: dataset=room model=sdf train.mode=online with a CPU-sized field and
-its step sizes (conf/experiment/room.yaml)."""
+SETTING = ["+experiment=apartment"]
+"""Every job's overrides: dataset=apartment model=sdf online, as conf/experiment/apartment.yaml
+sets it for any RGB-D folder; nothing is set per apartment."""
 
-JOBS = {
-    "cadmm": ["algorithm=cadmm", "topology=ring"],
+METHODS = {
     "centralized": ["algorithm=centralized"],
+    "cadmm": ["algorithm=cadmm", "topology=ring"],
     "independent": ["algorithm=independent"],
+    # the preset's choices, each undone in turn on the server (the ablation)
+    "centralized_keyframe5": ["algorithm=centralized", "train.keyframe_every=5"],
+    "centralized_truncation10": ["algorithm=centralized", "model.truncation=0.1"],
+    "centralized_no_after": ["algorithm=centralized", "train.after_arrival=0"],
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
-    # how the SDF field's rho = 1e-2 (models/sdf.py) was chosen ("cadmm" is the 1e-2 run)
-    "cadmm_rho1e-4": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-4"],
-    "cadmm_rho1e-3": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-3"],
-    "cadmm_rho1e-1": ["algorithm=cadmm", "topology=ring", "algorithm.rho=1e-1"],
-    # ρ was chosen on room 0: another room (furniture, colours, trajectory phases) and seed
-    "room1_cadmm": ["algorithm=cadmm", "topology=ring", "dataset.scene_seed=1", "seed=1"],
-    "room1_centralized": ["algorithm=centralized", "dataset.scene_seed=1", "seed=1"],
-    "room1_independent": ["algorithm=independent", "dataset.scene_seed=1", "seed=1"],
 }
-LABELS = {
-    "cadmm": "C-ADMM",
-    "centralized": "centralized",
-    "independent": "independent",
-    "cadmm_every2": "C-ADMM, comm.every=2",
-    "cadmm_every4": "C-ADMM, comm.every=4",
-    "cadmm_rho1e-4": "C-ADMM, ρ = 1e-4",
-    "cadmm_rho1e-3": "C-ADMM, ρ = 1e-3",
-    "cadmm_rho1e-1": "C-ADMM, ρ = 1e-1",
-    "room1_cadmm": "C-ADMM",
-    "room1_centralized": "centralized",
-    "room1_independent": "independent",
-}
+PHASES = (
+    ("centralized", "cadmm", "independent"),
+    ("centralized_keyframe5", "centralized_truncation10", "centralized_no_after"),
+    ("cadmm_every2", "cadmm_every4"),
+)
+"""The order of the jobs: each phase over every apartment before the next phase."""
+
+
+def job_name(method: str, seed: int) -> str:
+    return f"s{seed}_{method}"
+
+
+def job_overrides(method: str, seed: int) -> list[str]:
+    return [*METHODS[method], f"dataset.scene_seed={seed}", f"seed={seed}"]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", default=",".join(JOBS), help="comma-separated subset of jobs")
+    parser.add_argument("--seeds", default="0,1,2,3,4", help="apartments of the family")
+    parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs")
     parser.add_argument("--runs", type=Path, default=RUNS)
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
-    names = args.jobs.split(",")
-    unknown = sorted(set(names) - set(JOBS))
+    methods = args.methods.split(",")
+    unknown = sorted(set(methods) - set(METHODS))
     if unknown:
-        sys.exit(f"unknown job(s) {unknown}; valid: {list(JOBS)}")
-    done = {}
-    for name in names:
-        done[name] = run_job([*SETTING, *JOBS[name]], args.runs / name, reuse=args.reuse)
+        sys.exit(f"unknown method(s) {unknown}; valid: {list(METHODS)}")
+    try:
+        seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        sys.exit(f"--seeds={args.seeds!r} must be comma-separated integers")
+    done: dict[tuple[str, int], dict] = {}
+    for phase in PHASES:
+        for seed in seeds:
+            for method in (m for m in phase if m in methods):
+                name = job_name(method, seed)
+                overrides = [*SETTING, *job_overrides(method, seed)]
+                done[method, seed] = run_job(overrides, args.runs / name, reuse=args.reuse)
     from mapping_report import write_report
 
     args.results.mkdir(parents=True, exist_ok=True)
     here = machine()  # before the report's files change the tree
-    write_report(done, args.runs, args.results, here, [*SETTING], JOBS, LABELS)
+    jobs = {job_name(m, s): job_overrides(m, s) for m, s in done}
+    write_report(done, args.runs, args.results, here, SETTING, jobs)
     (args.results / "record.json").write_text(
-        json.dumps({"machine": here, "jobs": list(done)}, indent=1)
+        json.dumps({"machine": here, "jobs": list(jobs)}, indent=1)
     )
     print(f"report: {args.results / 'report.md'}")
     print(machine_block(here))

@@ -1,7 +1,13 @@
-"""Tables and figures of benchmarks/mapping.py, from the runs' results.json and mesh pictures."""
+"""Tables and figures of benchmarks/mapping.py, from the runs' results.json and mesh pictures.
+
+``done`` maps (method, apartment seed) to that job's results.json. Every number is given as the
+mean over the apartments and the worst apartment (the lowest of a "higher is better" number,
+the highest of a "lower is better" one); a robot's number is its team's worst robot.
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -12,189 +18,305 @@ from ddnerf.eval.mesh import save_figure
 
 MB = 1e6
 REPLICA_PIXELS = 1200 * 680
-MAIN = ("cadmm", "centralized", "independent")
+TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4")
+LABELS = {  # the methods of the main comparison
+    "centralized": "centralized (server)",
+    "cadmm": "C-ADMM",
+    "independent": "independent",
+    "cadmm_every2": "C-ADMM, comm.every=2",
+    "cadmm_every4": "C-ADMM, comm.every=4",
+}
+TARGETS = {  # the targets, as (text, higher is better, bound)
+    "server_comp": ("server completion ratio ≥ 93 %", True, 93.0),
+    "server_acc": ("server accuracy ≤ 2.5 cm", False, 2.5),
+    "gap": ("every C-ADMM robot within 3 F-points of the server", False, 3.0),
+    "unseen": ("every C-ADMM robot ≥ 85 % completion on the zones it never saw", True, 85.0),
+    "minutes": ("at most 5 minutes per job (the slowest job of the apartment)", False, 5.0),
+}
 
 
-def _f(x: float | None, digits: int = 2) -> str:
+def _f(x: float | None, digits: int = 1) -> str:
     return "n/a" if x is None else f"{x:.{digits}f}"
 
 
-def unseen(results: dict[str, Any], agent: int) -> float | None:
-    """Completion (%) on the surface only the other trajectories saw, for trajectory `agent`:
-    that agent's own map, or the server's map (it serves every trajectory)."""
-    per = results["per_agent"]
-    mesh = per[agent if len(per) > 1 else 0]["mesh"]
-    return None if mesh is None else mesh["completion_unseen"][agent]
+def seeds(done: dict) -> list[int]:
+    return sorted({s for _, s in done})
 
 
-def trajectories(results: dict[str, Any]) -> int:
-    return len(results["per_agent"][0]["mesh"]["completion_unseen"])
+def mesh(res: dict[str, Any], agent: int) -> dict[str, Any]:
+    return res["per_agent"][agent]["mesh"]
 
 
-def per_agent_table(done: dict[str, dict], labels: dict[str, str], prefix: str = "") -> list[str]:
+def agents(res: dict[str, Any]) -> int:
+    return len(res["per_agent"])
+
+
+def own_unseen(res: dict[str, Any], agent: int) -> float:
+    """Completion (%) of agent's map on the surface only the other trajectories saw."""
+    return mesh(res, agent)["completion_unseen"][agent]
+
+
+def server_unseen(res: dict[str, Any]) -> float:
+    """The server's map on those same parts, averaged over the trajectories."""
+    return float(np.mean(mesh(res, 0)["completion_unseen"]))
+
+
+def team_worst(res: dict[str, Any], key: str, higher_is_better: bool = True) -> float:
+    values = [mesh(res, a)[key] for a in range(agents(res))]
+    return min(values) if higher_is_better else max(values)
+
+
+def team_unseen(res: dict[str, Any]) -> float:
+    return min(own_unseen(res, a) for a in range(agents(res)))
+
+
+def seed_numbers(done: dict, seed: int) -> dict[str, float | None]:
+    """The target numbers of one apartment (None where its jobs are missing)."""
+    server, team = done.get(("centralized", seed)), done.get(("cadmm", seed))
+    out: dict[str, float | None] = dict.fromkeys(TARGETS)
+    if server:
+        out["server_comp"] = mesh(server, 0)["completion_ratio"]
+        out["server_acc"] = mesh(server, 0)["accuracy_cm"]
+    if server and team:
+        out["gap"] = mesh(server, 0)["fscore"] - team_worst(team, "fscore")
+    if team:
+        out["unseen"] = team_unseen(team)
+    walls = [r["job_wall_s"] for (m, s), r in done.items() if s == seed and "job_wall_s" in r]
+    out["minutes"] = max(walls) / 60 if walls else None
+    return out
+
+
+def mean_worst(values: list[float | None], higher_is_better: bool) -> tuple[float | None, ...]:
+    values = [v for v in values if v is not None]
+    if not values:
+        return None, None
+    return float(np.mean(values)), (min(values) if higher_is_better else max(values))
+
+
+def targets_table(done: dict) -> list[str]:
     lines = [
-        "| method | agent | depth L1 (cm) | acc. (cm) | comp. (cm) | comp. ratio (%) | "
-        "Chamfer-L1 (cm) | F-score (%) | comp. on unseen part (%) | colour PSNR (dB) | "
-        "training (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| target | mean over the apartments | worst apartment | met on the mean | met on the "
+        "worst |",
+        "|---|---|---|---|---|",
     ]
-    for name in (prefix + n for n in MAIN if prefix + n in done):
-        res = done[name]
-        for a in res["per_agent"]:
-            m = a["mesh"]
-            if len(res["per_agent"]) == 1:
-                part = " / ".join(_f(unseen(res, t), 1) for t in range(trajectories(res)))
-            else:
-                part = _f(unseen(res, a["rank"]), 1)
-            lines.append(
-                f"| {labels[name]} | {a['rank']} | {_f(a['depth_l1_cm'])} | "
-                f"{_f(m['accuracy_cm'])} | {_f(m['completion_cm'])} | "
-                f"{_f(m['completion_ratio'], 1)} | {_f(m['chamfer_l1_cm'])} | "
-                f"{_f(m['fscore'], 1)} | {part} | {_f(a['psnr'])} | {res['wall_s']:.0f} |"
-            )
+    per_seed = [seed_numbers(done, s) for s in seeds(done)]
+    for key, (text, higher, bound) in TARGETS.items():
+        mean, worst = mean_worst([p[key] for p in per_seed], higher)
+        met = [_met(x, higher, bound) for x in (mean, worst)]
+        lines.append(f"| {text} | {_f(mean, 2)} | {_f(worst, 2)} | {met[0]} | {met[1]} |")
     return lines
 
 
-def comm_table(done: dict[str, dict], labels: dict[str, str]) -> list[str]:
-    any_run = next(iter(done.values()))
-    c = any_run["communication"]
+def _met(x: float | None, higher_is_better: bool, bound: float) -> str:
+    if x is None:
+        return "n/a"
+    return "yes" if (x >= bound if higher_is_better else x <= bound) else "**no**"
+
+
+def method_table(done: dict) -> list[str]:
+    """Per method: mean and worst over the apartments of the (team's worst robot's) numbers."""
     lines = [
-        "| what one agent needs | MB |",
+        "| method | F-score (%) | comp. ratio (%) | acc. (cm) | comp. (cm) | comp. on unseen "
+        "part (%) | received per agent (MB) | job (min) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for method in LABELS:
+        runs = [done[method, s] for s in seeds(done) if (method, s) in done]
+        if not runs:
+            continue
+        cells = []
+        for key, higher in (("fscore", True), ("completion_ratio", True),
+                            ("accuracy_cm", False), ("completion_cm", False)):
+            cells.append(mean_worst([team_worst(r, key, higher) for r in runs], higher))
+        if method == "centralized":
+            cells.append(mean_worst([server_unseen(r) for r in runs], True))
+        else:
+            cells.append(mean_worst([team_unseen(r) for r in runs], True))
+        received = [sum(r["communication"]["total_received"]) / agents(r) / MB for r in runs]
+        minutes = mean_worst([r.get("job_wall_s", r["wall_s"]) / 60 for r in runs], False)
+        text = " | ".join(f"{_f(m)} / {_f(w)}" for m, w in cells)
+        lines.append(
+            f"| {LABELS[method]} | {text} | {np.mean(received):.1f} | "
+            f"{_f(minutes[0])} / {_f(minutes[1])} |"
+        )
+    return lines
+
+
+def plan_text(run_dir: Path) -> str:
+    """"L, 3 rooms, 10.3 × 5.5 m" from the generated apartment's scene.json."""
+    found = sorted((run_dir / "data").glob("apartment_s*/scene.json"))
+    if not found:
+        return "n/a"
+    scene = json.loads(found[0].read_text())
+    plan, (lo, hi) = scene["plan"], np.asarray(scene["bounds"])[:, :2]
+    size = hi - lo - 0.2  # the bounds hold the walls' 10 cm margin on each side
+    corridor = ", corridor" if plan.get("corridor") else ""
+    rooms = len(plan["rooms"])
+    return f"{plan['outline']}, {rooms} rooms{corridor}, {size[0]:.1f} × {size[1]:.1f} m"
+
+
+def seed_table(done: dict, runs: Path) -> list[str]:
+    lines = [
+        "| apartment | plan | server comp. / acc. / F | C-ADMM F per robot | C-ADMM unseen per "
+        "robot | independent unseen per robot |",
+        "|---|---|---|---|---|---|",
+    ]
+    for seed in seeds(done):
+        server, team, alone = (done.get((m, seed)) for m in ("centralized", "cadmm", "independent"))
+        any_run = next(m for m in LABELS if (m, seed) in done)
+        plan = plan_text(runs / f"s{seed}_{any_run}")
+        s = "n/a"
+        if server:
+            m = mesh(server, 0)
+            s = f"{m['completion_ratio']:.1f} / {m['accuracy_cm']:.2f} / {m['fscore']:.1f}"
+
+        def per_robot(res: dict | None, what) -> str:
+            return "n/a" if res is None else " / ".join(
+                f"{what(res, a):.1f}" for a in range(agents(res))
+            )
+
+        def f_of(res: dict, a: int) -> float:
+            return mesh(res, a)["fscore"]
+
+        lines.append(
+            f"| {seed} | {plan} | {s} | {per_robot(team, f_of)} | "
+            f"{per_robot(team, own_unseen)} | {per_robot(alone, own_unseen)} |"
+        )
+    return lines
+
+
+ABLATION = {
+    "centralized": "the preset",
+    "centralized_keyframe5": "keyframe every 5th frame (not every frame)",
+    "centralized_truncation10": "truncation 10 cm (not 5 cm)",
+    "centralized_no_after": "no rounds after the last frame arrives (not as many again)",
+}
+
+
+def ablation_table(done: dict) -> list[str]:
+    """The server with each choice of the preset undone, on the apartments that ran both."""
+    lines = [
+        "| server | apartments | comp. ratio (%) | acc. (cm) | F-score (%) | comp. on unseen "
+        "part (%) | job (min) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for method, text in ABLATION.items():
+        family = [s for s in seeds(done) if (method, s) in done]
+        if not family:
+            continue
+        runs = [done[method, s] for s in family]
+        cells = [
+            mean_worst([mesh(r, 0)["completion_ratio"] for r in runs], True),
+            mean_worst([mesh(r, 0)["accuracy_cm"] for r in runs], False),
+            mean_worst([mesh(r, 0)["fscore"] for r in runs], True),
+            mean_worst([server_unseen(r) for r in runs], True),
+            mean_worst([r.get("job_wall_s", r["wall_s"]) / 60 for r in runs], False),
+        ]
+        digits = (1, 2, 1, 1, 1)
+        text_cells = " | ".join(f"{_f(m, k)} / {_f(w, k)}" for (m, w), k in zip(cells, digits))
+        lines.append(f"| {text} | {', '.join(map(str, family))} | {text_cells} |")
+    return lines
+
+
+def every_table(done: dict) -> list[str]:
+    lines = [
+        "| comm.every | rounds that communicate | received per agent (MB) | F-score (%) | "
+        "comp. on unseen part (%) | depth L1 (cm) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for method, every in (("cadmm", 1), ("cadmm_every2", 2), ("cadmm_every4", 4)):
+        runs = [done[method, s] for s in seeds(done) if (method, s) in done]
+        if not runs:
+            continue
+        rounds = sorted({r["communication"]["rounds_communicated"] for r in runs})
+        received = np.mean([sum(r["communication"]["total_received"]) / agents(r) / MB
+                            for r in runs])
+        f = mean_worst([team_worst(r, "fscore") for r in runs], True)
+        part = mean_worst([team_unseen(r) for r in runs], True)
+        depth = mean_worst([r["mapping"]["depth_l1_cm"] for r in runs], False)
+        lines.append(
+            f"| {every} | {', '.join(map(str, rounds))} | {received:.1f} | "
+            f"{_f(f[0])} / {_f(f[1])} | {_f(part[0])} / {_f(part[1])} | "
+            f"{_f(depth[0], 2)} / {_f(depth[1], 2)} |"
+        )
+    return lines
+
+
+def comm_table(done: dict) -> list[str]:
+    first = next(r for (m, _), r in done.items() if m == "cadmm") if any(
+        m == "cadmm" for m, _ in done) else next(iter(done.values()))
+    c = first["communication"]
+    lines = [
+        "| what one agent needs (first apartment) | MB |",
         "|---|---|",
         f"| all raw RGB-D training frames as float32 tensors ({c['raw_views']} frames, RGB + "
         f"depth) | {c['raw_float32_bytes'] / MB:.2f} |",
-        f"| the same frames as files (JPEG + 16-bit PNG) | {_f(c['raw_files_bytes'] / MB)} |",
+        f"| the same frames as files (JPEG + 16-bit PNG) | {_f(c['raw_files_bytes'] / MB, 2)} |",
         f"| the same number of frames at Replica's 1200 × 680, as float32 RGB-D (calculated: "
         f"frames × 1200 × 680 × 4 values × 4 bytes) | "
         f"{c['raw_views'] * REPLICA_PIXELS * 16 / MB:.0f} |",
-        f"| one message: the field's weights | {any_run['model_bytes'] / MB:.3f} |",
+        f"| one message: the field's weights | {first['model_bytes'] / MB:.3f} |",
     ]
-    for name in ("cadmm", "cadmm_every2", "cadmm_every4"):
-        if name not in done:
-            continue
-        res = done[name]
-        comm = res["communication"]
-        agents = len(comm["total_received"])
-        per_round = sum(comm["per_round_received"]) / agents
-        total = sum(comm["total_received"]) / agents
+    if c["rounds_communicated"]:
+        per_round = sum(c["per_round_received"]) / agents(first)
+        total = sum(c["total_received"]) / agents(first)
         lines.append(
-            f"| {labels[name]}: received per round / in the run "
-            f"({comm['rounds_communicated']} rounds), mean per agent | "
-            f"{per_round / MB:.2f} / {total / MB:.2f} |"
+            f"| C-ADMM: received per round / in the run ({c['rounds_communicated']} rounds), "
+            f"mean per agent | {per_round / MB:.2f} / {total / MB:.2f} |"
         )
     return lines
 
 
-def every_table(done: dict[str, dict]) -> list[str]:
-    lines = [
-        "| comm.every | rounds that communicate | received per agent (MB) | comp. ratio (%) | "
-        "F-score (%) | comp. on unseen part (%) | depth L1 (cm) |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name, every in (("cadmm", 1), ("cadmm_every2", 2), ("cadmm_every4", 4)):
-        if name not in done:
-            continue
-        res = done[name]
-        comm, agents = res["communication"], len(res["per_agent"])
-        mean = res["mapping"]["mean"]
-        part = np.mean([unseen(res, a) for a in range(agents)])
-        lines.append(
-            f"| {every} | {comm['rounds_communicated']} | "
-            f"{sum(comm['total_received']) / agents / MB:.1f} | "
-            f"{_f(mean['completion_ratio'], 1)} | {_f(mean['fscore'], 1)} | {part:.1f} | "
-            f"{_f(res['mapping']['depth_l1_cm'])} |"
-        )
-    return lines
-
-
-def rho_table(done: dict[str, dict]) -> list[str]:
-    lines = [
-        "| ρ | comp. ratio (%) | F-score (%) | comp. on unseen part (%) | depth L1 (cm) | "
-        "consensus distance |",
-        "|---|---|---|---|---|---|",
-    ]
-    runs = [(n, done[n]["config"]["algorithm"]["rho"]) for n in done if n.startswith("cadmm")]
-    runs = [(n, rho) for n, rho in runs if done[n]["config"]["dataset"]["scene_seed"] == 0]
-    runs = [(n, rho) for n, rho in runs if done[n]["communication"]["every"] == 1]
-    for name, rho in sorted(runs, key=lambda r: r[1]):
-        res = done[name]
-        mean, agents = res["mapping"]["mean"], len(res["per_agent"])
-        part = np.mean([unseen(res, a) for a in range(agents)])
-        lines.append(
-            f"| {rho:g} | {_f(mean['completion_ratio'], 1)} | {_f(mean['fscore'], 1)} | "
-            f"{part:.1f} | {_f(res['mapping']['depth_l1_cm'])} | "
-            f"{res['consensus_distance']:.3f} |"
-        )
-    return lines
-
-
-def mesh_figure(done: dict[str, dict], runs: Path, labels: dict[str, str], out: Path) -> bool:
-    """Ground truth, then each main method's agents, each from the fixed overview viewpoint."""
+def mesh_figure(done: dict, runs: Path, seed: int, out: Path) -> bool:
+    """Ground truth, the server's map, then every robot's of C-ADMM and of independent."""
     panels = []
-    first = next((runs / n for n in MAIN if n in done), None)
-    if first is None:
-        return False
-    gt = cv2.imread(str(first / "meshes" / "gt.png"))
-    if gt is not None:
-        panels.append(("ground truth", cv2.cvtColor(gt, cv2.COLOR_BGR2RGB)))
-    for name in (n for n in MAIN if n in done):
-        for a in range(len(done[name]["per_agent"])):
-            image = cv2.imread(str(runs / name / "meshes" / f"agent_{a}.png"))
+    for method in ("centralized", "cadmm", "independent"):
+        if (method, seed) not in done:
+            continue
+        folder = runs / f"s{seed}_{method}" / "meshes"
+        if not panels:
+            gt = cv2.imread(str(folder / "gt.png")) if (folder / "gt.png").exists() else None
+            if gt is not None:
+                panels.append(("ground truth", cv2.cvtColor(gt, cv2.COLOR_BGR2RGB)))
+        for a in range(agents(done[method, seed])):
+            path = folder / f"agent_{a}.png"
+            image = cv2.imread(str(path)) if path.exists() else None
             if image is not None:
-                title = labels[name] if name == "centralized" else f"{labels[name]}, agent {a}"
+                title = LABELS[method]
+                title += "" if method == "centralized" else f", robot {a}"
                 panels.append((title, cv2.cvtColor(image, cv2.COLOR_BGR2RGB)))
+    if not panels:
+        return False
     save_figure(panels, out, columns=4)
     return True
 
 
-def unseen_figure(done: dict[str, dict], labels: dict[str, str], out: Path) -> None:
-    """Per trajectory, each method's completion on the surface only the other robots saw."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = [n for n in (*MAIN, "cadmm_every2", "cadmm_every4") if n in done]
-    count = trajectories(done[names[0]])
-    fig, ax = plt.subplots(figsize=(7.5, 4.0))
-    width = 0.8 / len(names)
-    for i, name in enumerate(names):
-        values = [unseen(done[name], a) or 0.0 for a in range(count)]
-        ax.bar(np.arange(count) + (i - (len(names) - 1) / 2) * width, values, width,
-               label=labels[name])
-    ax.set_xticks(range(count), [f"agent {a}" for a in range(count)])
-    ax.set(ylabel="completion ratio (%), < 5 cm", ylim=(0, 100))
-    ax.set_title("the part of the room each agent never saw", fontsize=10)
-    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.1))
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-
-
 def _job_time(res: dict[str, Any]) -> str:
-    """The job's wall time, and when it ran if this report reused its results."""
-    text = f"{res['job_wall_s']:.0f} s"
+    text = f"{res['job_wall_s']:.0f} s" if "job_wall_s" in res else f"{res['wall_s']:.0f} s"
     return text + (f"; results of {res['reused']}" if "reused" in res else "")
 
 
 def write_report(
-    done: dict[str, dict],
+    done: dict,
     runs: Path,
     results: Path,
     machine: dict[str, str],
     setting: list[str],
     jobs: dict[str, list[str]],
-    labels: dict[str, str],
 ) -> None:
-    any_run = next(iter(done.values()))
+    teams = [r for (m, _), r in done.items() if m == "cadmm"]
+    any_run = teams[0] if teams else next(iter(done.values()))  # its ρ as well
     cfg = any_run["config"]
     d, m, t, alg = cfg["dataset"], cfg["model"], cfg["train"], cfg["algorithm"]
+    family = seeds(done)
     lines = [
-        "# Room-scale RGB-D mapping: C-ADMM vs centralized vs independent",
+        "# Apartment-scale RGB-D mapping over a family of generated apartments",
         "",
         "Produced by `python benchmarks/mapping.py` (each job is `python -m ddnerf.train "
         + " ".join(setting)
-        + " <job overrides>`; the jobs are listed at the end).",
+        + " <job overrides>`; the jobs are listed at the end). Every number is the mean over "
+        f"the {len(family)} apartments and, after the slash, the worst apartment; a team's "
+        "number is its worst robot's.",
         "",
         "## Machine",
         "",
@@ -202,62 +324,70 @@ def write_report(
         "",
         "## Setting",
         "",
-        f"- Procedural room (`dataset=room`, seed {d['scene_seed']}): 6 × 4 m, three zones "
-        f"split by partition walls with doorways; {d['trajectories']} trajectories of "
-        f"{d['frames']} frames at {d['resolution']} px wide, one per zone (every "
-        f"{d['hold_every']}th frame held out for the depth L1). Downscaled from the paper's "
-        "Replica rooms so that the whole benchmark fits 2 CPU cores.",
-        f"- Field (`model=sdf`, CPU-sized in conf/experiment/room.yaml): {m['hash_levels']} hash "
-        f"levels of 2^{m['hash_log2_table']} × {m['hash_features']}, {m['hash_base_res']}–"
-        f"{m['hash_max_res']} cells along the room's longest side, {m['blob_bins']}-bin "
-        f"one-blob, {m['width']}-unit decoders: **{any_run['model_bytes'] / MB:.3f} MB per "
-        "message** (conf/model/sdf.yaml, Co-SLAM's sizes, is 6.85 MB; the paper's model 6.6 MB).",
+        f"- The family: `dataset=apartment` with `dataset.scene_seed` (and `seed`) "
+        f"{', '.join(map(str, family))}; each draws its outline (rect, L or U), 2–6 rooms, "
+        "a corridor where it fits, doorways, furniture and textures, and one exploring robot "
+        f"per zone ({d['trajectories']} robots × {d['frames']} frames at {d['resolution']} px "
+        f"wide, every {d['hold_every']}th frame of each trajectory held out). The plans are in "
+        "the table per apartment.",
+        f"- Field (`model=sdf`, CPU-sized in conf/experiment/apartment.yaml): "
+        f"{m['hash_levels']} hash levels of 2^{m['hash_log2_table']} × {m['hash_features']}, "
+        f"{m['hash_base_res']}–{m['hash_max_res']} cells along the scene box's longest side, "
+        f"truncation {100 * m['truncation']:.0f} cm, {m['width']}-unit decoders: "
+        f"**{any_run['model_bytes'] / MB:.3f} MB per message**.",
         f"- Online: {t['frames_per_round']} frames of each trajectory arrive per round, "
-        f"keyframe every {t['keyframe_every']} frames, {int(100 * t['current_fraction'])} % of "
-        f"each batch's {t['batch_rays']} rays from the newest frames; {t['rounds']} rounds × "
-        f"{alg['primal_steps']} steps; Adam {alg['lr']} → {alg['lr_final']}, ρ = {alg['rho']}.",
-        f"- Metrics after culling to what the training cameras saw, 5 cm threshold, "
-        f"{any_run['per_agent'][0]['mesh']['gt_points']} culled ground-truth points. "
-        "**Comp. on unseen part**: completion ratio on the ground-truth surface seen by the "
-        "other trajectories' cameras and by none of this agent's (for the centralized server, "
-        "the same three parts, one per trajectory).",
+        f"keyframe every {t['keyframe_every']} frame(s), "
+        f"{int(100 * t['current_fraction'])} % of each batch's {t['batch_rays']} rays from the "
+        f"newest frames; the budget from the frame count: the rounds until the last frame "
+        f"arrives, then {t['after_arrival']:g} × as many again ({any_run['rounds']} rounds × "
+        f"{alg['primal_steps']} steps here); Adam {alg['lr']} → {alg['lr_final']}, "
+        f"ρ = {alg.get('rho', 'n/a')}.",
+        "- Metrics (docs/mapping-evaluation.md): both meshes culled to what the training "
+        "cameras saw (occlusion along each point's own ray against the measured depth), 5 cm "
+        "threshold. **Comp. on unseen part**: completion ratio on the ground-truth surface "
+        "seen by the other robots' cameras and by none of this robot's (for the server, the "
+        "mean over the three parts).",
         "",
-        "## Per agent",
+        "## Targets",
         "",
-        *per_agent_table(done, labels),
+        *targets_table(done),
+        "",
+        "## Per method",
+        "",
+        "Each cell: mean / worst apartment; for a team, its worst robot in each apartment.",
+        "",
+        *method_table(done),
+        "",
+        "## Per apartment",
+        "",
+        *seed_table(done, runs),
         "",
     ]
-    if mesh_figure(done, runs, labels, results / "meshes.png"):
-        lines += ["![meshes](meshes.png)", ""]
-    unseen_figure(done, labels, results / "unseen.png")
+    for seed in family:
+        name = f"meshes_s{seed}.png"
+        if mesh_figure(done, runs, seed, results / name):
+            lines += [f"![apartment {seed}]({name})", ""]
     lines += [
-        "![unseen](unseen.png)",
+        "## Ablation: each choice of the preset undone, on the server",
         "",
-        "## Communication (paper Table II for this setting)",
-        "",
-        *comm_table(done, labels),
+        *ablation_table(done),
         "",
         "## Communicating less often (paper Fig. 7)",
         "",
         *every_table(done),
         "",
-        "## Choosing ρ",
+        "## Communication (paper Table II for this setting)",
         "",
-        *rho_table(done),
-        "",
-        "## Another room (`dataset.scene_seed=1 seed=1`, ρ unchanged)",
-        "",
-        "ρ = 1e-2 was chosen on room 0 above; room 1 has other furniture, colours and "
-        "trajectory phases.",
-        "",
-        *per_agent_table(done, labels, prefix="room1_"),
+        *comm_table(done),
         "",
         "## Jobs",
         "",
-        f"{len(done)} jobs, {sum(r['job_wall_s'] for r in done.values()) / 60:.0f} minutes in all "
-        "(each job's wall time includes generating the room and the final evaluation).",
+        f"{len(done)} jobs, {sum(r.get('job_wall_s', 0.0) for r in done.values()) / 60:.0f} "
+        "minutes in all (each job's wall time includes generating the apartment and the final "
+        "evaluation).",
         "",
-        *[f"- `{name}`: `{' '.join(jobs[name])}` ({_job_time(done[name])})" for name in done],
+        *[f"- `{name}`: `{' '.join(jobs[name])}` ({_job_time(done[m, s])})"
+          for (m, s), name in zip(done, jobs)],
         "",
     ]
     (results / "report.md").write_text("\n".join(lines))

@@ -37,7 +37,11 @@ class TrainConfig:
     Attributes:
         rounds: K, communication rounds. Every agent takes rounds × algorithm.primal_steps
             optimiser steps. Null (online RGB-D mapping only): as many rounds as the longest
-            trajectory needs for its last frame to arrive (``frames_per_round`` per round).
+            trajectory needs for its last frame to arrive (``frames_per_round`` per round),
+            then ``after_arrival`` times as many again.
+        after_arrival: with ``rounds`` null, the rounds that go on training on every frame
+            held after the last one arrived, as a multiple of the rounds they took to arrive
+            (>= 0; e.g. 1 doubles the run).
         batch_rays: rays per optimiser step per agent.
         log_every: rounds between lines in metrics.jsonl (loss, consensus distance, bytes, time).
         eval_every: rounds between test-view evaluations during training (0: only at the end).
@@ -71,6 +75,7 @@ class TrainConfig:
     """
 
     rounds: int | None = 150
+    after_arrival: float = 0.0
     batch_rays: int = 1024
     log_every: int = 10
     eval_every: int = 0
@@ -96,6 +101,8 @@ class TrainConfig:
                 raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
         if self.eval_every < 0:
             raise ValueError(f"train.eval_every={self.eval_every} must be >= 0")
+        if isinstance(self.after_arrival, bool) or not 0.0 <= self.after_arrival < math.inf:
+            raise ValueError(f"train.after_arrival={self.after_arrival!r} must be a number >= 0")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"train.threads={self.threads} must be >= 1 or null")
         if not 0 < self.timeout_s < 1e9:
@@ -255,6 +262,9 @@ def to_config(cfg: DictConfig | dict[str, Any]) -> Config:
     """
     composed = {}  # the schema Hydra composed each kinded group with
     if isinstance(cfg, DictConfig):
+        if cfg.get("agents") is None:  # presets may say ${agents}: resolve it as the run will
+            cfg = cfg.copy()
+            cfg.agents = DEFAULT_AGENTS
         nodes = {g: cfg.get(g) for g in KINDED}
         composed = {g: OmegaConf.get_type(n) for g, n in nodes.items() if isinstance(n, DictConfig)}
         cfg = OmegaConf.to_container(cfg, resolve=True)

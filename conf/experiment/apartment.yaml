@@ -3,8 +3,10 @@
 #   python -m ddnerf.train +experiment=apartment                     # a generated apartment
 #   python -m ddnerf.train +experiment=apartment dataset=replica dataset.root=DIR dataset.gt_mesh=MESH
 # Nothing here is set per scene: the scene box comes from the depth maps, the round budget
-# from the frame count (train.rounds=null: until every robot's last frame has arrived), and
-# each trajectory holds out its own frames (dataset.trajectories: one per robot).
+# from the frame count (train.rounds=null: until every robot's last frame has arrived, then
+# as many rounds again on every frame held), and each trajectory holds out its own frames
+# (dataset.trajectories: one per robot). Every frame stays a keyframe and the truncation is
+# 5 cm: benchmarks/mapping.py undoes each choice on the server over the apartment family.
 defaults:
   - override /dataset: apartment
   - override /model: sdf
@@ -15,11 +17,13 @@ model:
   hash_log2_table: 14
   hash_max_res: 256
   eval_samples: 128
+  truncation: 0.05
 train:
   mode: online
   frames_per_round: 5
-  keyframe_every: 5
+  keyframe_every: 1
   rounds: null
+  after_arrival: 1.0
   batch_rays: 1024
   log_every: 2
   checkpoint_every: 0

@@ -242,6 +242,8 @@ def overview_figure(mesh_dir: Path, agents: int, out_path: Path) -> None:
     names = [("ground truth", "gt.png")] + [(f"agent {a}", f"agent_{a}.png") for a in range(agents)]
     panels = []
     for title, name in names:
+        if not (mesh_dir / name).exists():  # no ground truth: no gt.png
+            continue
         image = cv2.imread(str(mesh_dir / name))
         if image is not None:
             panels.append((title, cv2.cvtColor(image, cv2.COLOR_BGR2RGB)))

@@ -7,8 +7,8 @@ so distances are reported in centimetres (×100) and ratios in percent. Before s
 surfaces are culled to what the cameras could see, by one of the protocols in ``CULLING``
 (docs/mapping-evaluation.md compares them):
 
-- "ddnerf": points sampled first, each kept if a view measured depth at its pixel and the
-  point is not behind that measurement (``visibility``, ``cull``);
+- "ddnerf": points sampled first, each kept if a view measured depth on the ray through it
+  and the point is not behind that measurement (``visibility``, ``cull``);
 - "nice-slam": NICE-SLAM's (and iMAP's) frustum culling: faces with a vertex inside some
   camera's viewing frustum are kept, occluded or not (``frustum_culled``), then sampled.
 """
@@ -56,8 +56,11 @@ def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray
     """Which views saw each point: bool [P, N].
 
     Point p is visible in view n when, with (u′, v′, d) from ``project`` and (u, v) = (⌊u′⌋, ⌊v′⌋):
-    d > 0, 0 ≤ u < W, 0 ≤ v < H, D_n[v, u] > 0 (a depth was measured) and
-    d ≤ D_n[v, u] + tolerance (p is not hidden behind the observed surface).
+    d > 0, 0 ≤ u < W, 0 ≤ v < H, a depth D was measured there (``measured_depth``: the
+    surface's depth on the ray through p itself, not through the pixel's centre) and p is at
+    most ``tolerance`` behind it along that ray: (d − D)·‖r(u′, v′)‖ ≤ tolerance, with r the
+    ray's direction per unit of z-depth. Both matter for thin walls seen at a grazing angle:
+    the pixel centre's depth, or a z-depth difference, would let the wall's back face through.
 
     Args:
         points: float [P, 3] world points.
@@ -78,11 +81,39 @@ def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray
             & (uv[:, 1] >= 0) & (uv[:, 1] < views.height)
         )
         idx = np.flatnonzero(inside)
-        u = np.floor(uv[idx, 0]).astype(np.int64)
-        v = np.floor(uv[idx, 1]).astype(np.int64)
-        measured = views.depths[n][v, u].astype(np.float64)
-        out[idx, n] = (measured > 0) & (depth[idx] <= measured + tolerance)
+        measured = measured_depth(np.asarray(views.depths[n]), uv[idx])
+        fx, fy, cx, cy = views.camera(n)
+        ray = np.sqrt(1.0 + ((uv[idx, 0] - cx) / fx) ** 2 + ((uv[idx, 1] - cy) / fy) ** 2)
+        out[idx, n] = (measured > 0) & ((depth[idx] - measured) * ray <= tolerance)
     return out
+
+
+def measured_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """The measured z-depth [P] at sub-pixel positions uv′ [P, 2] inside an H×W depth map.
+
+    Inverse depth is interpolated bilinearly between the four nearest pixel centres (at
+    u + ½, v + ½): exact on a plane, whose inverse depth is affine in (u′, v′). Where one of
+    the four measured nothing, the pixel holding uv′ is taken as it is (0 when it measured
+    nothing). Across an occluding edge the interpolation gives a depth between the two
+    surfaces, so the far one loses at most a pixel's width there.
+    """
+    height, width = depth.shape
+    u = np.floor(uv[:, 0]).astype(np.int64)
+    v = np.floor(uv[:, 1]).astype(np.int64)
+    nearest = depth[v, u].astype(np.float64)
+    x = np.clip(uv[:, 0] - 0.5, 0.0, width - 1.0)
+    y = np.clip(uv[:, 1] - 0.5, 0.0, height - 1.0)
+    x0 = np.minimum(np.floor(x).astype(np.int64), width - 2) if width > 1 else np.zeros_like(u)
+    y0 = np.minimum(np.floor(y).astype(np.int64), height - 2) if height > 1 else np.zeros_like(v)
+    x1, y1 = np.minimum(x0 + 1, width - 1), np.minimum(y0 + 1, height - 1)
+    corners = np.stack(
+        [depth[y0, x0], depth[y0, x1], depth[y1, x0], depth[y1, x1]], axis=-1
+    ).astype(np.float64)
+    fx, fy = x - x0, y - y0
+    weights = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=-1)
+    complete = (corners > 0).all(axis=-1)
+    inverse = (weights / np.where(corners > 0, corners, 1.0)).sum(axis=-1)
+    return np.where(complete, 1.0 / np.where(complete, inverse, 1.0), nearest)
 
 
 def cull(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:

@@ -22,7 +22,7 @@ import torch
 from ddnerf import record
 from ddnerf.data import Views
 from ddnerf.data.bag_stream import BagStream
-from ddnerf.data.load import room_root
+from ddnerf.data.load import apartment_root, room_root
 from ddnerf.data.partition import agent_parts
 from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.eval import mapping
@@ -78,7 +78,8 @@ class MappingTask(Task):
                 raise ValueError("train.rounds=null needs train.mode=online (frames that arrive)")
             ends = np.cumsum([len(p) for p in parts])
             team = [(int(e - len(p)), int(e)) for p, e in zip(parts, ends)]
-            t.rounds = self._stream(train.subset(np.concatenate(parts)), team).rounds_to_receive()
+            arrival = self._stream(train.subset(np.concatenate(parts)), team).rounds_to_receive()
+            t.rounds = arrival + round(t.after_arrival * arrival)
         need = self.stream.rounds_to_receive()
         if self.rank == 0 and t.rounds < need:
             log.warning(
@@ -104,12 +105,14 @@ class MappingTask(Task):
         return FrameStream(segments, online, t.frames_per_round, t.keyframe_every)
 
     def _gt_mesh_path(self, data_dir: Path) -> Path | None:
-        """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's."""
+        """The ground-truth mesh: ``dataset.gt_mesh``, or the generated room's or apartment's."""
         d = self.cfg.dataset
         if getattr(d, "gt_mesh", None):
             return Path(d.gt_mesh)
         if d.name == "room":
             return room_root(d, data_dir) / "mesh.ply"
+        if d.name == "apartment":
+            return apartment_root(d, data_dir) / "mesh.ply"
         return None
 
     def loss_fn(self, model, views: Views, gen: torch.Generator, faults: Faults) -> LossFn:

@@ -123,3 +123,19 @@ def test_unseen_completion_counts_only_what_the_others_saw():
     assert score["completion_unseen"][1] == 100.0  # agent 0's wall: there
     assert score["completion_ratio"] == pytest.approx(50.0, abs=2.0)
     assert score["accuracy_cm"] < 3.0  # sampling spacing only: the surfaces coincide
+
+
+def test_the_apartment_preset_as_the_readme_gives_it(tmp_path):
+    """``+experiment=apartment`` with no team size and no mesh path: 3 robots, the budget from
+    the frame count (2 rounds to arrive at 3 frames per round, then half as many again) and
+    the mesh metrics against the apartment's own ground truth."""
+    tiny = [a for a in TINY_SDF if not a.startswith(("train.rounds=", "train.frames_per_round="))]
+    small = ["dataset.frames=7", "dataset.resolution=16", "dataset.hold_every=4"]
+    args = ["+experiment=apartment", *tiny, *small, "train.frames_per_round=3"]
+    proc = run([*args, "train.after_arrival=0.5"], tmp_path / "run")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = results(tmp_path / "run")
+    assert len(out["per_agent"]) == 3 and out["rounds"] == 2 + 1
+    assert all(len(a["train_views"]) == 5 for a in out["per_agent"])  # 7 frames, 2 held out
+    assert out["mapping"]["gt_mesh"].endswith("mesh.ply")
+    assert all(0.0 <= a["mesh"]["completion_ratio"] <= 100.0 for a in out["per_agent"])

@@ -132,11 +132,13 @@ def test_team_size_is_torchruns_world_size_unless_given():
 
 
 def test_the_apartment_preset_derives_its_budget_and_hold_out_from_the_data():
-    cfg = composed("+experiment=apartment", "agents=3")
+    cfg = composed("+experiment=apartment")  # as the README gives it: no team size
     assert (cfg.dataset.name, cfg.dataset.trajectories, cfg.train.rounds) == ("apartment", 3, None)
     assert cfg.algorithm.rho == FIELDS["sdf"].config.RHO and cfg.task == "mapping"
     other = composed("+experiment=apartment", "agents=2", "dataset=replica", "dataset.root=x")
     assert other.dataset.trajectories == 2  # any Replica folder: one trajectory per robot
+    server = composed("+experiment=apartment", "algorithm=centralized")
+    assert server.dataset.trajectories == 3  # the server holds the default team's trajectories
     with pytest.raises(ValueError, match="dataset.rooms=0 must be an integer in 2..6"):
         to_config({"dataset": {"name": "apartment", "rooms": 0}})
     with pytest.raises(ValueError, match="model.culling='icp' is unknown"):

@@ -373,10 +373,15 @@ def test_visibility_on_a_wall(two_cameras):
             [-1.75, 1.25, -2.0],  # cam 0: u′ = 0.5, v′ = 0.5 → pixel (0, 0), no measurement
             [0.75, 1.0, -2.0],  # cam 0: u′ = 5.5, v′ = 1 → pixel (5, 1), obstacle at depth 1
             [0.75, 0.9, -2.0],  # cam 0: v′ = 1.2 → pixel (5, 1) as well
-            [0.75, 1.1, -2.0],  # cam 0: v′ = 0.8 → pixel (5, 0), wall at 2
+            # cam 0: v′ = 0.2 → pixel (5, 0), wall at 2, nearer row 0's centres than the
+            # obstacle's row (at v′ = 0.8 the depth on its ray would be 1/(0.7/2 + 0.3/1))
+            [0.75, 1.4, -2.0],
             # cam 1: q = (−z, y, x) = (−0.4, 0.5, −2): d = 2, u′ = 3.2, v′ = 2 → pixel (3, 2)
             [-2.0, 0.5, 0.4],
             [-2.0, 0.0, 0.0],  # cam 1 centre; cam 0: d = 0
+            # cam 0: 0.04 behind the wall in z-depth, but u′ = 7.92 so the ray is
+            # √(1 + 0.98²) = 1.40 long per unit of z-depth: 0.056 behind along it
+            [2.0, 0.0, -2.04],
         ]
     )
     expected = np.array(
@@ -393,10 +398,32 @@ def test_visibility_on_a_wall(two_cameras):
             [True, False],
             [False, True],
             [False, True],
+            [False, False],
         ]
     )
     np.testing.assert_array_equal(visibility(points, two_cameras, tolerance=0.05), expected)
     np.testing.assert_array_equal(cull(points, two_cameras, 0.05), points[expected.any(1)])
+
+
+def test_the_back_of_a_thin_wall_seen_at_a_grazing_angle_is_hidden():
+    """A 6 cm wall along the camera's line of sight: its front face at x = 0.5 is seen from
+    z-depth 1 to 4, its back face at x = 0.56 never. At 80 px and 90° a pixel's centre ray hits
+    the front face up to a few cm of z-depth nearer than a back-face point projecting into the
+    same pixel, within a 3 cm z-depth slack: the pixel centre's depth lets it through."""
+    width, height, f = 80, 60, 40.0
+    rows, cols = np.mgrid[0:height, 0:width] + 0.5
+    x_per_depth = (cols - 40.0) / f  # camera looking down -z: a ray's x per unit z-depth
+    depth = np.where(x_per_depth > 0, 0.5 / np.maximum(x_per_depth, 1e-9), 0.0)
+    depth = np.where((depth > 1.0) & (depth < 4.0), depth, 0.0).astype(np.float32)
+    views = Views(
+        images=np.zeros((1, height, width, 3), np.float32), poses=np.eye(4, dtype=np.float32)[None],
+        focal=f, height=height, width=width, near=0.1, far=5.0, names=["a"], depths=depth[None],
+    )
+    z = -np.linspace(1.2, 3.5, 200)  # the four pixels around each projection measured
+    front = np.stack([np.full_like(z, 0.5), np.zeros_like(z), z], axis=1)
+    back = front + [0.06, 0.0, 0.0]
+    assert visibility(front, views, 0.03).all()
+    assert not visibility(back, views, 0.03).any()
 
 
 def test_visibility_needs_depths(two_cameras):
