@@ -65,9 +65,8 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     With ``reuse``, a finished run folder whose resolved config equals this job's is read
     instead of run again; ``results["reused"]`` then holds the time its results.json was written.
     """
-    overrides = [*overrides, "train.progress=false"]
     done = run_dir / "results.json"
-    if reuse and done.exists() and json.loads(done.read_text())["config"] == resolved(overrides):
+    if reuse and finished(run_dir, overrides):
         results = json.loads(done.read_text())
         stamp = datetime.fromtimestamp(done.stat().st_mtime, timezone.utc)
         results["reused"] = stamp.strftime("%Y-%m-%d %H:%M UTC")
@@ -76,6 +75,7 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
         print(f"reusing {run_dir} ({results['reused']})", flush=True)
         return results
     shutil.rmtree(run_dir, ignore_errors=True)
+    overrides = [*overrides, "train.progress=false"]
     cmd = [sys.executable, "-m", "ddnerf.train", *overrides, f"hydra.run.dir={run_dir}"]
     print("$", shlex.join(cmd[1:]), flush=True)
     t0 = time.perf_counter()
@@ -84,6 +84,19 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     results["job_wall_s"] = time.perf_counter() - t0
     (run_dir / "job_wall_s.txt").write_text(f"{results['job_wall_s']:.1f}\n")
     return results
+
+
+def finished(run_dir: Path, overrides: list[str]) -> bool:
+    """Whether ``run_dir`` holds a finished run of exactly the config these overrides compose,
+    as ``run_job`` runs it (``overrides`` as it gets them)."""
+    done = run_dir / "results.json"
+    if not done.exists():
+        return False
+    recorded = json.loads(done.read_text())["config"]
+    as_run = resolved([*overrides, "train.progress=false"])
+    if as_run["train"]["rounds"] is None:  # an online run records the budget it derived
+        as_run["train"]["rounds"] = recorded["train"]["rounds"]
+    return recorded == as_run
 
 
 def resolved(overrides: list[str]) -> dict:

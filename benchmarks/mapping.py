@@ -17,7 +17,8 @@ communication table, and one picture per apartment of every map beside the groun
 
     python benchmarks/mapping.py                       # 5 apartments x 8 jobs (about 2 h)
     python benchmarks/mapping.py --methods centralized,cadmm,independent
-    python benchmarks/mapping.py --reuse               # rebuild the report from finished runs
+    python benchmarks/mapping.py --reuse               # run only the jobs not finished yet
+    python benchmarks/mapping.py --report              # the report of the finished jobs alone
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import REPO, machine, machine_block, run_job  # noqa: E402
+from common import REPO, finished, machine, machine_block, run_job  # noqa: E402
 
 RUNS = REPO / "benchmarks" / "runs" / "mapping"
 RESULTS = REPO / "benchmarks" / "results" / "mapping"
@@ -70,6 +71,10 @@ def main() -> None:
     parser.add_argument("--seeds", default="0,1,2,3,4", help="apartments of the family")
     parser.add_argument("--methods", default=",".join(METHODS), help="comma-separated subset")
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs")
+    parser.add_argument(
+        "--report", action="store_true",
+        help="start no job: the report of the finished runs among the jobs asked for",
+    )
     parser.add_argument("--runs", type=Path, default=RUNS)
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -87,7 +92,13 @@ def main() -> None:
             for method in (m for m in phase if m in methods):
                 name = job_name(method, seed)
                 overrides = [*SETTING, *job_overrides(method, seed)]
-                done[method, seed] = run_job(overrides, args.runs / name, reuse=args.reuse)
+                if args.report and not finished(args.runs / name, overrides):
+                    print(f"not run with this config: {name}", flush=True)
+                    continue
+                reuse = args.reuse or args.report
+                done[method, seed] = run_job(overrides, args.runs / name, reuse=reuse)
+    if not done:
+        sys.exit("no finished job to report on")
     from mapping_report import write_report
 
     args.results.mkdir(parents=True, exist_ok=True)

@@ -52,7 +52,7 @@ class SDFConfig(ModelConfig, HashGridSettings):
 
     KIND: ClassVar[str] = "sdf"
     TASK: ClassVar[str] = "mapping"
-    RHO: ClassVar[float] = 1e-2  # of 1e-4..1e-1 on the procedural room (benchmarks/mapping.py)
+    RHO: ClassVar[float] = 1e-2  # the best of 1e-4..1e-1 on the procedural room (2026-12-13)
 
     width: int = 32
     hash_levels: int = 16
