@@ -194,16 +194,16 @@ ABLATION = {
 
 
 def ablation_table(done: dict) -> list[str]:
-    """The server with each choice of the preset undone, on the apartments that ran both."""
+    """The server with each choice of the preset undone, on the apartments where all ran."""
     lines = [
         "| server | apartments | comp. ratio (%) | acc. (cm) | F-score (%) | comp. on unseen "
         "part (%) | job (min) |",
         "|---|---|---|---|---|---|---|",
     ]
+    family = [s for s in seeds(done) if all((m, s) in done for m in ABLATION)]
+    if not family:  # every row on the same apartments: those where every variant ran
+        return lines
     for method, text in ABLATION.items():
-        family = [s for s in seeds(done) if (method, s) in done]
-        if not family:
-            continue
         runs = [done[method, s] for s in family]
         cells = [
             mean_worst([mesh(r, 0)["completion_ratio"] for r in runs], True),
