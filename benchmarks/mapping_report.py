@@ -185,6 +185,50 @@ def seed_table(done: dict, runs: Path) -> list[str]:
     return lines
 
 
+def sampling_table(done: dict, runs: Path) -> list[str]:
+    """Per apartment, what the point sampling alone costs: the ground truth scored against an
+    independent resampling of itself, and the server's mesh, each with Co-SLAM's fixed 200 000
+    points per mesh and with the points per m² the runs use (``mapping.surface_samples``)."""
+    import trimesh
+
+    from ddnerf.config import to_config
+    from ddnerf.data import load_dataset
+    from ddnerf.data.partition import agent_parts
+    from ddnerf.eval import mapping
+
+    lines = [
+        "| apartment | ground-truth surface (m²) | points per mesh | ground-truth points | "
+        "ground truth vs its resampling: acc. (cm) / comp. ratio (%) | server: acc. (cm) / "
+        "comp. ratio (%) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for seed in seeds(done):
+        res = done.get(("centralized", seed))
+        if res is None:
+            continue
+        cfg, run_dir = to_config(res["config"]), runs / f"s{seed}_centralized"
+        train, _ = load_dataset(cfg.dataset, run_dir / "data")
+        owner = np.zeros(len(train), dtype=np.int64)
+        for a, idx in enumerate(agent_parts(train, res["agents"], cfg.dataset.partition)):
+            owner[idx] = a
+        found = sorted((run_dir / "data").glob("apartment_s*/mesh.ply"))
+        if not found:
+            continue
+        gt = mapping.load_gt_mesh(found[0])
+        server = trimesh.load(run_dir / "meshes" / "agent_0.ply", process=False)
+        for label, count in (("200 000 (fixed)", None), ("1 500 per m²", mapping.surface_samples)):
+            n_gt = count(gt) if count else mapping.SAMPLES
+            truth = mapping.GroundTruth(gt, train, owner, n_gt, seed)
+            itself = truth.score(gt, n_gt, seed + 1)
+            mine = truth.score(server, count(server) if count else mapping.SAMPLES, seed + 1)
+            lines.append(
+                f"| {seed} | {gt.area:.0f} | {label} | {n_gt:,} | {itself['accuracy_cm']:.2f} / "
+                f"{itself['completion_ratio']:.1f} | {mine['accuracy_cm']:.2f} / "
+                f"{mine['completion_ratio']:.1f} |"
+            )
+    return lines
+
+
 ABLATION = {
     "centralized": "the preset",
     "centralized_keyframe5": "keyframe every 5th frame (not every frame)",
@@ -361,6 +405,18 @@ def write_report(
         "## Per apartment",
         "",
         *seed_table(done, runs),
+        "",
+    ]
+    lines += [
+        "## What the point sampling costs",
+        "",
+        "The metrics compare point samples, so a perfect map still lies some way from the "
+        "nearest ground-truth sample. With a fixed count that floor grows with the scene; the "
+        "runs sample each mesh at 1 500 points per m² (at least 200 000; "
+        "docs/mapping-evaluation.md). The server's mesh below is each apartment's "
+        "`centralized` job, scored both ways (the per-m² rows are the numbers above).",
+        "",
+        *sampling_table(done, runs),
         "",
     ]
     for seed in family:

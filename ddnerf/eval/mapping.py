@@ -29,7 +29,7 @@ import trimesh
 
 from ddnerf.data.rays import view_rays
 from ddnerf.data.views import Views
-from ddnerf.eval.mesh import extract_mesh, render_mesh, save_figure, write_mesh
+from ddnerf.eval.mesh import extract_mesh, render_mesh, sample_surface, save_figure, write_mesh
 from ddnerf.eval.mesh_metrics import (
     VISIBLE_TOLERANCE,
     completion_ratio,
@@ -49,7 +49,22 @@ THRESHOLD = 0.05
 """Distance (scene units, metres) under which a point counts as reconstructed: 5 cm."""
 
 SAMPLES = 200_000
-"""Points sampled on each mesh (before culling) for the mesh metrics, as in Co-SLAM."""
+"""The fewest points sampled on a mesh (before culling) for the mesh metrics: Co-SLAM's count."""
+
+SAMPLES_PER_M2 = 1_500
+"""Points sampled per square metre of a mesh's surface, up to ``MAX_SAMPLES``. Metrics on
+points are only as fine as the points: a fixed count spreads thin over a large scene (200 000
+points on a 527 m² apartment score the ground truth against a resampling of itself at 2.5 cm
+accuracy and 95 % completion ratio; this density, at 1.3 cm and 100 %)."""
+
+MAX_SAMPLES = 2_000_000
+"""The most points sampled on one mesh (a field's mesh can hold large invented surfaces)."""
+
+
+def surface_samples(mesh: trimesh.Trimesh) -> int:
+    """Points to sample on ``mesh``: ``SAMPLES_PER_M2`` per square metre of its area, within
+    [``SAMPLES``, ``MAX_SAMPLES``]."""
+    return int(np.clip(round(SAMPLES_PER_M2 * float(mesh.area)), SAMPLES, MAX_SAMPLES))
 
 
 def scene_bounds(views: Views, pad: float, per_view: int = 20_000) -> np.ndarray:
@@ -134,21 +149,29 @@ class GroundTruth:
         seed: int,
         culling: str = "ddnerf",
     ) -> None:
-        points = culled_points(mesh, cameras, samples, seed, culling)
-        self.points, self.owner, self.culling = points, np.asarray(owner), culling
-        self.seen = visibility(points, cameras, VISIBLE_TOLERANCE)
+        owner = np.asarray(owner, dtype=np.int64)
+        if culling == "ddnerf":  # the culling is the visibility: test each point once
+            points = sample_surface(mesh, samples, seed)
+            seen = visibility(points, cameras, VISIBLE_TOLERANCE, owner)
+            keep = seen.any(axis=1)
+            points, seen = points[keep], seen[keep]
+        else:
+            points = culled_points(mesh, cameras, samples, seed, culling)
+            seen = visibility(points, cameras, VISIBLE_TOLERANCE, owner)
+        self.points, self.owner, self.culling = points, owner, culling
+        self.seen = seen  # [P, agents]: which trajectories saw each point
         self.mesh, self.cameras = mesh, cameras
 
     def unseen_by(self, agent: int) -> np.ndarray:
         """Mask [P]: points seen by another trajectory's cameras and none of ``agent``'s."""
-        return seen_only_by_others(self.seen, self.owner, agent)
+        return seen_only_by_others(self.seen, np.arange(self.seen.shape[1]), agent)
 
     def score(self, mesh: trimesh.Trimesh, samples: int, seed: int) -> dict[str, Any]:
         """Mesh metrics of ``mesh`` (culled to the cameras) and, per trajectory a, the
         completion ratio on the surface only the other trajectories saw."""
         pred = culled_points(mesh, self.cameras, samples, seed, self.culling)
         out: dict[str, Any] = mesh_metrics(pred, self.points, THRESHOLD)
-        agents = int(self.owner.max()) + 1
+        agents = self.seen.shape[1]
         out["completion_unseen"] = [
             _or_none(completion_ratio(pred, self.points[self.unseen_by(a)], THRESHOLD))
             for a in range(agents)
@@ -213,7 +236,8 @@ def visible_part(mesh: trimesh.Trimesh, cameras: Views) -> trimesh.Trimesh:
         return mesh
     step = -(-len(cameras) // PICTURE_CAMERAS)
     some = cameras.subset(np.arange(0, len(cameras), step))
-    keep = visibility(mesh.triangles_center, some, VISIBLE_TOLERANCE).any(axis=1)
+    one = np.zeros(len(some), dtype=np.int64)  # a single column: seen by any of them
+    keep = visibility(mesh.triangles_center, some, VISIBLE_TOLERANCE, one)[:, 0]
     part = mesh.copy()
     part.update_faces(keep)
     part.remove_unreferenced_vertices()

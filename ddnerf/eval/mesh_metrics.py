@@ -15,6 +15,7 @@ surfaces are culled to what the cameras could see, by one of the protocols in ``
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
@@ -43,17 +44,17 @@ def project(points: np.ndarray, views: Views, n: int) -> tuple[np.ndarray, np.nd
     Returns:
         (uv′ float64 [P, 2], only meaningful where d > 0; d float64 [P]).
     """
-    pose = np.asarray(views.poses[n], dtype=np.float64)
-    q = (points - pose[:3, 3]) @ pose[:3, :3]
-    depth = -q[:, 2]
+    q, depth = project_camera(points, views, n)
     fx, fy, cx, cy = views.camera(n)
     safe = np.where(depth > 0, depth, 1.0)
     uv = np.stack([cx + fx * q[:, 0] / safe, cy - fy * q[:, 1] / safe], axis=-1)
     return uv, depth
 
 
-def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
-    """Which views saw each point: bool [P, N].
+def visibility(
+    points: np.ndarray, views: Views, tolerance: float, groups: np.ndarray | None = None
+) -> np.ndarray:
+    """Which views (or groups of views) saw each point: bool [P, N], or [P, G] with ``groups``.
 
     Point p is visible in view n when, with (u′, v′, d) from ``project`` and (u, v) = (⌊u′⌋, ⌊v′⌋):
     d > 0, 0 ≤ u < W, 0 ≤ v < H, a depth D was measured there (``measured_depth``: the
@@ -62,30 +63,95 @@ def visibility(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray
     ray's direction per unit of z-depth. Both matter for thin walls seen at a grazing angle:
     the pixel centre's depth, or a z-depth difference, would let the wall's back face through.
 
+    Only the points of the blocks a view can reach (``Blocks.reachable``) are projected into
+    it, and only those not behind the deepest of the 3×3 pixels around them are interpolated;
+    both tests are conservative, so the answer is the same as testing every point fully.
+
     Args:
         points: float [P, 3] world points.
         views: views with ``depths``.
         tolerance: slack in scene units for points on (or just behind) the observed surface.
+        groups: int [N] the column of each view (e.g. its trajectory): column g is true where
+            some view of group g saw the point. None: one column per view.
     """
     points = _as_points(points, "points")
     if views.depths is None:
         raise ValueError("visibility needs views with depth maps (views.depths is None)")
     if not tolerance >= 0:
         raise ValueError(f"tolerance must be >= 0, got {tolerance}")
-    out = np.zeros((len(points), len(views)), dtype=bool)
+    groups = np.arange(len(views)) if groups is None else np.asarray(groups, dtype=np.int64)
+    if groups.shape != (len(views),) or (len(groups) and groups.min() < 0):
+        raise ValueError(f"groups must be [N={len(views)}] non-negative ints, got {groups.shape}")
+    out = np.zeros((len(points), int(groups.max(initial=-1)) + 1), dtype=bool)
+    blocks = Blocks(points)
     for n in range(len(views)):
-        uv, depth = project(points, views, n)
+        depths = np.asarray(views.depths[n])
+        reach = float(depths.max(initial=0.0)) + tolerance  # no point beyond it passes
+        near = np.flatnonzero(blocks.reachable(views, n, reach))
+        if not len(near):
+            continue
+        uv, depth = project(points[near], views, n)
         inside = (
             (depth > 0)
             & (uv[:, 0] >= 0) & (uv[:, 0] < views.width)
             & (uv[:, 1] >= 0) & (uv[:, 1] < views.height)
         )
         idx = np.flatnonzero(inside)
-        measured = measured_depth(np.asarray(views.depths[n]), uv[idx])
+        # the depth measured on p's ray is at most the deepest of the 3×3 pixels around p's
+        # (``measured_depth`` reads 4 of them), so points behind that are occluded for sure
+        deepest = cv2.dilate(depths.astype(np.float32), np.ones((3, 3), np.uint8))
+        u, v = uv[idx, 0].astype(np.int64), uv[idx, 1].astype(np.int64)
+        idx = idx[depth[idx] <= deepest[v, u] + tolerance]
+        measured = measured_depth(depths, uv[idx])
         fx, fy, cx, cy = views.camera(n)
         ray = np.sqrt(1.0 + ((uv[idx, 0] - cx) / fx) ** 2 + ((uv[idx, 1] - cy) / fy) ** 2)
-        out[idx, n] = (measured > 0) & ((depth[idx] - measured) * ray <= tolerance)
+        seen = (measured > 0) & ((depth[idx] - measured) * ray <= tolerance)
+        out[near[idx[seen]], groups[n]] = True
     return out
+
+
+class Blocks:
+    """Points bucketed into cubic blocks (``BLOCKS`` along the longest side of their box), each
+    bounded by a sphere, so that a view projects only the points of blocks it can reach."""
+
+    BLOCKS = 24
+
+    def __init__(self, points: np.ndarray) -> None:
+        lo = points.min(axis=0) if len(points) else np.zeros(3)
+        side = max(float((points.max(axis=0) - lo).max()) if len(points) else 0.0, 1e-9)
+        ijk = np.minimum(np.floor((points - lo) * (self.BLOCKS / side)), self.BLOCKS - 1)
+        keys = (ijk.astype(np.int64) * [self.BLOCKS**2, self.BLOCKS, 1]).sum(axis=-1)
+        _, self.block = np.unique(keys, return_inverse=True)
+        self.block = self.block.reshape(-1)
+        count = np.bincount(self.block)
+        sums = np.stack([np.bincount(self.block, points[:, k]) for k in range(3)], axis=-1)
+        self.centres = sums / np.maximum(count, 1)[:, None]
+        reach = np.linalg.norm(points - self.centres[self.block], axis=-1)
+        self.radii = np.zeros(len(count))
+        np.maximum.at(self.radii, self.block, reach)
+
+    def reachable(self, views: Views, n: int, max_depth: float) -> np.ndarray:
+        """bool [P]: the points whose block's sphere meets view n's frustum up to z-depth
+        ``max_depth``. With q the camera coordinates and d = −q_z, the frustum is the cone
+        0 ≤ c_x d + f_x q_x ≤ W d, 0 ≤ c_y d − f_y q_y ≤ H d; a sphere (c, r) can meet a
+        half-space a·q ≥ 0 only if a·c ≥ −r‖a‖."""
+        centres, depth = project_camera(self.centres, views, n)
+        fx, fy, cx, cy = views.camera(n)
+        w, h = views.width, views.height
+        planes = np.array(
+            [[fx, 0.0, -cx], [-fx, 0.0, -(w - cx)], [0.0, -fy, -cy], [0.0, fy, -(h - cy)]]
+        )
+        margin = self.radii[:, None] * np.linalg.norm(planes, axis=-1)
+        ok = (centres @ planes.T >= -margin).all(axis=-1)
+        ok &= (depth + self.radii > 0) & (depth - self.radii <= max_depth)
+        return ok[self.block]
+
+
+def project_camera(points: np.ndarray, views: Views, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Camera coordinates q = Rᵀ (p − t) [P, 3] of world points in view n, and z-depths −q_z."""
+    pose = np.asarray(views.poses[n], dtype=np.float64)
+    q = (points - pose[:3, 3]) @ pose[:3, :3]
+    return q, -q[:, 2]
 
 
 def measured_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
@@ -119,7 +185,7 @@ def measured_depth(depth: np.ndarray, uv: np.ndarray) -> np.ndarray:
 def cull(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
     """The points visible in at least one view: points[any_n visibility[:, n]], [P′, 3]."""
     points = _as_points(points, "points")
-    return points[visibility(points, views, tolerance).any(axis=1)]
+    return points[visibility(points, views, tolerance, np.zeros(len(views), np.int64))[:, 0]]
 
 
 def in_any_frustum(points: np.ndarray, views: Views) -> np.ndarray:

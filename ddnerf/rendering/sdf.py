@@ -140,6 +140,7 @@ def surface_render(
     samples: int,
     chunk: int,
     bounds: Tensor | None = None,
+    segment: int = 16,
 ) -> tuple[Tensor, Tensor]:
     """Depth [B] and colour [B, 3] of the first surface along each ray (evaluation).
 
@@ -149,6 +150,10 @@ def surface_render(
     ŝ_i > 0 ≥ ŝ_{i+1} the depth is interpolated linearly, t* = t_i + ŝ_i (t_{i+1} − t_i) /
     (ŝ_i − ŝ_{i+1}), and the colour is the field's there. Rays without a crossing get depth 0
     and colour 0 (like a pixel that measured nothing).
+
+    The samples are taken ``segment`` at a time from near to far, and a ray that has crossed
+    stops being sampled: the same answer as sampling every depth, for the samples up to the
+    first surface.
     """
     depth_out, rgb_out = [], []
     for o, d in zip(origins.split(chunk), dirs.split(chunk)):
@@ -157,12 +162,21 @@ def surface_render(
         if bounds is not None:
             hi = torch.maximum(torch.minimum(hi, box_exit(o, d, bounds)), lo + 1e-6)
         t = stratified_samples(lo, hi, samples)
-        s, _ = field(o[:, None, :] + t[..., None] * d[:, None, :])
-        i, found = first_crossing(s)
-        s0, s1 = s.gather(1, i[:, None])[:, 0], s.gather(1, i[:, None] + 1)[:, 0]
-        t0, t1 = t.gather(1, i[:, None])[:, 0], t.gather(1, i[:, None] + 1)[:, 0]
-        t_star = t0 + s0 * (t1 - t0) / (s0 - s1).clamp(min=1e-12)
-        t_star = torch.where(found, t_star, torch.zeros_like(t_star))
+        t_star = torch.zeros_like(lo)
+        found = torch.zeros_like(lo, dtype=torch.bool)
+        rays = torch.arange(len(lo), device=o.device)  # those with no crossing yet
+        for start in range(0, samples - 1, segment):
+            ts = t[rays, start : start + segment + 1]  # one sample shared with the next
+            s, _ = field(o[rays, None, :] + ts[..., None] * d[rays, None, :])
+            i, hit = first_crossing(s)
+            s0, s1 = s.gather(1, i[:, None])[:, 0], s.gather(1, i[:, None] + 1)[:, 0]
+            t0, t1 = ts.gather(1, i[:, None])[:, 0], ts.gather(1, i[:, None] + 1)[:, 0]
+            crossed = rays[hit]
+            t_star[crossed] = (t0 + s0 * (t1 - t0) / (s0 - s1).clamp(min=1e-12))[hit]
+            found[crossed] = True
+            rays = rays[~hit]
+            if not len(rays):
+                break
         rgb = field(o + t_star[:, None] * d)[1] * found[:, None]
         depth_out.append(t_star)
         rgb_out.append(rgb)

@@ -68,7 +68,8 @@ class MappingTask(Task):
         if self.gt_mesh is not None:
             mesh = mapping.load_gt_mesh(self.gt_mesh)
             self.truth = mapping.GroundTruth(
-                mesh, train, owner, mapping.SAMPLES, cfg.seed, culling=cfg.model.culling
+                mesh, train, owner, mapping.surface_samples(mesh), cfg.seed,
+                culling=cfg.model.culling,
             )
         if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
             pad = 2 * cfg.model.truncation
@@ -170,7 +171,7 @@ class MappingTask(Task):
         scores["lpips"] = None  # not defined for this task's renders: see results["mapping"]
         scores["mesh"] = None
         if self.truth is not None:
-            scores["mesh"] = self.truth.score(mesh, mapping.SAMPLES, cfg.seed + 1)
+            scores["mesh"] = self.truth.score(mesh, mapping.surface_samples(mesh), cfg.seed + 1)
             if rank == 0:
                 mapping.save_overview(self.truth.mesh, box, mesh_dir / "gt.png", self.cameras)
         return scores

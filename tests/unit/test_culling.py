@@ -6,7 +6,15 @@ import trimesh
 
 from ddnerf.data.views import Views
 from ddnerf.eval import mapping
-from ddnerf.eval.mesh_metrics import CULLING, culled_points, frustum_culled, in_any_frustum
+from ddnerf.eval.mesh_metrics import (
+    CULLING,
+    culled_points,
+    frustum_culled,
+    in_any_frustum,
+    measured_depth,
+    project,
+    visibility,
+)
 
 
 def one_camera() -> Views:
@@ -64,3 +72,70 @@ def test_ground_truth_scores_with_the_chosen_protocol():
     with pytest.raises(ValueError, match=r"culling='co-slam' is not one of \['ddnerf', 'nice-sl"):
         mapping.GroundTruth(SCENE, views, owner, 100, 0, culling="co-slam")
     assert sorted(CULLING) == ["ddnerf", "nice-slam"]
+
+
+def random_cameras(n: int, rng: np.random.Generator) -> Views:
+    """n 24 x 18 cameras at random poses inside a 4 m box, with blocky depth maps (0 for
+    pixels that measured nothing) that put steps between neighbouring pixels."""
+    poses = np.tile(np.eye(4), (n, 1, 1))
+    for k in range(n):
+        q, r = np.linalg.qr(rng.normal(size=(3, 3)))
+        poses[k, :3, :3] = q * np.sign(np.diag(r)) * np.sign(np.linalg.det(q))
+        poses[k, :3, 3] = rng.uniform(-2.0, 2.0, 3)
+    blocks = rng.uniform(0.5, 4.0, (n, 6, 8)) * (rng.random((n, 6, 8)) > 0.15)
+    depths = np.repeat(np.repeat(blocks, 3, axis=1), 3, axis=2)
+    depths *= rng.uniform(0.97, 1.03, depths.shape)
+    return Views(
+        images=np.zeros((n, 18, 24, 3), np.float32), poses=poses.astype(np.float32),
+        focal=12.0, height=18, width=24, near=0.1, far=6.0, names=[f"v{k}" for k in range(n)],
+        depths=depths.astype(np.float32),
+    )
+
+
+def visible_one_by_one(points: np.ndarray, views: Views, tolerance: float) -> np.ndarray:
+    """``visibility``'s rule applied to every point in every view, with no shortcut."""
+    out = np.zeros((len(points), len(views)), dtype=bool)
+    for n in range(len(views)):
+        uv, depth = project(points, views, n)
+        fx, fy, cx, cy = views.camera(n)
+        for p in range(len(points)):
+            (u, v), d = uv[p], depth[p]
+            if d > 0 and 0 <= u < views.width and 0 <= v < views.height:
+                measured = measured_depth(views.depths[n], uv[p : p + 1])[0]
+                ray = np.sqrt(1.0 + ((u - cx) / fx) ** 2 + ((v - cy) / fy) ** 2)
+                out[p, n] = measured > 0 and (d - measured) * ray <= tolerance
+    return out
+
+
+def test_visibility_skips_only_points_that_cannot_pass():
+    """The block and 3×3-pixel shortcuts give the answer of testing every point in every view,
+    for points anywhere in the box and points on (or just behind) what each view measured."""
+    rng = np.random.default_rng(0)
+    views = random_cameras(6, rng)
+    anywhere = rng.uniform(-3.0, 3.0, (600, 3))
+    on_surfaces = []
+    for n in range(len(views)):  # pixels' measured points, pushed up to 5 cm along the ray
+        v, u = rng.integers(0, 18, 120), rng.integers(0, 24, 120)
+        uv = np.stack([u + rng.random(120), v + rng.random(120)], axis=-1)
+        fx, fy, cx, cy = views.camera(n)
+        d = views.depths[n][v, u] + rng.uniform(-0.05, 0.05, 120)
+        q = np.stack([(uv[:, 0] - cx) / fx * d, -(uv[:, 1] - cy) / fy * d, -d], axis=-1)
+        on_surfaces.append(q @ views.poses[n, :3, :3].T + views.poses[n, :3, 3])
+    points = np.concatenate([anywhere, *on_surfaces])
+    expected = visible_one_by_one(points, views, 0.03)
+    assert 0.05 < expected.any(axis=1).mean() < 0.95  # both answers are common
+    np.testing.assert_array_equal(visibility(points, views, 0.03), expected)
+    groups = np.array([0, 0, 1, 2, 2, 2])  # a column per group: any of its views
+    by_group = visibility(points, views, 0.03, groups)
+    for g in range(3):
+        np.testing.assert_array_equal(by_group[:, g], expected[:, groups == g].any(axis=1))
+    with pytest.raises(ValueError, match="groups"):
+        visibility(points, views, 0.03, groups[:5])
+
+
+def test_surface_samples_follow_the_area():
+    """1 500 points per square metre between 200 000 and 2 000 000: a 10 m square (100 m²,
+    100 m²) gets the minimum, a 25 m one (625 m²) 937 500."""
+    assert mapping.surface_samples(square(0.0, 5.0)) == 200_000
+    assert mapping.surface_samples(square(0.0, 12.5)) == 937_500
+    assert mapping.surface_samples(square(0.0, 50.0)) == 2_000_000

@@ -57,6 +57,27 @@ def test_surface_render_finds_the_plane_exactly():
     assert (depth == 0).all() and (rgb == 0).all()
 
 
+class Slabs(torch.nn.Module):
+    """Two 4 cm slabs, around z = −1.5 (only where x > 0) and z = −3: the first surface a ray
+    from the origin meets depends on where it goes; colour tells the slabs apart."""
+
+    def forward(self, points):
+        z = points[..., 2]
+        near = torch.where(points[..., 0] > 0, (z + 1.5).abs() - 0.02, torch.full_like(z, 9.0))
+        far = (z + 3.0).abs() - 0.02
+        rgb = torch.stack([near < far, near >= far, z < -2], -1).float()
+        return torch.minimum(near, far) / TAU, rgb
+
+
+def test_surface_render_stops_each_ray_at_its_first_crossing_as_a_full_search_would():
+    o, d = rays(41)
+    full = surface_render(Slabs(), o, d, 0.1, 6.0, 96, 7, segment=96)
+    for segment in (1, 5, 16):
+        depth, rgb = surface_render(Slabs(), o, d, 0.1, 6.0, 96, 7, segment=segment)
+        assert torch.equal(depth, full[0]) and torch.equal(rgb, full[1])
+    assert (full[0] < 1.6).sum() == 20 and (full[0] > 2.9).sum() == 21  # both slabs are hit
+
+
 def test_weights_peak_at_the_first_crossing_and_ignore_surfaces_behind():
     t = torch.linspace(0.5, 4.0, 351)[None]
     s = ((2.0 - t) / TAU).clamp(-1, 1)  # a surface at 2 ...
@@ -171,3 +192,4 @@ def test_batcher_draws_only_measured_pixels_of_the_given_frames():
     assert (batch.depth[:100] == 4).all()
     assert set(batch.depth[100:].tolist()) == {1.0, 2.0}
     assert (batch.depth > 0).all() and (batcher.uniform().depth > 0).all()
+
