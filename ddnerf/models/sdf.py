@@ -155,18 +155,26 @@ class SDFField(nn.Module):
         lo, hi = self.bounds[0], self.bounds[1]
         return ((points - lo) / (hi - lo).max()).clamp(0.0, 1.0)
 
+    def _geometry(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        """[ŝ, g] [N, 1 + G] and the one-blob code [N, 3 B] at points [..., 3]."""
+        u = self.unit(points.reshape(-1, 3))
+        blob = one_blob(u, self.blob_bins)
+        return self.sdf_net(torch.cat((self.grid(u), blob), dim=-1)), blob
+
     def forward(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """ŝ [...] and rgb [..., 3] at points [..., 3]."""
         shape = points.shape[:-1]
-        u = self.unit(points.reshape(-1, 3))
-        blob = one_blob(u, self.blob_bins)
-        h = self.sdf_net(torch.cat((self.grid(u), blob), dim=-1))
+        h, blob = self._geometry(points)
         rgb = torch.sigmoid(self.color_net(torch.cat((h[:, 1:], blob), dim=-1)))
         return h[:, 0].reshape(shape), rgb.reshape(*shape, 3)
 
+    def distance(self, points: Tensor) -> Tensor:
+        """ŝ [...] alone at points [..., 3] (searching for surfaces: no colour computed)."""
+        return self._geometry(points)[0][:, 0].reshape(points.shape[:-1])
+
     def sdf(self, points: Tensor) -> Tensor:
         """Signed distance [N] in scene units at points [N, 3] (for marching cubes)."""
-        return self.truncation * self(points)[0]
+        return self.truncation * self.distance(points)
 
     def color(self, points: Tensor) -> Tensor:
         """Colour [N, 3] at points [N, 3] (the mesh's vertex colours)."""

@@ -144,7 +144,8 @@ def surface_render(
 ) -> tuple[Tensor, Tensor]:
     """Depth [B] and colour [B, 3] of the first surface along each ray (evaluation).
 
-    ŝ is evaluated at ``samples`` evenly spaced depths in [near, far], far shortened to where
+    ``field(x)`` gives (ŝ, rgb) and ``field.distance(x)`` ŝ alone (as ``SDFField``). ŝ is
+    evaluated at ``samples`` evenly spaced depths in [near, far], far shortened to where
     the ray leaves the box ``bounds`` [2, 3] when given (the field is only defined there);
     at the first crossing
     ŝ_i > 0 ≥ ŝ_{i+1} the depth is interpolated linearly, t* = t_i + ŝ_i (t_{i+1} − t_i) /
@@ -167,7 +168,7 @@ def surface_render(
         rays = torch.arange(len(lo), device=o.device)  # those with no crossing yet
         for start in range(0, samples - 1, segment):
             ts = t[rays, start : start + segment + 1]  # one sample shared with the next
-            s, _ = field(o[rays, None, :] + ts[..., None] * d[rays, None, :])
+            s = field.distance(o[rays, None, :] + ts[..., None] * d[rays, None, :])
             i, hit = first_crossing(s)
             s0, s1 = s.gather(1, i[:, None])[:, 0], s.gather(1, i[:, None] + 1)[:, 0]
             t0, t1 = ts.gather(1, i[:, None])[:, 0], ts.gather(1, i[:, None] + 1)[:, 0]

@@ -33,6 +33,9 @@ class Plane(torch.nn.Module):
         s = (points[..., 2] + self.depth) / TAU
         return s, torch.ones(*points.shape[:-1], 3) * 0.25
 
+    def distance(self, points):
+        return self(points)[0]
+
 
 def rays(n: int) -> tuple[torch.Tensor, torch.Tensor]:
     """n rays from the origin with camera-frame z = −1 (t is the z-depth)."""
@@ -67,6 +70,9 @@ class Slabs(torch.nn.Module):
         far = (z + 3.0).abs() - 0.02
         rgb = torch.stack([near < far, near >= far, z < -2], -1).float()
         return torch.minimum(near, far) / TAU, rgb
+
+    def distance(self, points):
+        return self(points)[0]
 
 
 def test_surface_render_stops_each_ray_at_its_first_crossing_as_a_full_search_would():
@@ -146,6 +152,15 @@ def test_field_learns_a_plane_from_depth():
     found, rgb = surface_render(field, o[::16], d[::16], 0.1, 3.0, 128, 64)
     assert (found - 1.7).abs().max() < 0.03
     assert (rgb - 0.3).abs().max() < 0.05
+
+
+def test_distance_alone_is_the_fields_own():
+    torch.manual_seed(0)
+    field = build_model(tiny_cfg(), torch.tensor([[0.0] * 3, [2.0, 1.0, 1.0]])).coarse
+    x = torch.rand(50, 4, 3) * 2
+    s, _ = field(x)
+    assert torch.equal(field.distance(x), s) and field.distance(x).shape == (50, 4)
+    assert torch.allclose(field.sdf(x.reshape(-1, 3)), field.truncation * s.reshape(-1))
 
 
 def test_sdf_config_is_checked():
