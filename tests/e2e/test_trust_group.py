@@ -82,10 +82,11 @@ def test_forged_store_entries_are_ignored_with_the_key_and_stop_the_team_without
         assert res["error"] is None, res
         assert res["got"] == {j: [float(j)] * 4 for j in range(3) if j != rank}
     unsigned = run_group(_forged_entries, 3, tmp_path, None, timeout_s=90)
-    # without a key the forged notice is believed: agent 2 stops at whichever of its meetings
-    # it reaches first after the notice was written (as the processes are scheduled)
-    stopped = r"agent 1 stopped \(forged stop\) before meeting [123]\b"
-    assert re.search(stopped, unsigned[2]["error"])
+    # without a key the forged notice is believed: every agent stops at its first meeting,
+    # whether or not it arrives last (a notice is read before the check-ins)
+    for rank in range(3):
+        stopped = rf"agent {rank}: agent 1 stopped \(forged stop\) before meeting 1$"
+        assert re.search(stopped, unsigned[rank]["error"]), unsigned[rank]
 
 
 def _forged_messages(rank: int, world_size: int, key: str) -> dict:
