@@ -31,7 +31,8 @@ TARGETS = {  # the targets, as (text, higher is better, bound)
     "server_acc": ("server accuracy ≤ 2.5 cm", False, 2.5),
     "gap": ("every C-ADMM robot within 3 F-points of the server", False, 3.0),
     "unseen": ("every C-ADMM robot ≥ 85 % completion on the zones it never saw", True, 85.0),
-    "minutes": ("at most 5 minutes per job (the slowest job of the apartment)", False, 5.0),
+    "minutes": ("at most 5 minutes per job (the apartment's slowest server, C-ADMM or robots-alone "
+                "job)", False, 5.0),
 }
 
 
@@ -81,7 +82,10 @@ def seed_numbers(done: dict, seed: int) -> dict[str, float | None]:
         out["gap"] = mesh(server, 0)["fscore"] - team_worst(team, "fscore")
     if team:
         out["unseen"] = team_unseen(team)
-    walls = [r["job_wall_s"] for (m, s), r in done.items() if s == seed and "job_wall_s" in r]
+    walls = [  # the main comparison's jobs: the ablation's may share the machine with other work
+        r["job_wall_s"] for (m, s), r in done.items()
+        if s == seed and m in LABELS and "job_wall_s" in r
+    ]
     out["minutes"] = max(walls) / 60 if walls else None
     return out
 
