@@ -457,13 +457,14 @@ def checkin(timeout_s: float, what: str) -> None:
 
 def _wait_for(keys: list[str], timeout_s: float, what: str, stops: bool = True) -> None:
     """Polls until every rank's entry ``keys[r]`` is in the store (and verifies, with a key);
-    with ``stops``, a rank's stop notice ends the wait, whether or not the others are there (so
-    who notices a stop does not depend on who arrives last)."""
+    with ``stops``, a rank's stop notice ends the wait."""
 
     def ready() -> bool:
-        if stops:  # first: a notice is honoured even when every entry is already there
+        if _store.check(keys) and not _unverified(keys):
+            return True
+        if stops:
             _raise_if_stopped(what)
-        return _store.check(keys) and not _unverified(keys)
+        return False
 
     def missing() -> list[int]:
         absent = [r for r, key in enumerate(keys) if not _store.check([key])]

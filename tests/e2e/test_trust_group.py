@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import time
 
 import pytest
 import torch
@@ -68,6 +69,8 @@ def _forged_entries(rank: int, world_size: int, key: str | None) -> dict:
     ex.configure(CommConfig(secret_file=key, timeout_s=20))  # after the forgeries (a barrier)
     try:
         for n in range(1, 4):
+            if rank == 1:  # late, so that the others are waiting when they read the store
+                time.sleep(1.0)
             ddist.checkin(20, f"meeting {n}")
     except Exception as e:
         return {"error": str(e)}
@@ -82,9 +85,9 @@ def test_forged_store_entries_are_ignored_with_the_key_and_stop_the_team_without
         assert res["error"] is None, res
         assert res["got"] == {j: [float(j)] * 4 for j in range(3) if j != rank}
     unsigned = run_group(_forged_entries, 3, tmp_path, None, timeout_s=90)
-    # without a key the forged notice is believed: every agent stops at its first meeting,
-    # whether or not it arrives last (a notice is read before the check-ins)
-    for rank in range(3):
+    # without a key the forged notice is believed: the agents waiting for the late agent 1 at
+    # the first meeting stop there (a notice ends a wait; one who arrives last has none)
+    for rank in (0, 2):
         stopped = rf"agent {rank}: agent 1 stopped \(forged stop\) before meeting 1$"
         assert re.search(stopped, unsigned[rank]["error"]), unsigned[rank]
 
