@@ -220,11 +220,14 @@ def sampling_table(done: dict, runs: Path) -> list[str]:
             continue
         gt = mapping.load_gt_mesh(found[0])
         server = trimesh.load(run_dir / "meshes" / "agent_0.ply", process=False)
-        for label, count in (("200 000 (fixed)", None), ("1 500 per m²", mapping.surface_samples)):
-            n_gt = count(gt) if count else mapping.SAMPLES
+        for label, count in (
+            ("200 000 (fixed)", lambda _: mapping.SAMPLES),
+            ("1 500 per m²", mapping.surface_samples),
+        ):
+            n_gt = count(gt)
             truth = mapping.GroundTruth(gt, train, owner, n_gt, seed)
             itself = truth.score(gt, n_gt, seed + 1)
-            mine = truth.score(server, count(server) if count else mapping.SAMPLES, seed + 1)
+            mine = truth.score(server, count(server), seed + 1)
             lines.append(
                 f"| {seed} | {gt.area:.0f} | {label} | {n_gt:,} | {itself['accuracy_cm']:.2f} / "
                 f"{itself['completion_ratio']:.1f} | {mine['accuracy_cm']:.2f} / "

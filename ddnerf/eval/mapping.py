@@ -149,16 +149,16 @@ class GroundTruth:
         seed: int,
         culling: str = "ddnerf",
     ) -> None:
-        owner = np.asarray(owner, dtype=np.int64)
-        if culling == "ddnerf":  # the culling is the visibility: test each point once
+        ours = culling == "ddnerf"  # its culling is the visibility: test each point once
+        if ours:
             points = sample_surface(mesh, samples, seed)
-            seen = visibility(points, cameras, VISIBLE_TOLERANCE, owner)
-            keep = seen.any(axis=1)
-            points, seen = points[keep], seen[keep]
         else:
             points = culled_points(mesh, cameras, samples, seed, culling)
-            seen = visibility(points, cameras, VISIBLE_TOLERANCE, owner)
-        self.points, self.owner, self.culling = points, owner, culling
+        seen = visibility(points, cameras, VISIBLE_TOLERANCE, np.asarray(owner, dtype=np.int64))
+        if ours:
+            keep = seen.any(axis=1)
+            points, seen = points[keep], seen[keep]
+        self.points, self.culling = points, culling
         self.seen = seen  # [P, agents]: which trajectories saw each point
         self.mesh, self.cameras = mesh, cameras
 

@@ -134,8 +134,8 @@ def test_visibility_skips_only_points_that_cannot_pass():
 
 
 def test_surface_samples_follow_the_area():
-    """1 500 points per square metre between 200 000 and 2 000 000: a 10 m square (100 m²,
-    100 m²) gets the minimum, a 25 m one (625 m²) 937 500."""
+    """1 500 points per square metre between 200 000 and 2 000 000: a 10 m square (100 m²)
+    gets the minimum, a 25 m one (625 m²) 937 500, a 100 m one the maximum."""
     assert mapping.surface_samples(square(0.0, 5.0)) == 200_000
     assert mapping.surface_samples(square(0.0, 12.5)) == 937_500
     assert mapping.surface_samples(square(0.0, 50.0)) == 2_000_000

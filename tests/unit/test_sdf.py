@@ -207,4 +207,3 @@ def test_batcher_draws_only_measured_pixels_of_the_given_frames():
     assert (batch.depth[:100] == 4).all()
     assert set(batch.depth[100:].tolist()) == {1.0, 2.0}
     assert (batch.depth > 0).all() and (batcher.uniform().depth > 0).all()
-
