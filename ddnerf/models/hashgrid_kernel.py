@@ -53,10 +53,17 @@ def _build() -> None:
 
 
 def _source_tag() -> str:
-    """A short hash of the C++ source, so that an edited kernel gets a fresh cache entry."""
+    """A short hash of the C++ source and of the torch it is built against, so that an edited
+    kernel, or another environment's torch, gets its own cache entry.
+
+    The build's command names torch's include folder: two environments sharing one cache entry
+    would each see the other's command as changed and recompile the library (tens of seconds)
+    on every switch between them.
+    """
     import hashlib
 
-    return hashlib.sha1(SOURCE.read_bytes()).hexdigest()[:10]
+    key = SOURCE.read_bytes() + f"{Path(torch.__file__).parent}|{torch.__version__}".encode()
+    return hashlib.sha1(key).hexdigest()[:10]
 
 
 @functools.cache

@@ -133,3 +133,12 @@ def test_build_leaves_nothing_in_the_source_tree() -> None:
     package = Path(hashgrid_kernel.__file__).parent
     built = [p.name for p in package.iterdir() if p.suffix in {".so", ".o", ".ninja"}]
     assert built == [] and not (package / "build").exists()
+
+
+def test_each_torch_installation_has_its_own_cache_entry(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the build command names torch's include folder: a shared entry would be rebuilt on every
+    # switch between two environments
+    here = hashgrid_kernel._source_tag()
+    assert hashgrid_kernel._source_tag() == here
+    monkeypatch.setattr(torch, "__file__", "/elsewhere/site-packages/torch/__init__.py")
+    assert hashgrid_kernel._source_tag() != here
