@@ -12,9 +12,11 @@ last good state on disk); bad input stops the run before training (exit code 2).
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,7 +86,8 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
             algo.flat.numel, algo.message_bytes / 1e6,
         )
     try:
-        _train(run, start)
+        with subnormals_flushed():
+            _train(run, start)
         _finish(run)
     except NonFiniteLoss as e:
         _stop_non_finite(run, e)
@@ -97,6 +100,24 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
     if info.is_main:
         recorder.merge()  # every rank has closed its part
     return 0
+
+
+@contextlib.contextmanager
+def subnormals_flushed() -> Iterator[None]:
+    """Within: subnormal floats count as zero on this thread of the CPU (torch's flag).
+
+    Training makes them all the time (Adam's second moment of a hash-table row that gets a
+    tiny gradient, a sigmoid far from the surface), and each takes a slow path through the
+    CPU: an RGB-D mapping step took 1.5-2.5 times as long with them (``benchmarks/
+    step_time.py``), more on larger scenes. Nothing a field or its optimiser resolves lies
+    below 1.2e-38. Only the training loop: scipy's k-d tree, which the mesh metrics use,
+    crashed with the flag on.
+    """
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | None:
