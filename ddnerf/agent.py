@@ -106,10 +106,10 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
 def subnormals_flushed() -> Iterator[None]:
     """Within: subnormal floats count as zero on this thread of the CPU (torch's flag).
 
-    Training makes them all the time (Adam's second moment of a hash-table row that gets a
-    tiny gradient, a sigmoid far from the surface), and each takes a slow path through the
-    CPU: an RGB-D mapping step took 1.5-2.5 times as long with them (``benchmarks/
-    step_time.py``), more on larger scenes. Nothing a field or its optimiser resolves lies
+    A trained field's step makes many (small gradients squared in Adam's second moments and
+    sigmoids far from the surface can underflow into that range), and each takes a slow path
+    through the CPU: a 1-thread RGB-D mapping step took 2.4-2.9 times as long with them
+    (``benchmarks/step_time.py``). Nothing a field or its optimiser resolves lies
     below 1.2e-38. Only the training loop: scipy's k-d tree, which the mesh metrics use,
     crashed with the flag on.
     """
