@@ -108,7 +108,7 @@ def subnormals_flushed() -> Iterator[None]:
 
     A trained field's step makes many (small gradients squared in Adam's second moments and
     sigmoids far from the surface can underflow into that range), and each takes a slow path
-    through the CPU: a 1-thread RGB-D mapping step took 2.4-2.9 times as long with them
+    through the CPU: a 1-thread RGB-D mapping step took 2.5-3.1 times as long with them
     (``benchmarks/step_time.py``). Nothing a field or its optimiser resolves lies
     below 1.2e-38. Only the training loop: scipy's k-d tree, which the mesh metrics use,
     crashed with the flag on.
