@@ -244,6 +244,12 @@ ABLATION = {
 }
 
 
+def not_run(methods) -> list[str]:  # noqa: ANN001
+    """The line a section shows instead of its table when its jobs are not in this report."""
+    return [f"Not run for this report (`python benchmarks/mapping.py --methods "
+            f"{','.join(methods)}`)."]
+
+
 def ablation_table(done: dict) -> list[str]:
     """The server with each choice of the preset undone, on the apartments where all ran."""
     lines = [
@@ -253,7 +259,7 @@ def ablation_table(done: dict) -> list[str]:
     ]
     family = [s for s in seeds(done) if all((m, s) in done for m in ABLATION)]
     if not family:  # every row on the same apartments: those where every variant ran
-        return lines
+        return not_run(ABLATION)
     for method, text in ABLATION.items():
         runs = [done[method, s] for s in family]
         cells = [
@@ -275,7 +281,10 @@ def every_table(done: dict) -> list[str]:
         "comp. on unseen part (%) | depth L1 (cm) |",
         "|---|---|---|---|---|---|",
     ]
-    for method, every in (("cadmm", 1), ("cadmm_every2", 2), ("cadmm_every4", 4)):
+    sweep = {"cadmm": 1, "cadmm_every2": 2, "cadmm_every4": 4}
+    if not any((m, s) in done for m in ("cadmm_every2", "cadmm_every4") for s in seeds(done)):
+        return not_run(sweep)
+    for method, every in sweep.items():
         runs = [done[method, s] for s in seeds(done) if (method, s) in done]
         if not runs:
             continue
