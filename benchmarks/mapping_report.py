@@ -19,7 +19,9 @@ from ddnerf.eval.mesh import save_figure
 MB = 1e6
 REPLICA_PIXELS = 1200 * 680
 TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4")
-LABELS = {  # the methods of the main comparison
+MAIN = ("centralized", "cadmm", "independent")
+"""The main comparison: the methods whose jobs the 5-minute target is about."""
+LABELS = {  # the methods of the per-method table
     "centralized": "centralized (server)",
     "cadmm": "C-ADMM",
     "independent": "independent",
@@ -82,9 +84,9 @@ def seed_numbers(done: dict, seed: int) -> dict[str, float | None]:
         out["gap"] = mesh(server, 0)["fscore"] - team_worst(team, "fscore")
     if team:
         out["unseen"] = team_unseen(team)
-    walls = [  # the main comparison's jobs: the ablation's may share the machine with other work
+    walls = [  # the main comparison's jobs only: the other sweeps may share the machine
         r["job_wall_s"] for (m, s), r in done.items()
-        if s == seed and m in LABELS and "job_wall_s" in r
+        if s == seed and m in MAIN and "job_wall_s" in r
     ]
     out["minutes"] = max(walls) / 60 if walls else None
     return out
