@@ -5,8 +5,8 @@
 The step is agent 0's (``throughput_worker.agent0_step``): its trained field, its own views, a
 fresh batch of the run's ``train.batch_rays`` rays, one Adam step. Each run is timed twice,
 side by side and interleaved: with subnormal floats kept, and flushed to zero as the agents'
-training loop runs (``agent.subnormals_flushed``). A trained field is where subnormals show:
-its Adam moments and its sigmoids far from the surface are what a fresh field does not have.
+training loop runs (``agent.subnormals_flushed``). The field is the trained one, since a fresh
+field's values are not yet where subnormals show; the optimiser is a fresh Adam each time.
 """
 
 from __future__ import annotations
