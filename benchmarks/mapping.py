@@ -8,14 +8,17 @@ exploring one zone, frames arriving online. For each apartment the benchmark tra
 - ``cadmm``: 3 agents on a ring, and ``cadmm_every2`` / ``cadmm_every4``, communicating every
   2nd / 4th round (the paper's Fig. 7);
 - ``independent``: 3 agents, no communication;
+- ``cadmm_lean``: C-ADMM with ``comm=lean`` (int4 changes, zstd, the event trigger), against
+  ``cadmm``'s bytes and maps;
 - the ablation: the server again with each of the preset's choices undone (keyframes every
   5th frame, a 10 cm truncation, no rounds after the last frame arrives);
 
 then writes benchmarks/results/mapping/report.md: the mean and the worst apartment of every
-number, the issue's targets against them, a row per apartment, the ``comm.every`` sweep, the
-communication table, and one picture per apartment of every map beside the ground truth.
+number, the issue's targets against them, a row per apartment, the ``comm.every`` sweep, what
+``comm=lean`` saves, the communication table, and one picture per apartment of every map beside
+the ground truth.
 
-    python benchmarks/mapping.py                       # 5 apartments x 8 jobs (about 2 h)
+    python benchmarks/mapping.py                       # 5 apartments x 9 jobs (about 2.5 h)
     python benchmarks/mapping.py --methods centralized,cadmm,independent
     python benchmarks/mapping.py --reuse               # run only the jobs not finished yet
     python benchmarks/mapping.py --report              # the report of the finished jobs alone
@@ -49,11 +52,13 @@ METHODS = {
     "centralized_no_after": ["algorithm=centralized", "train.after_arrival=0"],
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
+    "cadmm_lean": ["algorithm=cadmm", "topology=ring", "comm=lean"],
 }
 PHASES = (
     ("centralized", "cadmm", "independent"),
     ("centralized_keyframe5", "centralized_truncation10", "centralized_no_after"),
     ("cadmm_every2", "cadmm_every4"),
+    ("cadmm_lean",),
 )
 """The order of the jobs: each phase over every apartment before the next phase."""
 

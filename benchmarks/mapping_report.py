@@ -18,7 +18,7 @@ from ddnerf.eval.mesh import save_figure
 
 MB = 1e6
 REPLICA_PIXELS = 1200 * 680
-TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4")
+TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4", "cadmm_lean")
 MAIN = ("centralized", "cadmm", "independent")
 """The main comparison: the methods whose jobs the 5-minute target is about."""
 LABELS = {  # the methods of the per-method table
@@ -27,6 +27,7 @@ LABELS = {  # the methods of the per-method table
     "independent": "independent",
     "cadmm_every2": "C-ADMM, comm.every=2",
     "cadmm_every4": "C-ADMM, comm.every=4",
+    "cadmm_lean": "C-ADMM, comm=lean",
 }
 TARGETS = {  # the targets, as (text, higher is better, bound)
     "server_comp": ("server completion ratio ≥ 93 %", True, 93.0),
@@ -71,6 +72,10 @@ def team_worst(res: dict[str, Any], key: str, higher_is_better: bool = True) -> 
 
 def team_unseen(res: dict[str, Any]) -> float:
     return min(own_unseen(res, a) for a in range(agents(res)))
+
+
+def received_per_agent(res: dict[str, Any]) -> float:
+    return sum(res["communication"]["total_received"]) / agents(res)
 
 
 def seed_numbers(done: dict, seed: int) -> dict[str, float | None]:
@@ -138,7 +143,7 @@ def method_table(done: dict) -> list[str]:
             cells.append(mean_worst([server_unseen(r) for r in runs], True))
         else:
             cells.append(mean_worst([team_unseen(r) for r in runs], True))
-        received = [sum(r["communication"]["total_received"]) / agents(r) / MB for r in runs]
+        received = [received_per_agent(r) / MB for r in runs]
         minutes = mean_worst([r.get("job_wall_s", r["wall_s"]) / 60 for r in runs], False)
         text = " | ".join(f"{_f(m)} / {_f(w)}" for m, w in cells)
         lines.append(
@@ -291,8 +296,7 @@ def every_table(done: dict) -> list[str]:
         if not runs:
             continue
         rounds = sorted({r["communication"]["rounds_communicated"] for r in runs})
-        received = np.mean([sum(r["communication"]["total_received"]) / agents(r) / MB
-                            for r in runs])
+        received = np.mean([received_per_agent(r) / MB for r in runs])
         f = mean_worst([team_worst(r, "fscore") for r in runs], True)
         part = mean_worst([team_unseen(r) for r in runs], True)
         depth = mean_worst([r["mapping"]["depth_l1_cm"] for r in runs], False)
@@ -302,6 +306,41 @@ def every_table(done: dict) -> list[str]:
             f"{_f(depth[0], 2)} / {_f(depth[1], 2)} |"
         )
     return lines
+
+
+LEAN_BYTES, LEAN_F = 8.0, 1.0
+"""comm=lean's target on mapping: at least 8x fewer bytes than float32 C-ADMM, at most 1 F-point
+lost (the mean over the apartments of each apartment's difference, the team's worst robot)."""
+
+
+def lean_table(done: dict) -> list[str]:
+    """comm=lean against float32 C-ADMM on the apartments where both ran."""
+    family = [s for s in seeds(done) if ("cadmm", s) in done and ("cadmm_lean", s) in done]
+    if not family:
+        return not_run(("cadmm", "cadmm_lean"))
+    plain = [done["cadmm", s] for s in family]
+    lean = [done["cadmm_lean", s] for s in family]
+    ratio = [received_per_agent(a) / received_per_agent(b) for a, b in zip(plain, lean)]
+    f_loss = [team_worst(a, "fscore") - team_worst(b, "fscore") for a, b in zip(plain, lean)]
+    unseen_loss = [team_unseen(a) - team_unseen(b) for a, b in zip(plain, lean)]
+    mean_ratio, worst_ratio = mean_worst(ratio, True)
+    mean_f, worst_f = mean_worst(f_loss, False)
+    mean_u, worst_u = mean_worst(unseen_loss, False)
+    met = mean_ratio >= LEAN_BYTES and mean_f <= LEAN_F
+    return [
+        "| apartments | received per agent, float32 / lean (MB) | × fewer bytes | F-points "
+        "lost | unseen-part completion points lost |",
+        "|---|---|---|---|---|",
+        f"| {', '.join(map(str, family))} | "
+        f"{np.mean([received_per_agent(r) for r in plain]) / MB:.1f} / "
+        f"{np.mean([received_per_agent(r) for r in lean]) / MB:.2f} | "
+        f"{mean_ratio:.1f} / {worst_ratio:.1f} | {mean_f:+.2f} / {worst_f:+.2f} | "
+        f"{mean_u:+.2f} / {worst_u:+.2f} |",
+        "",
+        f"Each cell: mean / worst apartment; a loss is float32's number minus lean's, for the "
+        f"team's worst robot. Target: ≥ {LEAN_BYTES:g}× fewer bytes at ≤ {LEAN_F:g} F-point "
+        f"lost, on the mean: **{'met' if met else 'not met'}**.",
+    ]
 
 
 def comm_table(done: dict) -> list[str]:
@@ -449,6 +488,10 @@ def write_report(
         "## Communicating less often (paper Fig. 7)",
         "",
         *every_table(done),
+        "",
+        "## Fewer bytes: `comm=lean` against float32 messages",
+        "",
+        *lean_table(done),
         "",
         "## Communication (paper Table II for this setting)",
         "",
