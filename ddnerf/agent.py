@@ -37,6 +37,7 @@ from ddnerf.eval.report import MetricsLog
 from ddnerf.eval.traffic import raw_data_cost
 from ddnerf.faults import Faults
 from ddnerf.models import build_model, density_layers
+from ddnerf.models.hashgrid_kernel import flush_denormal_in_pool
 from ddnerf.outputs import write_outputs
 from ddnerf.state import TIMES, AgentRun, Setup
 from ddnerf.tasks import TASKS
@@ -104,20 +105,24 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
 
 @contextlib.contextmanager
 def subnormals_flushed() -> Iterator[None]:
-    """Within: subnormal floats count as zero on this thread of the CPU (torch's flag).
+    """Within: subnormal floats count as zero on every thread that runs the training's ops.
 
     A trained field's step makes many (small gradients squared in Adam's second moments and
     sigmoids far from the surface can underflow into that range), and each takes a slow path
     through the CPU: a 1-thread RGB-D mapping step took 2.5-3.1 times as long with them
     (``benchmarks/step_time.py``). Nothing a field or its optimiser resolves lies
-    below 1.2e-38. Only the training loop: scipy's k-d tree, which the mesh metrics use,
-    crashed with the flag on.
+    below 1.2e-38. torch's flag covers the calling thread; a multi-threaded agent's other
+    threads get it from the fused kernel's library where it is loaded (the hash-grid fields).
+    Only the training loop: scipy's k-d tree, which the mesh metrics use, crashed with the flag
+    on.
     """
     torch.set_flush_denormal(True)
+    flush_denormal_in_pool(True)
     try:
         yield
     finally:
         torch.set_flush_denormal(False)
+        flush_denormal_in_pool(False)
 
 
 def _agreed_setup(cfg: Config, info: dist.DistInfo, run_dir: Path) -> Setup | None:

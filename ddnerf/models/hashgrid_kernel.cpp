@@ -2,7 +2,8 @@
 // the forward (corner rows, trilinear weights, gather), and one for the backward (scatter-add of
 // w_c · g into the table, and ∂/∂x from the corner differences). Registered as the operators
 // ddnerf_hashgrid::encode and ddnerf_hashgrid::encode_backward through torch.library; the
-// autograd rule and the build at run time live in hashgrid_kernel.py.
+// autograd rule and the build at run time live in hashgrid_kernel.py. The library also carries
+// ddnerf_hashgrid::flush_denormal_in_pool, torch's flush-denormal flag for its OpenMP threads.
 //
 // Conventions, identical to the reference in hashgrid.py:
 //   pos = x · N_l, c = min(⌊pos⌋, N_l − 1), f = pos − c;
@@ -19,6 +20,10 @@
 #include <cmath>
 #include <cstdint>
 #include <vector>
+
+#if defined(__SSE__) || defined(__x86_64__)
+#include <xmmintrin.h>
+#endif
 
 namespace {
 
@@ -224,9 +229,41 @@ std::tuple<at::Tensor, at::Tensor> encode_backward(const at::Tensor& grad_in,
   return {dtable, dx};
 }
 
+// Subnormal floats as zero (on) or not (off) on the calling thread: x86's MXCSR flush-to-zero
+// (bit 15) and denormals-are-zero (bit 6), AArch64's FPCR flush-to-zero (bit 24). False where
+// the CPU has neither.
+bool set_thread_flush(bool on) {
+#if defined(__SSE__) || defined(__x86_64__)
+  const unsigned int bits = 0x8040;
+  _mm_setcsr(on ? (_mm_getcsr() | bits) : (_mm_getcsr() & ~bits));
+  return true;
+#elif defined(__aarch64__)
+  uint64_t fpcr;
+  __asm__ __volatile__("mrs %0, fpcr" : "=r"(fpcr));
+  fpcr = on ? (fpcr | (1ULL << 24)) : (fpcr & ~(1ULL << 24));
+  __asm__ __volatile__("msr fpcr, %0" : : "r"(fpcr));
+  return true;
+#else
+  (void)on;
+  return false;
+#endif
+}
+
+// torch.set_flush_denormal sets the flag on the calling thread only; torch's ops split their
+// work over the calling thread's OpenMP team, whose threads persist between parallel regions.
+// This sets it on every thread of that team (the same runtime: torch's libgomp, loaded first)
+// and returns how many threads now have it.
+int64_t flush_denormal_in_pool(bool on) {
+  int64_t done = 0;
+#pragma omp parallel reduction(+ : done)
+  done += set_thread_flush(on) ? 1 : 0;
+  return done;
+}
+
 }  // namespace
 
 TORCH_LIBRARY(ddnerf_hashgrid, m) {
+  m.def("flush_denormal_in_pool(bool on) -> int", &flush_denormal_in_pool);
   m.def(
       "encode(Tensor x, Tensor table, int[] resolutions, int[] offsets, int[] sizes, "
       "int[] dense) -> Tensor");

@@ -7,7 +7,8 @@ y_l = Σ_c w_c θ_l[h_l(c)] for the forward; the scatter-add ∂/∂θ[h_l(c)] +
 `ddnerf.models.hashgrid` does the same with a dozen tensor ops per level, each a pass over
 memory; here every point's cell is located once and its 8 corners are read once.
 
-The operators are ``torch.ops.ddnerf_hashgrid.encode`` and ``...encode_backward``, defined with
+The operators are ``torch.ops.ddnerf_hashgrid.encode`` and ``...encode_backward`` (and
+``...flush_denormal_in_pool``, see `flush_denormal_in_pool`), defined with
 torch.library and compiled by `torch.utils.cpp_extension.load_inline` on first use into torch's
 extensions cache (``$TORCH_EXTENSIONS_DIR``, default ``~/.cache/torch_extensions``), never into
 the source tree. Later processes load the cached library. Without a working C++ compiler (or
@@ -151,6 +152,19 @@ def _reference_vjp(
     dx = next(grads) if need_x else None
     dtable = next(grads) if need_table else None
     return dx, dtable
+
+
+def flush_denormal_in_pool(on: bool) -> int:
+    """Sets (or clears) torch's flush-denormal flag on every thread of torch's OpenMP pool, the
+    threads beside the caller that run the parts of a multi-threaded op; returns how many threads
+    have it (0: the library is not loaded in this process, or the CPU has no such flag).
+
+    ``torch.set_flush_denormal`` reaches the calling thread only, so with 2 threads half of
+    every op's elements would still take the subnormal slow path.
+    """
+    if not _REGISTERED:
+        return 0
+    return int(torch.ops.ddnerf_hashgrid.flush_denormal_in_pool(on))
 
 
 def fused_encode(x: Tensor, table: Tensor, layout: GridLayout) -> Tensor:
