@@ -2,7 +2,8 @@
 # Hash-grid field with empty-space skipping: 8 levels of 2^14 entries x 2 features (16 to 256
 # cells per side), 64-unit MLPs, 128 samples per ray of which the occupancy grid skips the
 # empty ones. The default field. Choosing it also chooses its step sizes (Adam 1e-2 -> 1e-3;
-# C-ADMM takes the hash grid's own rho, 1e-4), which an override on the command line replaces.
+# C-ADMM takes the hash grid's own rho, 1e-4) and its budget, 300 rounds x 5 steps (the default
+# run: benchmarks/results/default_run.md), which an override on the command line replaces.
 defaults:
   - schema_hashgrid@model
   - _self_
@@ -25,3 +26,5 @@ model:
 algorithm:
   lr: 0.01
   lr_final: 0.001
+train:
+  rounds: 300

@@ -39,7 +39,9 @@ class ProceduralConfig(DatasetConfig, NearFar):
 
     Attributes:
         resolution: image side in pixels (>= 8); 64 keeps CPU runs fast.
-        train_views: number of training cameras (>= 1).
+        train_views: number of training cameras (>= 1); 72, so that each of the default
+            run's three agents holds 24: with 36 the held-out views of the hardest scene seeds
+            stayed near 24.5 dB however long the agents trained.
         scene_seed: seed of the scene and of its training cameras.
     """
 
@@ -47,7 +49,7 @@ class ProceduralConfig(DatasetConfig, NearFar):
 
     name: str = "procedural"
     resolution: int = 64
-    train_views: int = 36
+    train_views: int = 72
     scene_seed: int = 0
 
     def __post_init__(self) -> None:

@@ -201,7 +201,7 @@ def generate_procedural(
     root: str | Path,
     seed: int = 0,
     resolution: int = 64,
-    train_views: int = 36,
+    train_views: int = 72,
     test_views: int = 8,
     near: float = 2.0,
     far: float = 6.0,
