@@ -54,17 +54,19 @@ def _build() -> None:
 
 
 def _source_tag() -> str:
-    """A short hash of the C++ source and of the torch it is built against, so that an edited
-    kernel, or another environment's torch, gets its own cache entry.
+    """A short hash of the C++ source, of the torch it is built against and of the ninja that
+    builds it, so that an edited kernel, or another environment, gets its own cache entry.
 
-    The build's command names torch's include folder: two environments sharing one cache entry
-    would each see the other's command as changed and recompile the library (tens of seconds)
-    on every switch between them.
+    Two environments sharing one cache entry would each see the other's build as out of date
+    and recompile the library (tens of seconds) on every switch between them: the build's
+    command names torch's include folder, and two ninja versions (a venv's pip ninja, the
+    system's) do not read each other's build log.
     """
     import hashlib
+    import shutil
 
-    key = SOURCE.read_bytes() + f"{Path(torch.__file__).parent}|{torch.__version__}".encode()
-    return hashlib.sha1(key).hexdigest()[:10]
+    where = f"{Path(torch.__file__).parent}|{torch.__version__}|{shutil.which('ninja')}"
+    return hashlib.sha1(SOURCE.read_bytes() + where.encode()).hexdigest()[:10]
 
 
 @functools.cache

@@ -2,6 +2,7 @@
 
 import functools
 import logging
+import shutil
 from pathlib import Path
 
 import pytest
@@ -136,9 +137,13 @@ def test_build_leaves_nothing_in_the_source_tree() -> None:
 
 
 def test_each_torch_installation_has_its_own_cache_entry(monkeypatch: pytest.MonkeyPatch) -> None:
-    # the build command names torch's include folder: a shared entry would be rebuilt on every
-    # switch between two environments
+    # the build command names torch's include folder, and two ninja versions do not read each
+    # other's build log: a shared entry would be rebuilt on every switch between environments
     here = hashgrid_kernel._source_tag()
     assert hashgrid_kernel._source_tag() == here
     monkeypatch.setattr(torch, "__file__", "/elsewhere/site-packages/torch/__init__.py")
     assert hashgrid_kernel._source_tag() != here
+    monkeypatch.undo()
+    assert hashgrid_kernel._source_tag() == here
+    monkeypatch.setattr(shutil, "which", lambda name: f"/another/env/bin/{name}")
+    assert hashgrid_kernel._source_tag() != here  # another ninja: its own entry
