@@ -122,9 +122,10 @@ def report(runs: list[dict], info: dict[str, str], locked: bool) -> str:
         "",
         f"    {public_command(runs[0]['cmd'])}",
         "",
-        "with the seed changed. The machine was shared with other jobs the whole time, so the",
-        "wall-clock times are upper bounds of what 2 free cores give; the CPU seconds (all",
-        "processes of the run, user + system) depend less on the other jobs.",
+        "with the seed changed. Other jobs may have shared the machine, so the wall-clock times",
+        "are upper bounds of what 2 free cores give; the CPU seconds (all processes of the run,",
+        "user + system) depend less on the other jobs. A run's time includes building the fused",
+        "kernel where no build for this environment was cached (tens of seconds, once).",
         "",
         machine_block(info),
         "",
@@ -150,11 +151,24 @@ def report(runs: list[dict], info: dict[str, str], locked: bool) -> str:
         f"(target >= {TARGET_SSIM}: {verdict(s['ssim_worst'] >= TARGET_SSIM)})",
         f"- end to end: mean {s['wall_mean']:.0f} s, worst {s['wall_worst']:.0f} s; "
         f"CPU {s['cpu_mean']:.0f} s per run on average "
-        f"(target <= {TARGET_S:.0f} s: {verdict(s['wall_worst'] <= TARGET_S)} on this shared "
+        f"(target <= {TARGET_S:.0f} s: {verdict(s['wall_worst'] <= TARGET_S)} on this "
         "machine)",
+        "",
+        f"The test views of the worst seed ({worst_seed(runs)}), each agent's render under the "
+        "ground truth:",
+        "",
+        f"![renders of seed {worst_seed(runs)}]({RENDERS})",
         "",
     ]
     return "\n".join(lines)
+
+
+RENDERS = "default_run_renders.png"
+
+
+def worst_seed(runs: list[dict]) -> int:
+    """The seed whose worst agent has the lowest PSNR."""
+    return min(runs, key=lambda r: min(a["psnr"] for a in r["per_agent"]))["seed"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -170,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         runs = [run_seed(seed, args.work) for seed in seeds]
     text = report(runs, machine(), args.locked)
     args.out.parent.mkdir(parents=True, exist_ok=True)
+    image = (args.work / f"seed{worst_seed(runs)}" / "renders.png").read_bytes()
+    write_atomic(args.out.parent / RENDERS, lambda f: f.write(image))
     write_atomic(args.out, lambda f: f.write(text.encode()))
     print(args.out.read_text())
     return 0
