@@ -8,8 +8,8 @@ exploring one zone, frames arriving online. For each apartment the benchmark tra
 - ``cadmm``: 3 agents on a ring, and ``cadmm_every2`` / ``cadmm_every4``, communicating every
   2nd / 4th round (the paper's Fig. 7);
 - ``independent``: 3 agents, no communication;
-- ``cadmm_lean``: C-ADMM with ``comm=lean`` (int4 changes, zstd, the event trigger), against
-  ``cadmm``'s bytes and maps;
+- ``cadmm_lean``: C-ADMM with ``comm=lean`` (int4 changes, zstd, the event trigger), and
+  ``cadmm_int4zstd``, the same without the trigger, against ``cadmm``'s bytes and maps;
 - the ablation: the server again with each of the preset's choices undone (keyframes every
   5th frame, a 10 cm truncation, no rounds after the last frame arrives);
 
@@ -18,7 +18,7 @@ number, the issue's targets against them, a row per apartment, the ``comm.every`
 ``comm=lean`` saves, the communication table, and one picture per apartment of every map beside
 the ground truth.
 
-    python benchmarks/mapping.py                       # 5 apartments x 9 jobs (about 2.5 h)
+    python benchmarks/mapping.py                       # 5 apartments x 10 jobs (about 2.8 h)
     python benchmarks/mapping.py --methods centralized,cadmm,independent
     python benchmarks/mapping.py --reuse               # run only the jobs not finished yet
     python benchmarks/mapping.py --report              # the report of the finished jobs alone
@@ -53,12 +53,15 @@ METHODS = {
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
     "cadmm_lean": ["algorithm=cadmm", "topology=ring", "comm=lean"],
+    "cadmm_int4zstd": [
+        "algorithm=cadmm", "topology=ring", "comm.compress=int4", "comm.entropy=zstd"
+    ],
 }
 PHASES = (
     ("centralized", "cadmm", "independent"),
     ("centralized_keyframe5", "centralized_truncation10", "centralized_no_after"),
     ("cadmm_every2", "cadmm_every4"),
-    ("cadmm_lean",),
+    ("cadmm_lean", "cadmm_int4zstd"),
 )
 """The order of the jobs: each phase over every apartment before the next phase."""
 

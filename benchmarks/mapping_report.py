@@ -18,7 +18,11 @@ from ddnerf.eval.mesh import save_figure
 
 MB = 1e6
 REPLICA_PIXELS = 1200 * 680
-TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4", "cadmm_lean")
+WIRES = {  # the fewer-bytes variants of C-ADMM
+    "cadmm_lean": "comm=lean (int4 + zstd + trigger at 0.25)",
+    "cadmm_int4zstd": "int4 + zstd, every round",
+}
+TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4", *WIRES)
 MAIN = ("centralized", "cadmm", "independent")
 """The main comparison: the methods whose jobs the 5-minute target is about."""
 LABELS = {  # the methods of the per-method table
@@ -28,6 +32,7 @@ LABELS = {  # the methods of the per-method table
     "cadmm_every2": "C-ADMM, comm.every=2",
     "cadmm_every4": "C-ADMM, comm.every=4",
     "cadmm_lean": "C-ADMM, comm=lean",
+    "cadmm_int4zstd": "C-ADMM, int4 + zstd",
 }
 TARGETS = {  # the targets, as (text, higher is better, bound)
     "server_comp": ("server completion ratio ≥ 93 %", True, 93.0),
@@ -309,37 +314,44 @@ def every_table(done: dict) -> list[str]:
 
 
 LEAN_BYTES, LEAN_F = 8.0, 1.0
-"""comm=lean's target on mapping: at least 8x fewer bytes than float32 C-ADMM, at most 1 F-point
-lost (the mean over the apartments of each apartment's difference, the team's worst robot)."""
+"""The fewer-bytes target on mapping: at least 8x fewer bytes than float32 C-ADMM, at most 1
+F-point lost (the mean over the apartments of each apartment's difference, the team's worst
+robot)."""
 
 
-def lean_table(done: dict) -> list[str]:
-    """comm=lean against float32 C-ADMM on the apartments where both ran."""
-    family = [s for s in seeds(done) if ("cadmm", s) in done and ("cadmm_lean", s) in done]
-    if not family:
-        return not_run(("cadmm", "cadmm_lean"))
-    plain = [done["cadmm", s] for s in family]
-    lean = [done["cadmm_lean", s] for s in family]
-    ratio = [received_per_agent(a) / received_per_agent(b) for a, b in zip(plain, lean)]
-    f_loss = [team_worst(a, "fscore") - team_worst(b, "fscore") for a, b in zip(plain, lean)]
-    unseen_loss = [team_unseen(a) - team_unseen(b) for a, b in zip(plain, lean)]
-    mean_ratio, worst_ratio = mean_worst(ratio, True)
-    mean_f, worst_f = mean_worst(f_loss, False)
-    mean_u, worst_u = mean_worst(unseen_loss, False)
-    met = mean_ratio >= LEAN_BYTES and mean_f <= LEAN_F
-    return [
-        "| apartments | received per agent, float32 / lean (MB) | × fewer bytes | F-points "
-        "lost | unseen-part completion points lost |",
-        "|---|---|---|---|---|",
-        f"| {', '.join(map(str, family))} | "
-        f"{np.mean([received_per_agent(r) for r in plain]) / MB:.1f} / "
-        f"{np.mean([received_per_agent(r) for r in lean]) / MB:.2f} | "
-        f"{mean_ratio:.1f} / {worst_ratio:.1f} | {mean_f:+.2f} / {worst_f:+.2f} | "
-        f"{mean_u:+.2f} / {worst_u:+.2f} |",
+def wire_table(done: dict) -> list[str]:
+    """Each fewer-bytes variant against float32 C-ADMM, on the apartments where both ran."""
+    lines = [
+        "| wire | apartments | received per agent, float32 / this (MB) | × fewer bytes | "
+        "F-points lost | unseen-part completion points lost | target |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for method, text in WIRES.items():
+        family = [s for s in seeds(done) if ("cadmm", s) in done and (method, s) in done]
+        if not family:
+            continue
+        plain = [done["cadmm", s] for s in family]
+        wire = [done[method, s] for s in family]
+        ratio = [received_per_agent(a) / received_per_agent(b) for a, b in zip(plain, wire)]
+        f_loss = [team_worst(a, "fscore") - team_worst(b, "fscore") for a, b in zip(plain, wire)]
+        unseen = [team_unseen(a) - team_unseen(b) for a, b in zip(plain, wire)]
+        (mean_r, worst_r), (mean_f, worst_f) = mean_worst(ratio, True), mean_worst(f_loss, False)
+        mean_u, worst_u = mean_worst(unseen, False)
+        met = mean_r >= LEAN_BYTES and mean_f <= LEAN_F
+        lines.append(
+            f"| {text} | {', '.join(map(str, family))} | "
+            f"{np.mean([received_per_agent(r) for r in plain]) / MB:.1f} / "
+            f"{np.mean([received_per_agent(r) for r in wire]) / MB:.2f} | "
+            f"{mean_r:.1f} / {worst_r:.1f} | {mean_f:+.2f} / {worst_f:+.2f} | "
+            f"{mean_u:+.2f} / {worst_u:+.2f} | {'met' if met else '**not met**'} |"
+        )
+    if len(lines) == 2:
+        return not_run(("cadmm", *WIRES))
+    return lines + [
         "",
-        f"Each cell: mean / worst apartment; a loss is float32's number minus lean's, for the "
-        f"team's worst robot. Target: ≥ {LEAN_BYTES:g}× fewer bytes at ≤ {LEAN_F:g} F-point "
-        f"lost, on the mean: **{'met' if met else 'not met'}**.",
+        f"Each cell: mean / worst apartment; a loss is float32's number minus the variant's, for "
+        f"the team's worst robot. Target: ≥ {LEAN_BYTES:g}× fewer bytes at ≤ {LEAN_F:g} F-point "
+        "lost, on the mean.",
     ]
 
 
@@ -489,9 +501,9 @@ def write_report(
         "",
         *every_table(done),
         "",
-        "## Fewer bytes: `comm=lean` against float32 messages",
+        "## Fewer bytes: compressed messages against float32 ones",
         "",
-        *lean_table(done),
+        *wire_table(done),
         "",
         "## Communication (paper Table II for this setting)",
         "",
