@@ -15,7 +15,7 @@ exploring one zone, frames arriving online. For each apartment the benchmark tra
 
 then writes benchmarks/results/mapping/report.md: the mean and the worst apartment of every
 number, the issue's targets against them, a row per apartment, the ``comm.every`` sweep, what
-``comm=lean`` saves, the communication table, and one picture per apartment of every map beside
+compressed messages save, the communication table, and one picture per apartment of every map beside
 the ground truth.
 
     python benchmarks/mapping.py                       # 5 apartments x 10 jobs (about 2.8 h)

@@ -22,7 +22,6 @@ WIRES = {  # the fewer-bytes variants of C-ADMM
     "cadmm_lean": "comm=lean (int4 + zstd + trigger at 0.25)",
     "cadmm_int4zstd": "int4 + zstd, every round",
 }
-TEAMS = ("cadmm", "independent", "cadmm_every2", "cadmm_every4", *WIRES)
 MAIN = ("centralized", "cadmm", "independent")
 """The main comparison: the methods whose jobs the 5-minute target is about."""
 LABELS = {  # the methods of the per-method table

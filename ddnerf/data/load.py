@@ -40,8 +40,8 @@ class ProceduralConfig(DatasetConfig, NearFar):
     Attributes:
         resolution: image side in pixels (>= 8); 64 keeps CPU runs fast.
         train_views: number of training cameras (>= 1); 72, so that each of the default
-            run's three agents holds 24: with 36 the held-out views of the hardest scene seeds
-            stayed near 24.5 dB however long the agents trained.
+            run's three agents holds 24: with 36 the held-out views of the hardest of five scene
+            seeds stayed near 24.5-25.0 dB however long the agents trained.
         scene_seed: seed of the scene and of its training cameras.
     """
 
