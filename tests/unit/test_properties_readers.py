@@ -246,7 +246,7 @@ MATRICES = {
 def bad_matrices(draw: st.DrawFn, matrix: list[list[float]]) -> object:
     """A drawn replacement for ``matrix``: another shape, ragged rows, one entry non-finite,
     huge, tiny or not a number, or every entry scaled by a drawn factor."""
-    kind = draw(st.sampled_from(("shape", "ragged", "entry", "scale")), label="matrix damage")
+    kind = draw(st.sampled_from(("shape", "ragged", "entry", "scale")))
     if kind == "shape":
         shape = draw(hnp.array_shapes(min_dims=0, max_dims=3, min_side=0, max_side=5))
         return draw(hnp.arrays(np.float64, shape, elements=st.floats(-10, 10))).tolist()
@@ -254,11 +254,11 @@ def bad_matrices(draw: st.DrawFn, matrix: list[list[float]]) -> object:
         return draw(st.lists(st.lists(st.floats(-10, 10), max_size=5), min_size=1, max_size=5))
     out = [list(row) for row in matrix]
     if kind == "scale":
-        factor = draw(st.floats(allow_nan=False), label="factor")
+        factor = draw(st.floats(allow_nan=False))
         return [[factor * x for x in row] for row in out]
-    i = draw(st.integers(0, len(out) - 1), label="row")
-    j = draw(st.integers(0, len(out[i]) - 1), label="column")
-    out[i][j] = draw(NUMBERS | JSON_VALUES, label="entry")
+    i = draw(st.integers(0, len(out) - 1))
+    j = draw(st.integers(0, len(out[i]) - 1))
+    out[i][j] = draw(NUMBERS | JSON_VALUES)
     return out
 
 
