@@ -88,6 +88,7 @@ def check_identity(path: Path, stored: dict[str, Any], expected: dict[str, Any])
         "model": "model config",
         "parameters": "model parameters",
         "compress": "comm.compress",
+        "int_levels": "comm.int_levels",
         "entropy": "comm.entropy",
         "trigger": "comm.trigger",
         "trigger_threshold": "comm.trigger_threshold",

@@ -11,6 +11,9 @@ timeout_s: 120.0
 compress: none
 topk_fraction: 0.1
 int8_chunk: 1024
+# int8 / int4 only: values in [-int_levels, int_levels] (null: all of 127 / 7); coarser, and
+# mostly near 0, so that entropy=zstd shrinks them.
+int_levels: null
 # Emulate a slow link (0: off): each message takes 8 bytes / bandwidth + latency.
 bandwidth_mbps: 0.0
 latency_ms: 0.0

@@ -11,6 +11,10 @@ and goes out in later rounds (error feedback).
 - ``fp16`` / ``bf16``: the values cast to float16 / bfloat16; stateless.
 - ``int8``: ``d = x − r``; per chunk ``s = max|d| / 127``, ``q = round(d / s)``, ``r ← r + q s``.
 - ``int4``: the same with ``s = max|d| / 7``, two 4-bit values per byte.
+
+``comm.int_levels = L`` narrows int8's and int4's values to ``[−L, L]`` (``s = max|d| / L``):
+coarser steps, values that are mostly near 0, which an entropy coder then shrinks; error
+feedback carries the coarser rounding into later rounds.
 - ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
   ``r[idx] ← r[idx] + d[idx]``.
 
@@ -301,10 +305,21 @@ class Int8Codec(_DeltaCodec):
     """Per-chunk int8 quantisation of ``d = x − r`` with error feedback.
 
     Wire: C float32 scales then P int8 values, as bytes. ``|x − decoded| <= s/2`` per chunk.
+
+    Args:
+        levels: ``comm.int_levels``, the largest ``|q|`` (None: ``max_levels``).
     """
 
     name = "int8"
-    levels = 127
+    max_levels: ClassVar[int] = 127
+
+    def __init__(
+        self, numel: int, initial: torch.Tensor | None = None, *, levels: int | None = None,
+        **options,
+    ) -> None:
+        super().__init__(numel, initial, **options)
+        check_levels(self.name, levels)
+        self.levels = self.max_levels if levels is None else levels
 
     @classmethod
     def wire_spec(
@@ -362,7 +377,7 @@ class Int4Codec(Int8Codec):
     """
 
     name = "int4"
-    levels = 7
+    max_levels = 7
 
     @staticmethod
     def packed_bytes(numel: int) -> int:
@@ -667,6 +682,23 @@ def check_stages(entropy: str, level: int, trigger: str, threshold: float) -> No
     check_threshold(threshold)
 
 
+def check_levels(name: str, levels: int | None) -> None:
+    """Raises ValueError naming ``comm.int_levels`` unless it is None, or an integer in
+    ``[1, max_levels]`` of the int codec ``name``."""
+    if levels is None:
+        return
+    top = getattr(_lookup(name), "max_levels", None)
+    if top is None:
+        ints = " or ".join(n for n, cls in CODECS.items() if hasattr(cls, "max_levels"))
+        raise ValueError(
+            f"comm.int_levels={levels!r} applies to comm.compress={ints} only, not {name}"
+        )
+    if isinstance(levels, bool) or not isinstance(levels, int) or not 1 <= levels <= top:
+        raise ValueError(
+            f"comm.int_levels={levels!r} must be an integer in [1, {top}] for comm.compress={name}"
+        )
+
+
 def _lookup(name: str) -> type[Codec]:
     if name not in CODECS:
         raise ValueError(f"comm.compress={name!r} is not one of {', '.join(CODECS)}")
@@ -684,6 +716,7 @@ def build_codec(
     level: int = 3,
     trigger: str = "none",
     threshold: float = 0.0,
+    levels: int | None = None,
 ) -> Codec:
     """One end of one link direction: ``comm.compress=name``, then the entropy coder, then the
     trigger around both; see :class:`Codec`.
@@ -692,7 +725,9 @@ def build_codec(
         ValueError: Unknown name (the message lists the valid ones) or an option out of range.
     """
     check_stages(entropy, level, trigger, threshold)
-    codec = _lookup(name)(numel, initial, fraction=fraction, chunk=chunk)
+    check_levels(name, levels)
+    narrowed = {} if levels is None else {"levels": levels}
+    codec = _lookup(name)(numel, initial, fraction=fraction, chunk=chunk, **narrowed)
     if entropy == "zstd":
         codec = ZstdCodec(codec, level, None if initial is None else initial.device)
     change = TRIGGERS[trigger]

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddnerf.comm.codecs import CODECS, check_stages
+from ddnerf.comm.codecs import CODECS, check_levels, check_stages
 from ddnerf.comm.topology import (
     Graph,
     TopologyConfig,
@@ -52,6 +52,9 @@ class CommConfig:
             into later rounds (error feedback), so nothing is lost over time (int4 too).
         topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
         int8_chunk: values per float32 scale of ``int8`` and ``int4``.
+        int_levels: narrows ``int8``'s and ``int4``'s values to ``[−int_levels, int_levels]``
+            (null: their full range, 127 and 7). Coarser steps leave values that are mostly
+            near 0, which ``entropy=zstd`` shrinks; error feedback sends the rest later.
         bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
             ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
             (0: no emulation). For showing the effect of a robot's radio on one machine.
@@ -85,6 +88,7 @@ class CommConfig:
     compress: str = "none"
     topk_fraction: float = 0.1
     int8_chunk: int = 1024
+    int_levels: int | None = None
     bandwidth_mbps: float = 0.0
     latency_ms: float = 0.0
     overlap: bool = False
@@ -114,6 +118,7 @@ class CommConfig:
         if self.secret_file is not None and not str(self.secret_file).strip():
             raise ValueError(f"comm.secret_file={self.secret_file!r} must be a path or null")
         check_stages(self.entropy, self.zstd_level, self.trigger, self.trigger_threshold)
+        check_levels(self.compress, self.int_levels)
 
     @property
     def encoded(self) -> bool:
@@ -125,7 +130,7 @@ class CommConfig:
     def codec_options(self) -> dict[str, float | int | str]:
         """The options of ``codecs.build_codec``: ``fraction`` (topk_fraction), ``chunk``
         (int8_chunk), ``entropy``, ``level`` (zstd_level), ``trigger``, ``threshold``
-        (trigger_threshold)."""
+        (trigger_threshold), ``levels`` (int_levels)."""
         return {
             "fraction": self.topk_fraction,
             "chunk": self.int8_chunk,
@@ -133,6 +138,7 @@ class CommConfig:
             "level": self.zstd_level,
             "trigger": self.trigger,
             "threshold": self.trigger_threshold,
+            "levels": self.int_levels,
         }
 
 

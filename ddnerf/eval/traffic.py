@@ -137,6 +137,7 @@ def communication_summary(
         "every": comm.every,
         "drop_prob": comm.drop_prob,
         "compress": comm.compress,
+        "int_levels": comm.int_levels,
         "entropy": comm.entropy,
         "trigger": comm.trigger,
         "trigger_threshold": comm.trigger_threshold,

@@ -16,9 +16,11 @@ from ddnerf.comm.exchange import HEADER_BYTES
 pytestmark = pytest.mark.slow
 
 ROUNDS = 8
-# a low threshold: at this size a round's relative change is small, and some rounds must send
+# comm=lean with the trigger on too, so that a resume restores every stage's state; a low
+# threshold: at this size a round's relative change is small, and some rounds must send
 LEAN = [o for o in TINY if o != "model=tiny"] + FAST + ["agents=2", f"train.rounds={ROUNDS}"]
-LEAN += ["comm=lean", "comm.trigger_threshold=0.02", "train.checkpoint_every=3"]
+LEAN += ["comm=lean", "comm.trigger=relative", "comm.trigger_threshold=0.02"]
+LEAN += ["train.checkpoint_every=3"]
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +35,8 @@ def test_comm_lean_selects_the_stages_and_prints_the_break_even(lean):
     run_dir, stdout = lean
     res = results(run_dir)
     comm = res["communication"]
-    assert (comm["compress"], comm["entropy"], comm["trigger"]) == ("int4", "zstd", "relative")
+    assert (comm["compress"], comm["int_levels"], comm["entropy"]) == ("int4", 2, "zstd")
+    assert comm["trigger"] == "relative"
     float32 = HEADER_BYTES + res["model_bytes"]
     for agent in res["per_agent"]:  # one link: ROUNDS messages each way, round 0 a skip
         assert agent["bytes_sent"] < ROUNDS * float32 / 8

@@ -10,6 +10,7 @@ import torch
 from ddnerf.comm.codecs import (
     CODECS,
     CodecError,
+    Int4Codec,
     build_codec,
     topk_count,
     wire_bytes,
@@ -21,9 +22,9 @@ FRACTION = 0.1
 STATEFUL = ("int8", "int4", "topk")
 
 
-def pair(name, initial, fraction=FRACTION, chunk=CHUNK):
+def pair(name, initial, fraction=FRACTION, chunk=CHUNK, **options):
     """A sender and a receiver codec for one link direction, both starting from ``initial``."""
-    kw = {"fraction": fraction, "chunk": chunk}
+    kw = {"fraction": fraction, "chunk": chunk, **options}
     return build_codec(name, P, initial, **kw), build_codec(name, P, initial, **kw)
 
 
@@ -75,10 +76,13 @@ def test_cast_codecs_within_relative_bound(name, rel, sub):
     assert torch.equal(rx.decode(wire), decoded)
 
 
-@pytest.mark.parametrize(("name", "levels"), [("int8", 127), ("int4", 7)])
-def test_int_codecs_error_within_half_a_step_per_chunk(name, levels):
+@pytest.mark.parametrize(
+    ("name", "levels", "options"),
+    [("int8", 127, {}), ("int4", 7, {}), ("int4", 2, {"levels": 2}), ("int8", 1, {"levels": 1})],
+)
+def test_int_codecs_error_within_half_a_step_per_chunk(name, levels, options):
     initial, (x,) = walk(2, 1)
-    tx, rx = pair(name, initial)
+    tx, rx = pair(name, initial, **options)
     wire, decoded = tx.encode(x)
     d = x - initial
     s = torch.cat([c.abs().max().reshape(1) / levels for c in d.split(CHUNK)])
@@ -89,6 +93,20 @@ def test_int_codecs_error_within_half_a_step_per_chunk(name, levels):
     assert torch.equal(rx.decode(wire), decoded)
     # the bound is tight enough to matter: a coarser step (e.g. /63) would break it somewhere
     assert bool(((x - decoded).abs() > s_each / 4).any())
+
+
+def test_narrowed_levels_bound_the_values_and_the_receiver_refuses_wider_ones():
+    initial, (x1, x2) = walk(4, 2)
+    tx, rx = pair("int4", initial, levels=2)
+    wire, decoded = tx.encode(x1)
+    q = Int4Codec.unpack(tx, wire[4 * math.ceil(P / CHUNK) :])
+    assert set(q.unique().tolist()) == {-2, -1, 0, 1, 2}  # every value in range, the top used
+    assert torch.equal(rx.decode(wire), decoded)
+    wide, _ = pair("int4", decoded)[0].encode(x2)  # a sender with int4's full range, [-7, 7]
+    before = rx.state_dict()
+    with pytest.raises(CodecError, match=r"outside \[-2, 2\]"):
+        rx.decode(wide)
+    assert states_equal(before, rx.state_dict())
 
 
 def test_topk_applies_exactly_the_k_largest_changes():

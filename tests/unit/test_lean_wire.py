@@ -77,6 +77,21 @@ def test_zstd_shrinks_sparse_int4_changes_and_keeps_random_bytes_raw():
     assert torch.equal(rx.decode(wire), noise)
 
 
+def test_narrower_int4_levels_leave_values_that_zstd_shrinks_further():
+    # a dense change, as when the C-ADMM penalty moves every parameter a little
+    g = torch.Generator().manual_seed(5)
+    initial = torch.randn(P, generator=g)
+    x = initial + 1e-3 * torch.randn(P, generator=g)
+    size = {}
+    for levels in (None, 2):
+        tx, rx = pair("int4", initial, entropy="zstd", levels=levels)
+        wire, decoded = tx.encode(x)
+        assert torch.equal(rx.decode(wire), decoded)
+        size[levels] = wire.numel()
+    assert size[None] > 0.85 * wire_bytes("int4", P, chunk=CHUNK)  # 4-bit Gaussian: little
+    assert size[2] < 0.7 * size[None]  # five values, mostly 0: about 2 bits a value
+
+
 def forged_frame(declared: int) -> bytes:
     """A zstd frame that declares ``declared`` bytes of content."""
     return zstandard.ZstdCompressor().compress(bytes(declared))
@@ -258,6 +273,7 @@ def test_a_restart_from_the_codec_state_is_bit_identical():
         ("trigger", "often", "comm.trigger='often' is not one of none, relative, max"),
         ("entropy", "lz4", "comm.entropy='lz4' is not one of none, zstd"),
         ("zstd_level", 0, "comm.zstd_level=0 must be an integer in [1, 22]"),
+        ("int_levels", 2, "comm.int_levels=2 applies to comm.compress=int8 or int4 only, not none"),
         (
             "compress",
             "int2",
@@ -268,6 +284,21 @@ def test_a_restart_from_the_codec_state_is_bit_identical():
 def test_bad_settings_are_refused_in_one_line_naming_the_field(field, value, message):
     with pytest.raises(ValueError) as err:
         CommConfig(**{field: value})
+    assert str(err.value) == message
+
+
+@pytest.mark.parametrize(
+    ("compress", "levels", "message"),
+    [
+        ("int4", 8, "comm.int_levels=8 must be an integer in [1, 7] for comm.compress=int4"),
+        ("int8", 0, "comm.int_levels=0 must be an integer in [1, 127] for comm.compress=int8"),
+        ("int4", 2.5, "comm.int_levels=2.5 must be an integer in [1, 7] for comm.compress=int4"),
+        ("topk", 2, "comm.int_levels=2 applies to comm.compress=int8 or int4 only, not topk"),
+    ],
+)
+def test_int_levels_outside_the_codecs_range_are_refused(compress, levels, message):
+    with pytest.raises(ValueError) as err:
+        CommConfig(compress=compress, int_levels=levels)
     assert str(err.value) == message
 
 
