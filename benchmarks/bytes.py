@@ -38,8 +38,8 @@ from common import (
 
 from ddnerf.comm.codecs import wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES
-from ddnerf.eval.report import write_text_atomic
 from ddnerf.eval.traffic import format_break_even, paper_scale
+from ddnerf.io import write_text
 
 OUT = REPO / "benchmarks" / "results" / "bytes.md"
 RUNS = REPO / "benchmarks" / "runs" / "bytes"
@@ -300,7 +300,7 @@ def main() -> int:
 
     def write(left) -> None:
         text = report(rows, commands, machine(), common, left, invocation)
-        write_text_atomic(OUT, text.replace(str(args.data), "PATH"))
+        write_text(OUT, text.replace(str(args.data), "PATH"))
 
     for i, (name, scene, model, config, seed, overrides) in enumerate(todo):
         print(f"[{i + 1}/{len(todo)}] {name}", flush=True)

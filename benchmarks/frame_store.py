@@ -176,9 +176,9 @@ def main() -> None:
     command = "python benchmarks/frame_store.py " + " ".join(sys.argv[1:])
     text = report(results, args, command)
     if args.out is not None:
-        from ddnerf.eval.report import write_text_atomic
+        from ddnerf.io import write_text
 
-        write_text_atomic(args.out, text)
+        write_text(args.out, text)
     print(text)
 
 
