@@ -31,10 +31,11 @@ import torch
 from common import default_data_root, machine, machine_block, resolved
 from torch.profiler import ProfilerActivity, profile
 
-from ddnerf.agent import make_loss_fn
 from ddnerf.config import to_config
 from ddnerf.data import load_dataset
+from ddnerf.faults import Faults
 from ddnerf.models import build_model
+from ddnerf.tasks import TASKS
 
 VARIANTS = {"before": ("reference", False), "kernel": ("fused", False), "after": ("fused", True)}
 """name -> (model.kernel, FastField.march)."""
@@ -49,7 +50,8 @@ def overrides(data: Path) -> list[str]:
 
 def stepper(cfg, model, views, seed: int):  # noqa: ANN001
     """One training step (loss, backward, Adam) of `model` on `views`, as a closure."""
-    loss_fn = make_loss_fn(cfg, model, views, torch.Generator().manual_seed(seed))
+    task = TASKS[cfg.task](cfg, 0)
+    loss_fn = task.loss_fn(model, views, torch.Generator().manual_seed(seed), Faults(cfg.fault, 0))
     opt = torch.optim.Adam(model.parameters(), lr=cfg.algorithm.lr)
 
     def step() -> None:
