@@ -8,8 +8,9 @@ exploring one zone, frames arriving online. For each apartment the benchmark tra
 - ``cadmm``: 3 agents on a ring, and ``cadmm_every2`` / ``cadmm_every4``, communicating every
   2nd / 4th round (the paper's Fig. 7);
 - ``independent``: 3 agents, no communication;
-- ``cadmm_lean``: C-ADMM with ``comm=lean`` (int4 changes, zstd, the event trigger), and
-  ``cadmm_int4zstd``, the same without the trigger, against ``cadmm``'s bytes and maps;
+- ``cadmm_lean``: C-ADMM with ``comm=lean`` as conf/comm/lean.yaml defines it at the jobs'
+  commit, and ``cadmm_int4zstd``, int4 changes (full range) and zstd every round, against
+  ``cadmm``'s bytes and maps;
 - the ablation: the server again with each of the preset's choices undone (keyframes every
   5th frame, a 10 cm truncation, no rounds after the last frame arrives);
 

@@ -19,7 +19,7 @@ from ddnerf.eval.mesh import save_figure
 MB = 1e6
 REPLICA_PIXELS = 1200 * 680
 WIRES = {  # the fewer-bytes variants of C-ADMM
-    "cadmm_lean": "comm=lean (int4 + zstd + trigger at 0.25)",
+    "cadmm_lean": "comm=lean (conf/comm/lean.yaml at the jobs' commit)",
     "cadmm_int4zstd": "int4 + zstd, every round",
 }
 MAIN = ("centralized", "cadmm", "independent")

@@ -11,12 +11,12 @@ and goes out in later rounds (error feedback).
 - ``fp16`` / ``bf16``: the values cast to float16 / bfloat16; stateless.
 - ``int8``: ``d = x − r``; per chunk ``s = max|d| / 127``, ``q = round(d / s)``, ``r ← r + q s``.
 - ``int4``: the same with ``s = max|d| / 7``, two 4-bit values per byte.
+- ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
+  ``r[idx] ← r[idx] + d[idx]``.
 
 ``comm.int_levels = L`` narrows int8's and int4's values to ``[−L, L]`` (``s = max|d| / L``):
 coarser steps, values that are mostly near 0, which an entropy coder then shrinks; error
 feedback carries the coarser rounding into later rounds.
-- ``topk``: ``d = x − r``; idx = the ``k = ⌈f P⌉`` entries of largest ``|d|``;
-  ``r[idx] ← r[idx] + d[idx]``.
 
 Two stages can wrap any of them (:func:`build_codec`), outermost first:
 

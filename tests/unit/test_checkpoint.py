@@ -80,6 +80,7 @@ IDENTITY = {"agents": 2, "rank": 0, "algorithm": "cadmm", "parameters": 10, "mod
         ({"algorithm": "dsgd"}, "algorithm.name dsgd, but this run has cadmm"),
         ({"parameters": 11}, "model parameters 11"),
         ({"model": {"w": 16}}, "model config {'w': 16}, but this run has {'w': 8}"),
+        ({"int_levels": 2}, "comm.int_levels 2, but this run has None"),  # another wire
     ],
 )
 def test_a_checkpoint_of_another_run_is_refused(tmp_path, change, message):
