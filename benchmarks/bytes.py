@@ -225,7 +225,8 @@ def report(rows, commands: list[str], info: dict[str, str], common: list[str], m
         "## Machine",
         "",
         machine_block(info),
-        "- the jobs ran one at a time (3 agents on 2 cores)",
+        "- the jobs ran one at a time (3 agents on 2 cores); short test runs shared the machine "
+        "at times, so a wall time is an upper bound",
         "",
         "## Protocol",
         "",
