@@ -162,8 +162,8 @@ def int4_ratio(params: int) -> float:
 
 
 def shares(summary: list[dict[str, Any]], scene: str, model: str, params: int) -> list[str]:
-    """Each stage's factor on the first seed: int4 over float32, zstd over int4, what comm=lean
-    adds over int4 + zstd (the product is lean's ratio on that seed)."""
+    """Each stage's factor on the first seed: int4 over float32, zstd over int4, comm=lean's
+    narrower values over int4 + zstd (the product is lean's ratio on that seed)."""
     mine = [r for r in summary if (r["scene"], r["model"]) == (scene, model)]
     ratio = {r["config"]: r["first_seed_ratio"] for r in mine}
     if not all(k in ratio for k in ("int4+zstd", "lean")):
@@ -171,7 +171,7 @@ def shares(summary: list[dict[str, Any]], scene: str, model: str, params: int) -
     ratio["int4"] = int4_ratio(params)
     return [
         f"- {scene}, {model}: int4 {ratio['int4']:.2f}×, then zstd "
-        f"{ratio['int4+zstd'] / ratio['int4']:.2f}×, then comm=lean's other stages "
+        f"{ratio['int4+zstd'] / ratio['int4']:.2f}×, then comm=lean's five values "
         f"{ratio['lean'] / ratio['int4+zstd']:.2f}×: {ratio['lean']:.1f}× in all on the first "
         f"seed ({params} parameters; int4's factor is its fixed wire size)"
     ]
