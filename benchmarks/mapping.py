@@ -54,9 +54,9 @@ METHODS = {
     "cadmm_every2": ["algorithm=cadmm", "topology=ring", "comm.every=2"],
     "cadmm_every4": ["algorithm=cadmm", "topology=ring", "comm.every=4"],
     "cadmm_lean": ["algorithm=cadmm", "topology=ring", "comm=lean"],
-    "cadmm_int4zstd": [
-        "algorithm=cadmm", "topology=ring", "comm.compress=int4", "comm.entropy=zstd"
-    ],
+    # int4's full range + zstd, as the README writes it for mapping (the report's jobs ran the
+    # same wire as comm.compress=int4 comm.entropy=zstd, before comm.int_levels existed)
+    "cadmm_int4zstd": ["algorithm=cadmm", "topology=ring", "comm=lean", "comm.int_levels=7"],
 }
 PHASES = (
     ("centralized", "cadmm", "independent"),

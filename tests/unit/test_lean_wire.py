@@ -92,6 +92,16 @@ def test_narrower_int4_levels_leave_values_that_zstd_shrinks_further():
     assert size[2] < 0.7 * size[None]  # five values, mostly 0: about 2 bits a value
 
 
+def test_int4_at_its_full_range_sends_the_same_bytes_as_plain_int4():
+    # comm=lean comm.int_levels=7, the mapping setting, is int4 + zstd bit for bit
+    initial, xs = sparse_walk(6, 3)
+    plain, full = pair("int4", initial, entropy="zstd"), pair("int4", initial, entropy="zstd",
+                                                              levels=7)
+    for x in xs:
+        (a, _), (b, _) = plain[0].encode(x), full[0].encode(x)
+        assert torch.equal(a, b)
+
+
 def forged_frame(declared: int) -> bytes:
     """A zstd frame that declares ``declared`` bytes of content."""
     return zstandard.ZstdCompressor().compress(bytes(declared))
