@@ -13,8 +13,8 @@ seed also draws the scene (``dataset.scene_seed``), so the seeds are different s
 cost is the PSNR difference to float32 with the same seed, mean and worst over the seeds.
 ``--slow-link`` configs run again on an emulated link of 10 Mbit/s and 20 ms per message
 (``comm.bandwidth_mbps=10 comm.latency_ms=20``): the report sets their wall time against the
-same config's on loopback, seed by seed. Writes benchmarks/results/bytes.md; run folders go
-under benchmarks/runs/bytes/.
+same config's on loopback, seed by seed. Writes benchmarks/results/bytes.md (``--out`` names
+another file); run folders go under benchmarks/runs/bytes/.
 """
 
 from __future__ import annotations
@@ -286,6 +286,7 @@ def main() -> int:
     parser.add_argument(
         "--report-only", action="store_true", help="start no run: report the finished ones"
     )
+    parser.add_argument("--out", type=Path, default=OUT, help=f"the report (default: {OUT.name})")
     args = parser.parse_args()
     scenes, models = scenes_of(args), args.models.split(",")
     slow = [c for c in args.slow_link.split(",") if c]
@@ -301,7 +302,7 @@ def main() -> int:
 
     def write(left) -> None:
         text = report(rows, commands, machine(), common, left, invocation)
-        write_text(OUT, text.replace(str(args.data), "PATH"))
+        write_text(args.out, text.replace(str(args.data), "PATH"))
 
     for i, (name, scene, model, config, seed, overrides) in enumerate(todo):
         print(f"[{i + 1}/{len(todo)}] {name}", flush=True)
@@ -313,7 +314,7 @@ def main() -> int:
         commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
         write(missing + [n for n, *_ in todo[i + 1 :]])  # after every run
     write(missing)
-    print(f"wrote {OUT}")
+    print(f"wrote {args.out}")
     return 0
 
 
