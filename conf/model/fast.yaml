@@ -18,9 +18,9 @@ model:
   hash_base_res: 16
   hash_max_res: 256
   geo_features: 15
-  bound: 1.5
+  bound: null        # the scene box from the cameras (ddnerf/data/scene_box.py); a number: [-bound, bound]^3
   occ_resolution: 64
-  occ_threshold: 0.5
+  occ_threshold: 0.75  # density x the box half-side
   occ_decay: 0.8
   occ_every: 16
 algorithm:

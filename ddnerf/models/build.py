@@ -41,12 +41,16 @@ def hash_grid(cfg: HashGridSettings) -> HashGrid:
 
 
 def fast_field(cfg: FastFieldConfig, bounds: Tensor | None = None) -> FastField:
-    """A FastField with the hash grid and occupancy grid of `cfg` (its box is ``cfg.bound``)."""
+    """A FastField with the hash grid and occupancy grid of `cfg`, over the box
+    [−``cfg.bound``, ``cfg.bound``]³ when set, else over `bounds` [2, 3] (the task's, from the
+    cameras), else over [−1.5, 1.5]³ (a placeholder that a checkpoint's buffers replace)."""
+    if cfg.bound is not None:
+        bounds = torch.tensor([[-cfg.bound] * 3, [cfg.bound] * 3])
+    elif bounds is None:
+        bounds = torch.tensor([[-1.5] * 3, [1.5] * 3])
     grid = hash_grid(cfg)
-    occupancy = OccupancyGrid(
-        cfg.occ_resolution, cfg.bound, cfg.occ_threshold, cfg.occ_decay, cfg.occ_every
-    )
-    return FastField(grid, occupancy, cfg.width, cfg.geo_features, cfg.dir_freqs)
+    occupancy = OccupancyGrid(cfg.occ_resolution, cfg.occ_threshold, cfg.occ_decay, cfg.occ_every)
+    return FastField(grid, occupancy, bounds, cfg.width, cfg.geo_features, cfg.dir_freqs)
 
 
 def sdf_field(cfg: SDFConfig, bounds: Tensor | None = None) -> SDFField:
@@ -89,7 +93,8 @@ def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
     Args:
         cfg: the model's config.
         bounds: [2, 3] the scene box from the data, for fields that need one and have no
-            ``cfg.bounds`` (``sdf``).
+            box of their own in `cfg` (``sdf`` without ``bounds``, ``hashgrid`` without
+            ``bound``).
 
     Note:
         Initialisation draws from torch's global generator, so agents that call

@@ -34,11 +34,15 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
 
     Attributes:
         dir_freqs: octaves of the view-direction encoding.
-        bound: the scene lies in [−bound, bound]³ (world units; Blender scenes fit in 1.5, NDC
-            scenes in 1); density is 0 outside.
+        bound: null (the default): the scene box comes from the training cameras
+            (``data.scene_box``: a half-side of 1.50 around the origin on lego, [−1, 1]³ in
+            NDC); a number: the box is [−bound, bound]³ around the origin, scene units.
+            Density is 0 outside the box.
         occ_resolution: occupancy grid cells per side over the scene box.
-        occ_threshold: density at or below which a cell is skipped (0.5: an opacity of 1.5 %
-            per sample at 0.03 spacing, lego's 128 samples over [2, 6]).
+        occ_threshold: density at or below which a cell is skipped, in units of the box:
+            σ times the box's half-side (0.75: σ = 0.5 on lego's box of half-side 1.5, an
+            opacity of 1.5 % per sample at 0.03 spacing, lego's 128 samples over [2, 6]). In
+            units of the box, a scene measured in other units is skipped the same way.
         occ_decay: factor on the old estimate at each update, in (0, 1]. 0.8 empties a cell
             that stopped holding density within a few updates (0.95, instant-ngp's, took 45
             rounds of lego to start skipping at all, for 4 times the step time until then).
@@ -51,9 +55,9 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
 
     n_coarse: int = 128
     dir_freqs: int = 4
-    bound: float = 1.5
+    bound: float | None = None
     occ_resolution: int = 64
-    occ_threshold: float = 0.5
+    occ_threshold: float = 0.75
     occ_decay: float = 0.8
     occ_every: int = 16
 
@@ -64,8 +68,11 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
         check_min("dir_freqs", self.dir_freqs, 0)
         for name, low in (("occ_resolution", 1), ("occ_every", 1)):
             check_min(name, getattr(self, name), low)
-        if not 0.0 < self.bound < math.inf:
-            raise ValueError(f"model.bound must be a finite number > 0, got {self.bound!r}")
+        if self.bound is not None and not 0.0 < self.bound < math.inf:
+            raise ValueError(
+                f"model.bound must be null (from the cameras) or a finite number > 0, "
+                f"got {self.bound!r}"
+            )
         if not 0.0 <= self.occ_threshold < math.inf:
             raise ValueError(
                 f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
@@ -77,14 +84,17 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
 class FastField(nn.Module):
     """Radiance field ``(x, d) -> (c, σ)`` on a hash grid, with empty-space skipping.
 
-    ``[h, g] = MLP_σ(enc(x))``, ``σ = exp(min(h, 15))``, ``c = sigmoid(MLP_c([g, γ(d)]))``, where
-    enc is the hash encoding of x mapped from [−bound, bound]³ to [0, 1]³. σ = 0 (and c = 0)
-    outside the box and wherever the occupancy grid says the cell is empty; the MLPs run only
-    on the remaining samples.
+    ``[h, g] = MLP_σ(enc(u))``, ``σ = exp(min(h, 15))``, ``c = sigmoid(MLP_c([g, γ(d)]))``, where
+    u = (x − centre) / half-side is x in the scene box's own coordinates, [−1, 1]³, and enc is
+    the hash encoding of (u + 1) / 2. σ = 0 (and c = 0) outside the box and wherever the
+    occupancy grid (over the box, in u) says the cell is empty; the MLPs run only on the
+    remaining samples.
 
     Args:
         grid: the hash-grid encoding.
-        occupancy: the empty-space grid, over the same box.
+        occupancy: the empty-space grid, over [−1, 1]³ in u.
+        bounds: [2, 3] the scene box, a cube (min corner, max corner), scene units; a buffer,
+            so a checkpoint restores it.
         width: hidden units of both MLPs.
         geo_features: G, features passed from the density MLP to the colour MLP.
         dir_freqs: octaves of the direction encoding.
@@ -96,6 +106,7 @@ class FastField(nn.Module):
         self,
         grid: HashGrid,
         occupancy: OccupancyGrid,
+        bounds: Tensor,
         width: int,
         geo_features: int,
         dir_freqs: int,
@@ -104,7 +115,7 @@ class FastField(nn.Module):
         super().__init__()
         self.grid = grid
         self.occupancy = occupancy
-        self.bound = occupancy.bound
+        self.register_buffer("bounds", torch.as_tensor(bounds, dtype=torch.float32).clone())
         self.march = march
         self.density_net = nn.Sequential(
             nn.Linear(grid.out_dim, width), nn.ReLU(), nn.Linear(width, 1 + geo_features)
@@ -116,14 +127,37 @@ class FastField(nn.Module):
             nn.Linear(width, 3),
         )
 
+    @property
+    def center(self) -> Tensor:
+        """The box's centre [3], scene units."""
+        return self.bounds.mean(dim=0)
+
+    @property
+    def half(self) -> Tensor:
+        """The box's half-side (a 0-d tensor), scene units."""
+        return 0.5 * (self.bounds[1] - self.bounds[0]).max()
+
+    def unit(self, points: Tensor) -> Tensor:
+        """points [N, 3] in the box's coordinates u = (x − centre) / half-side."""
+        return (points - self.center) / self.half
+
+    def occupied(self, points: Tensor) -> Tensor:
+        """Whether the field must be evaluated at each point [N, 3], [N] bool."""
+        return self.occupancy.occupied(self.unit(points))
+
     def features(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """σ [N] and the geometry feature [N, G] at points [N, 3] (no skipping)."""
-        h = self.density_net(self.grid((points + self.bound) / (2 * self.bound)))
+        h = self.density_net(self.grid(0.5 * (self.unit(points) + 1.0)))
         return torch.exp(h[:, 0].clamp(max=MAX_LOG_DENSITY)), h[:, 1:]
 
     def density(self, points: Tensor) -> Tensor:
-        """σ [N] at points [N, 3], without skipping (what the occupancy grid measures)."""
+        """σ [N] at points [N, 3], without skipping."""
         return self.features(points)[0]
+
+    def box_density(self, u: Tensor) -> Tensor:
+        """σ times the half-side at box coordinates u [N, 3]: what the occupancy grid measures,
+        so that its threshold does not depend on the scene's units."""
+        return self.density(self.center + self.half * u) * self.half
 
     def packed(self, points: Tensor, ray: Tensor | None, dirs: Tensor) -> tuple[Tensor, Tensor]:
         """rgb [M, 3] and σ [M] at points [M, 3], all evaluated (the caller has dropped the
@@ -144,7 +178,7 @@ class FastField(nn.Module):
         per_ray = dirs.shape[:-1] != shape  # one direction per ray: look it up per kept sample
         points = points.reshape(-1, 3)
         dirs = dirs.reshape(-1, 3)
-        keep = self.occupancy.occupied(points).nonzero().squeeze(-1)
+        keep = self.occupied(points).nonzero().squeeze(-1)
         sigma = points.new_zeros(points.shape[0])
         rgb = points.new_zeros(points.shape[0], 3)
         if keep.numel():
@@ -158,4 +192,4 @@ class FastField(nn.Module):
 
     def before_step(self) -> None:
         """Called before every training step: keeps the occupancy grid up to date."""
-        self.occupancy.step(self.density)
+        self.occupancy.step(self.box_density)

@@ -1,12 +1,13 @@
 """An occupancy grid for empty-space skipping: which cells of the scene box hold any density.
 
-The grid covers the box [−bound, bound]³ with R³ cells and keeps, per cell, a running estimate of
-the field's density there: every ``every`` training steps each cell's density is measured at one
-random point inside it, and the estimate becomes ``max(decay · old, new)`` (the first update
-takes ``new`` as it is). A sample is skipped (density 0, the field not evaluated) when its cell's
-estimate is at most ``min(threshold, mean estimate)``, or when it lies outside the box: the mean
-keeps the densest cells occupied even when the whole field is faint (early in training, or a
-field pulled towards its neighbours'), so the grid never empties itself for good. Until the
+The grid covers the box [−1, 1]³ (the field's scene box in its own coordinates,
+``FastField.unit``) with R³ cells and keeps, per cell, a running estimate of the field's
+density there: every ``every`` training steps each cell's density is measured at one random
+point inside it, and the estimate becomes ``max(decay · old, new)`` (the first update takes
+``new`` as it is). A sample is skipped (density 0, the field not evaluated) when its cell's
+estimate is at most ``min(threshold, mean estimate)``, or when it lies outside the box: the
+mean keeps the densest cells occupied even when the whole field is faint (early in training, or
+a field pulled towards its neighbours'), so the grid never empties itself for good. Until the
 first update every cell in the box counts as occupied.
 
 Because the estimate is a max and a new measurement enters it undecayed, a cell whose measured
@@ -26,11 +27,10 @@ from torch import Tensor, nn
 
 
 class OccupancyGrid(nn.Module):
-    """R³ cells over [−bound, bound]³ with a running density estimate per cell.
+    """R³ cells over [−1, 1]³ with a running density estimate per cell.
 
     Args:
         resolution: R, cells per side.
-        bound: half the side of the scene box, in scene units.
         threshold: density at or below which a cell counts as empty.
         decay: factor applied to the old estimate at each update, in (0, 1].
         every: training steps between updates.
@@ -40,7 +40,6 @@ class OccupancyGrid(nn.Module):
     def __init__(
         self,
         resolution: int,
-        bound: float,
         threshold: float,
         decay: float = 0.95,
         every: int = 16,
@@ -48,7 +47,6 @@ class OccupancyGrid(nn.Module):
     ) -> None:
         super().__init__()
         self.resolution = resolution
-        self.bound = bound
         self.threshold = threshold
         self.decay = decay
         self.every = every
@@ -61,12 +59,12 @@ class OccupancyGrid(nn.Module):
 
     def inside(self, points: Tensor) -> Tensor:
         """Whether each point [N, 3] lies in the box (strictly inside), [N] bool."""
-        return (points.abs() < self.bound).all(dim=-1)
+        return (points.abs() < 1.0).all(dim=-1)
 
     def cell_index(self, points: Tensor) -> Tensor:
         """Flat index ``x + R (y + R z)`` of the cell of each point [N, 3], clamped into the box."""
         r = self.resolution
-        ijk = ((points + self.bound) / (2 * self.bound) * r).floor().long().clamp(0, r - 1)
+        ijk = (0.5 * (points + 1.0) * r).floor().long().clamp(0, r - 1)
         return ijk[:, 0] + r * (ijk[:, 1] + r * ijk[:, 2])
 
     def occupied(self, points: Tensor) -> Tensor:
@@ -85,7 +83,7 @@ class OccupancyGrid(nn.Module):
         i = torch.arange(r, dtype=torch.float32, device=self.density.device)
         z, y, x = torch.meshgrid(i, i, i, indexing="ij")
         ijk = torch.stack((x, y, z), dim=-1).reshape(-1, 3)
-        return (ijk + 0.5) / r * (2 * self.bound) - self.bound
+        return (ijk + 0.5) / r * 2.0 - 1.0
 
     @torch.no_grad()
     def update(self, density_fn: Callable[[Tensor], Tensor], jitter: bool = True) -> None:
@@ -94,7 +92,7 @@ class OccupancyGrid(nn.Module):
         generator) and folds it into the estimate."""
         points = self.cell_centers()
         if jitter:
-            cell = 2 * self.bound / self.resolution
+            cell = 2.0 / self.resolution
             # drawn on the CPU, so an agent on a GPU draws the same offsets
             points = points + (torch.rand(points.shape) - 0.5).to(points.device) * cell
         new = torch.cat([density_fn(p) for p in points.split(self.chunk)]).float()

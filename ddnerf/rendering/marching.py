@@ -105,7 +105,7 @@ def render_marched(
     ``stop_below = 0``).
 
     Args:
-        field: a field with ``occupancy.occupied(points)`` and ``packed(points, ray, dirs)``
+        field: a field with ``occupied(points)`` and ``packed(points, ray, dirs)``
             (`FastField`).
         origins, dirs: rays o + t d, [N, 3].
         n_samples: S.
@@ -122,7 +122,7 @@ def render_marched(
         device=origins.device, dtype=origins.dtype,
     )
     points = points_along_rays(origins, dirs, t).reshape(-1, 3)
-    keep = field.occupancy.occupied(points).nonzero().squeeze(-1)
+    keep = field.occupied(points).nonzero().squeeze(-1)
     ray = keep // n_samples
     points, t_kept = points[keep], t.reshape(-1)[keep]
     delta = deltas(t, dirs).reshape(-1)[keep]

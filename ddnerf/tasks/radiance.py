@@ -8,26 +8,48 @@ other agent.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from ddnerf.data import RayBatcher, Views
+from ddnerf.data.scene_box import scene_box
 from ddnerf.eval.evaluate import evaluate
 from ddnerf.faults import Faults
-from ddnerf.models import NeRF
+from ddnerf.models import FastFieldConfig, NeRF
 from ddnerf.rendering import render_image, render_rays
 from ddnerf.tasks.base import LossFn, Task
+
+log = logging.getLogger(__name__)
 
 
 class RadianceTask(Task):
     """Radiance fields from RGB views (``model=tiny|small|nerf|fast``)."""
 
     name = "radiance"
+
+    def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
+        """This agent's views; for the fast field without ``model.bound``, also the scene box
+        from every training camera (``data.scene_box``: the same on every agent)."""
+        views = super().prepare(train, parts, data_dir)
+        m = self.cfg.model
+        if isinstance(m, FastFieldConfig) and m.bound is None:
+            box, rule = scene_box(train)
+            self.bounds = torch.from_numpy(box)
+            if self.rank == 0:
+                centre, half = 0.5 * (box[0] + box[1]), 0.5 * float(box[1, 0] - box[0, 0])
+                log.info(
+                    "scene box from the cameras (%s rule): centre (%s), half-side %.3g; "
+                    "model.bound=B sets [-B, B]^3 instead",
+                    rule, ", ".join(f"{c:.3g}" for c in centre), half,
+                )
+        return views
 
     def rendering(self, model: NeRF, views: Views, train: bool) -> dict[str, Any]:
         """``render_rays``' keyword arguments for ``model`` over ``views``' ray segment: the

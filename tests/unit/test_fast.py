@@ -29,7 +29,7 @@ def cell_field(grid: OccupancyGrid, table: torch.Tensor):
 
 
 def test_cell_index_and_centres_by_hand():
-    grid = OccupancyGrid(resolution=2, bound=1.0, threshold=0.1)
+    grid = OccupancyGrid(resolution=2, threshold=0.1)
     # cells of side 1: (−0.5, −0.5, −0.5) is cell (0,0,0) = 0; (0.5, −0.5, 0.5) is x=1, z=1 → 5
     pts = torch.tensor([[-0.5, -0.5, -0.5], [0.5, -0.5, 0.5], [0.99, 0.99, 0.99]])
     assert grid.cell_index(pts).tolist() == [0, 5, 7]
@@ -38,7 +38,7 @@ def test_cell_index_and_centres_by_hand():
 
 
 def test_every_cell_is_occupied_until_the_first_update():
-    grid = OccupancyGrid(resolution=4, bound=1.0, threshold=0.5)
+    grid = OccupancyGrid(resolution=4, threshold=0.5)
     pts = torch.rand(100, 3) * 2 - 1
     assert grid.occupied(pts).all() and grid.fraction() == 1.0
     assert not grid.occupied(torch.tensor([[0.0, 1.5, 0.0]])).any()  # outside the box
@@ -55,7 +55,7 @@ def test_a_sample_denser_than_the_threshold_is_never_skipped(seed, threshold, de
     """For fields constant per cell, whatever the history of updates: σ(x) > threshold means
     the sample at x is kept."""
     gen = torch.Generator().manual_seed(seed)
-    grid = OccupancyGrid(resolution=6, bound=1.0, threshold=threshold, decay=decay)
+    grid = OccupancyGrid(resolution=6, threshold=threshold, decay=decay)
     for _ in range(updates):  # the field changes between updates (training goes on)
         empty = torch.rand(6**3, generator=gen) < 0.7
         table = torch.where(empty, 0.0, torch.rand(6**3, generator=gen) * 3)
@@ -68,7 +68,7 @@ def test_a_sample_denser_than_the_threshold_is_never_skipped(seed, threshold, de
 
 
 def test_estimate_is_the_decayed_max():
-    grid = OccupancyGrid(resolution=1, bound=1.0, threshold=0.5, decay=0.5)
+    grid = OccupancyGrid(resolution=1, threshold=0.5, decay=0.5)
     for value, expected in ((4.0, 4.0), (1.0, 2.0), (0.1, 1.0), (0.1, 0.5), (3.0, 3.0)):
         grid.update(lambda p, v=value: torch.full((p.shape[0],), v))
         assert float(grid.density[0]) == pytest.approx(expected)
@@ -79,7 +79,7 @@ def test_estimate_is_the_decayed_max():
 
 
 def test_step_updates_every_n_steps():
-    grid = OccupancyGrid(resolution=2, bound=1.0, threshold=0.5, every=3)
+    grid = OccupancyGrid(resolution=2, threshold=0.5, every=3)
     calls = [grid.step(lambda p: torch.zeros(p.shape[0])) for _ in range(7)]
     assert calls == [True, False, False, True, False, False, True]
     assert int(grid.updates) == 3
