@@ -66,7 +66,8 @@ def intersect_sphere(o: np.ndarray, d: np.ndarray, prim: Primitive) -> tuple[np.
     t0, t1 = (-b - root) / (2.0 * a), (-b + root) / (2.0 * a)
     t = np.where(t0 > _EPS, t0, t1)
     t = np.where((disc >= 0.0) & (t > _EPS), t, np.inf)
-    normal = (q + t[:, None] * d) / prim.size[0]
+    hit_t = np.where(np.isfinite(t), t, 0.0)  # a miss's normal is never used: keep it finite
+    normal = (q + hit_t[:, None] * d) / prim.size[0]
     return t, normal
 
 
