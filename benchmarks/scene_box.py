@@ -25,17 +25,20 @@ import numpy as np
 from common import REPO, default_data_root, finished, machine, machine_block, run_job
 
 from ddnerf.data.load import BlenderConfig, load_dataset
-from ddnerf.data.scene_box import scene_box
+from ddnerf.data.scene_box import reaches_beyond, scene_box
 from ddnerf.io import write_text
 
 OUT = REPO / "benchmarks" / "results" / "scene_box.md"
 RUNS = REPO / "benchmarks" / "runs" / "scene_box"
 UNITS = {
-    "as given": (1.0, (0.0, 0.0, 0.0)),
-    "x0.25, moved by (1, -2, 0.5)": (0.25, (1.0, -2.0, 0.5)),
-    "x8, moved by (-20, 5, 3)": (8.0, (-20.0, 5.0, 3.0)),
+    "as given": (1.0, (0.0, 0.0, 0.0), 1.0),
+    "x0.25, moved by (1, -2, 0.5)": (0.25, (1.0, -2.0, 0.5), 1.0),
+    "x8, moved by (-20, 5, 3)": (8.0, (-20.0, 5.0, 3.0), 1.0),
+    "as given, near 0.1, far 100": (1.0, (0.0, 0.0, 0.0), 0.0),
 }
-"""Each copy of lego by name: (scale, shift) of the camera centres."""
+"""Each copy of lego by name: (scale, shift) of the camera centres, and whether near/far are
+lego's (2, 6) scaled (1.0) or 0.1 and 100, a far plane that makes the field contract space
+beyond its box (0.0): what contraction costs on a scene without background."""
 BOXES = {"from the cameras": [], "model.bound=1.5": ["model.bound=1.5"]}
 NEAR, FAR = 2.0, 6.0  # lego's
 
@@ -62,31 +65,33 @@ def jobs(data: Path, seeds: list[int]):
     lego = data / "nerf_synthetic" / "lego"
     out = []
     for seed in seeds:  # seed by seed, so that a partial report compares every config
-        for i, (u, (scale, shift)) in enumerate(UNITS.items()):
-            root = lego if i == 0 else RUNS / f"lego-units{i}"
+        for i, (u, (scale, shift, lego_range)) in enumerate(UNITS.items()):
+            root = lego if scale == 1.0 and not any(shift) else RUNS / f"lego-units{i}"
+            near, far = (NEAR * scale, FAR * scale) if lego_range else (0.1, 100.0)
             for box, extra in BOXES.items():
-                if extra and i > 0 and seed != seeds[0]:
+                if extra and (not lego_range or (i > 0 and seed != seeds[0])):
                     continue  # a hand-set box off the moved object: the first seed shows it
                 overrides = [
                     "+experiment=fast", "algorithm=centralized", "agents=1", "dataset=blender",
                     f"dataset.root={root}", "dataset.downscale=2",
-                    f"dataset.near={NEAR * scale:g}", f"dataset.far={FAR * scale:g}",
+                    f"dataset.near={near:g}", f"dataset.far={far:g}",
                     *extra, f"seed={seed}",
                 ]
                 name = f"lego-units{i}-{'fixed' if extra else 'auto'}-s{seed}"
-                out.append((name, u, box, seed, overrides, root, (scale, shift)))
+                out.append((name, u, box, seed, overrides, root, (scale, shift, near, far)))
     return out
 
 
-def derived_box(root: Path, scale: float) -> str:
-    """The box the cameras of ``root`` give, as centre and half-side."""
-    cfg = BlenderConfig(
-        name="blender", root=str(root), downscale=8, near=NEAR * scale, far=FAR * scale
-    )
+def derived_box(root: Path, near: float, far: float) -> str:
+    """The box the cameras of ``root`` give, as centre and half-side, and whether the field
+    contracts space beyond it."""
+    cfg = BlenderConfig(name="blender", root=str(root), downscale=8, near=near, far=far)
     train, _ = load_dataset(cfg, RUNS / "cache")
     box, rule = scene_box(train)
     centre = ", ".join(f"{c:.2f}" for c in 0.5 * (box[0] + box[1]))
-    return f"centre ({centre}), half-side {0.5 * (box[1, 0] - box[0, 0]):.3f} ({rule} rule)"
+    beyond = "contracted" if reaches_beyond(train, box) else "not contracted"
+    half = 0.5 * (box[1, 0] - box[0, 0])
+    return f"centre ({centre}), half-side {half:.3f} ({rule} rule); space beyond it {beyond}"
 
 
 def report(rows, info, boxes: dict[str, str], commands: list[str], missing, invocation) -> str:
@@ -105,8 +110,10 @@ def report(rows, info, boxes: dict[str, str], commands: list[str], missing, invo
         "## Protocol",
         "",
         "Centralised `+experiment=fast` on lego 100×100 (downscale 2 of the 200×200 copy), 300 "
-        "rounds × 5 steps of 1024 rays, the same images in three sets of units: camera centres "
-        "moved to `scale · c + shift`, near/far (2, 6) scaled with them. The field's box comes "
+        "rounds × 5 steps of 1024 rays, the same images in three sets of units (camera centres "
+        "moved to `scale · c + shift`, near/far (2, 6) scaled with them), and as given with "
+        "near 0.1 and far 100, which makes the field contract space beyond its box (what "
+        "contraction costs where there is no background). The field's box comes "
         "from the cameras (`model.bound=null`, the default: `ddnerf/data/scene_box.py`) or is "
         "set by hand to lego's usual `model.bound=1.5`. PSNR and SSIM on the 8 held-out views; "
         "mean and worst over the seeds.",
@@ -146,10 +153,10 @@ def main() -> int:
     todo = jobs(args.data, [int(s) for s in args.seeds.split(",")])
     invocation = shlex.join(["python", "benchmarks/scene_box.py", *sys.argv[1:]])
     boxes, rows, commands, missing = {}, [], [], []
-    for _name, u, _box, _seed, _overrides, root, (scale, shift) in todo:
+    for _name, u, _box, _seed, _overrides, root, (scale, shift, near, far) in todo:
         if root != lego:
             moved_copy(lego, scale, shift, root)
-        boxes.setdefault(u, derived_box(root, scale))
+        boxes.setdefault(u, derived_box(root, near, far))
 
     def write(left) -> None:
         text = report(rows, machine(), boxes, commands, left, invocation)

@@ -70,7 +70,7 @@ def _run(cfg: Config, info: dist.DistInfo, run_dir: Path, t_start: float) -> int
     if setup is None:
         return 2
     torch.manual_seed(cfg.seed)  # the same Θ⁰ on every agent (drawn on the CPU, then moved)
-    model = build_model(cfg.model, setup.task.bounds).to(info.device)
+    model = build_model(cfg.model, setup.task.bounds, setup.task.contract).to(info.device)
     run = _build(cfg, info, run_dir, setup, model, t_start)
     start = _agreed_resume(run)
     if start is None:

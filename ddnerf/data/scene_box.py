@@ -18,6 +18,13 @@ The rule (``scene_box``), from the training cameras' poses, intrinsics and near/
    cube around every point the cameras can sample, the corners and centre of each image at
    the near and the far distance.
 
+Beyond the box (``reaches_beyond``): when the far distance takes the cameras' rays past
+``REACH`` half-sides from the box's centre (in the L∞ norm), the scene has content the box
+cannot hold (a real capture's background), and the fast field contracts space beyond the box
+into a shell around it. On lego the far corners reach 2.4 half-sides (near 2, far 6), on a
+phone capture with near 0.1 and far 10 around an object a metre away, tens. NDC views never
+contract: their box already holds everything.
+
 All agents compute the same box: each reads the same training cameras (poses, not images).
 """
 
@@ -30,6 +37,7 @@ from ddnerf.data.views import Views
 FRONT_SHARE = 0.9
 MIN_SPREAD = 0.05
 MARGIN = 1.1
+REACH = 3.0
 
 
 def optical_axes(views: Views) -> tuple[np.ndarray, np.ndarray]:
@@ -102,3 +110,13 @@ def scene_box(views: Views, margin: float = MARGIN) -> tuple[np.ndarray, str]:
     if not (np.isfinite(box).all() and half > 0):
         raise ValueError(f"the training cameras give no finite scene box ({rule} rule: {box})")
     return box, rule
+
+
+def reaches_beyond(views: Views, box: np.ndarray, reach: float = REACH) -> bool:
+    """Whether the cameras' far planes reach more than ``reach`` half-sides of ``box`` [2, 3]
+    from its centre (L∞): space beyond the box then holds part of the scene."""
+    if views.ndc or not len(views):
+        return False
+    centre, half = 0.5 * (box[0] + box[1]), 0.5 * float((box[1] - box[0]).max())
+    points = frustum_points(views)
+    return bool(np.abs((points - centre) / half).max() > reach)

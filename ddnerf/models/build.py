@@ -16,7 +16,7 @@ from ddnerf.models.occupancy import OccupancyGrid
 from ddnerf.models.sdf import SDFConfig, SDFField
 
 
-def nerf_field(cfg: NeRFConfig, bounds: Tensor | None = None) -> NeRFField:
+def nerf_field(cfg: NeRFConfig, bounds: Tensor | None = None, contract: bool = False) -> NeRFField:
     """One NeRFField with the sizes of `cfg`."""
     return NeRFField(
         depth=cfg.depth,
@@ -40,20 +40,25 @@ def hash_grid(cfg: HashGridSettings) -> HashGrid:
     )
 
 
-def fast_field(cfg: FastFieldConfig, bounds: Tensor | None = None) -> FastField:
+def fast_field(
+    cfg: FastFieldConfig, bounds: Tensor | None = None, contract: bool = False
+) -> FastField:
     """A FastField with the hash grid and occupancy grid of `cfg`, over the box
     [−``cfg.bound``, ``cfg.bound``]³ when set, else over `bounds` [2, 3] (the task's, from the
-    cameras), else over [−1.5, 1.5]³ (a placeholder that a checkpoint's buffers replace)."""
+    cameras), else over [−1.5, 1.5]³ (a placeholder that a checkpoint's buffers replace);
+    contracting space beyond it when `contract` (the task's decision)."""
     if cfg.bound is not None:
         bounds = torch.tensor([[-cfg.bound] * 3, [cfg.bound] * 3])
     elif bounds is None:
         bounds = torch.tensor([[-1.5] * 3, [1.5] * 3])
     grid = hash_grid(cfg)
     occupancy = OccupancyGrid(cfg.occ_resolution, cfg.occ_threshold, cfg.occ_decay, cfg.occ_every)
-    return FastField(grid, occupancy, bounds, cfg.width, cfg.geo_features, cfg.dir_freqs)
+    return FastField(
+        grid, occupancy, bounds, cfg.width, cfg.geo_features, cfg.dir_freqs, contract=contract
+    )
 
 
-def sdf_field(cfg: SDFConfig, bounds: Tensor | None = None) -> SDFField:
+def sdf_field(cfg: SDFConfig, bounds: Tensor | None = None, contract: bool = False) -> SDFField:
     """An SDFField over ``cfg.bounds``, else over `bounds` [2, 3], else over the unit cube (a
     placeholder that a checkpoint's buffers replace)."""
     if cfg.bounds is not None:
@@ -82,12 +87,14 @@ FIELDS: dict[str, FieldKind] = {
 """``model.kind`` -> its schema and builder; ``conf/model/*.yaml`` are presets of these."""
 
 
-def build_field(cfg: ModelConfig, bounds: Tensor | None = None) -> nn.Module:
+def build_field(
+    cfg: ModelConfig, bounds: Tensor | None = None, contract: bool = False
+) -> nn.Module:
     """One field of ``cfg.kind`` with the sizes of `cfg`."""
-    return FIELDS[cfg.kind].build(cfg, bounds)
+    return FIELDS[cfg.kind].build(cfg, bounds, contract)
 
 
-def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
+def build_model(cfg: ModelConfig, bounds: Tensor | None = None, contract: bool = False) -> NeRF:
     """Build the coarse field, then (if `cfg.fine`) the fine field, in that order.
 
     Args:
@@ -95,13 +102,14 @@ def build_model(cfg: ModelConfig, bounds: Tensor | None = None) -> NeRF:
         bounds: [2, 3] the scene box from the data, for fields that need one and have no
             box of their own in `cfg` (``sdf`` without ``bounds``, ``hashgrid`` without
             ``bound``).
+        contract: contract space beyond that box (``hashgrid``; the task decides).
 
     Note:
         Initialisation draws from torch's global generator, so agents that call
         `torch.manual_seed(s)` before this get identical Θ⁰.
     """
-    coarse = build_field(cfg, bounds)
-    fine = build_field(cfg, bounds) if getattr(cfg, "fine", False) else None
+    coarse = build_field(cfg, bounds, contract)
+    fine = build_field(cfg, bounds, contract) if getattr(cfg, "fine", False) else None
     return NeRF(coarse, fine)
 
 

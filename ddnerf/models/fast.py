@@ -38,6 +38,12 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             (``data.scene_box``: a half-side of 1.50 around the origin on lego, [−1, 1]³ in
             NDC); a number: the box is [−bound, bound]³ around the origin, scene units.
             Density is 0 outside the box.
+        contract: whether space beyond the box is contracted into a shell around it (a
+            real capture's background): u ↦ (2 − 1/‖u‖∞) u/‖u‖∞ beyond ‖u‖∞ = 1 in the box's
+            coordinates, as mip-NeRF 360 does with the L∞ norm, and samples spaced to match
+            (``sampling.contracted_samples``). null (the default): when the cameras' far
+            plane reaches beyond 3 half-sides of the box (``data.scene_box.reaches_beyond``);
+            never in NDC.
         occ_resolution: occupancy grid cells per side over the scene box.
         occ_threshold: density at or below which a cell is skipped, in units of the box:
             σ times the box's half-side (0.75: σ = 0.5 on lego's box of half-side 1.5, an
@@ -56,6 +62,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
     n_coarse: int = 128
     dir_freqs: int = 4
     bound: float | None = None
+    contract: bool | None = None
     occ_resolution: int = 64
     occ_threshold: float = 0.75
     occ_decay: float = 0.8
@@ -81,6 +88,21 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
 
 
+def contract(u: Tensor) -> Tensor:
+    """½ u inside the unit cube, ½ (2 − 1/n) u/n beyond it (n = ‖u‖∞ > 1), for u [N, 3]:
+    all of space into [−1, 1]³, the cube into its middle half, continuously."""
+    n = u.abs().amax(dim=-1, keepdim=True)
+    outer = (2.0 - 1.0 / n.clamp(min=1.0)) * u / n.clamp(min=1.0)
+    return 0.5 * torch.where(n <= 1.0, u, outer)
+
+
+def uncontract(v: Tensor) -> Tensor:
+    """The inverse of `contract` on (−1, 1)³: w = 2 v, then w / (n (2 − n)) beyond n = ‖w‖∞ > 1."""
+    w = 2.0 * v
+    n = w.abs().amax(dim=-1, keepdim=True).clamp(max=2.0 - 1e-6)
+    return torch.where(n <= 1.0, w, w / (n.clamp(min=1.0) * (2.0 - n)))
+
+
 class FastField(nn.Module):
     """Radiance field ``(x, d) -> (c, σ)`` on a hash grid, with empty-space skipping.
 
@@ -88,13 +110,15 @@ class FastField(nn.Module):
     u = (x − centre) / half-side is x in the scene box's own coordinates, [−1, 1]³, and enc is
     the hash encoding of (u + 1) / 2. σ = 0 (and c = 0) outside the box and wherever the
     occupancy grid (over the box, in u) says the cell is empty; the MLPs run only on the
-    remaining samples.
+    remaining samples. With ``contract``, u is `contract` of those coordinates: the box fills
+    [−½, ½]³ and everything beyond it the shell out to [−1, 1]³, so no point is outside.
 
     Args:
         grid: the hash-grid encoding.
         occupancy: the empty-space grid, over [−1, 1]³ in u.
         bounds: [2, 3] the scene box, a cube (min corner, max corner), scene units; a buffer,
             so a checkpoint restores it.
+        contract: contract space beyond the box (a buffer too).
         width: hidden units of both MLPs.
         geo_features: G, features passed from the density MLP to the colour MLP.
         dir_freqs: octaves of the direction encoding.
@@ -111,11 +135,14 @@ class FastField(nn.Module):
         geo_features: int,
         dir_freqs: int,
         march: bool = True,
+        contract: bool = False,
     ) -> None:
         super().__init__()
         self.grid = grid
         self.occupancy = occupancy
         self.register_buffer("bounds", torch.as_tensor(bounds, dtype=torch.float32).clone())
+        self.register_buffer("contracted", torch.tensor(bool(contract)))
+        self.contract = bool(contract)
         self.march = march
         self.density_net = nn.Sequential(
             nn.Linear(grid.out_dim, width), nn.ReLU(), nn.Linear(width, 1 + geo_features)
@@ -137,9 +164,15 @@ class FastField(nn.Module):
         """The box's half-side (a 0-d tensor), scene units."""
         return 0.5 * (self.bounds[1] - self.bounds[0]).max()
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:  # noqa: ANN001
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        self.contract = bool(self.contracted)  # a checkpoint's setting, not the builder's
+
     def unit(self, points: Tensor) -> Tensor:
-        """points [N, 3] in the box's coordinates u = (x − centre) / half-side."""
-        return (points - self.center) / self.half
+        """points [N, 3] in the box's coordinates u = (x − centre) / half-side, contracted
+        when the field contracts."""
+        u = (points - self.center) / self.half
+        return contract(u) if self.contract else u
 
     def occupied(self, points: Tensor) -> Tensor:
         """Whether the field must be evaluated at each point [N, 3], [N] bool."""
@@ -157,6 +190,8 @@ class FastField(nn.Module):
     def box_density(self, u: Tensor) -> Tensor:
         """σ times the half-side at box coordinates u [N, 3]: what the occupancy grid measures,
         so that its threshold does not depend on the scene's units."""
+        if self.contract:
+            u = uncontract(u)
         return self.density(self.center + self.half * u) * self.half
 
     def packed(self, points: Tensor, ray: Tensor | None, dirs: Tensor) -> tuple[Tensor, Tensor]:

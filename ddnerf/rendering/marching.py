@@ -28,7 +28,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ddnerf.rendering.sampling import points_along_rays, stratified_samples
+from ddnerf.rendering.sampling import points_along_rays, ray_depths
 from ddnerf.rendering.volume import deltas, over_background
 
 TAU_CAP = 60.0
@@ -117,9 +117,8 @@ def render_marched(
         stop_below: drop samples with transmittance below this (0: keep all).
     """
     n_rays = origins.shape[0]
-    t = stratified_samples(
-        near, far, n_samples, n_rays=n_rays, perturb=perturb, generator=generator,
-        device=origins.device, dtype=origins.dtype,
+    t = ray_depths(
+        field, origins, dirs, near, far, n_samples, perturb=perturb, generator=generator
     )
     points = points_along_rays(origins, dirs, t).reshape(-1, 3)
     keep = field.occupied(points).nonzero().squeeze(-1)

@@ -12,7 +12,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from ddnerf.rendering.marching import marching_applies, render_marched
-from ddnerf.rendering.sampling import points_along_rays, sample_pdf, stratified_samples
+from ddnerf.rendering.sampling import points_along_rays, ray_depths, sample_pdf
 from ddnerf.rendering.volume import (
     accumulation,
     composite,
@@ -116,7 +116,8 @@ def render_rays(
 ) -> dict[str, Tensor]:
     """Render N rays o + t d, t in [near, far].
 
-    Coarse pass: ``n_samples`` stratified t (jittered when ``perturb``), ``field``,
+    Coarse pass: ``n_samples`` stratified t (jittered when ``perturb``; spaced for a contracted
+    scene when the field contracts space beyond its box, ``sampling.ray_depths``), ``field``,
     w_i = T_i α_i, Ĉ_c = Σ w_i c_i. If ``n_importance`` > 0, that many more depths are drawn
     from the coarse weights, merged and sorted with the coarse ones, and ``fine_field`` (``field``
     when None) is composited at all of them.
@@ -147,10 +148,7 @@ def render_rays(
             field, origins, dirs, n_samples, near, far, white_background, perturb, generator,
             viewdirs,
         )
-    t = stratified_samples(
-        near, far, n_samples, n_rays=origins.shape[0], perturb=perturb, generator=generator,
-        device=origins.device, dtype=origins.dtype,
-    )
+    t = ray_depths(field, origins, dirs, near, far, n_samples, perturb=perturb, generator=generator)
     coarse = _render_pass(field, origins, dirs, t, noise_std, white_background, generator, viewdirs)
     if n_importance == 0:
         return {k: coarse[k] for k in ("rgb", "depth", "acc")}

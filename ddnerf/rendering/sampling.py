@@ -1,4 +1,5 @@
-"""Where to sample along rays: stratified samples and hierarchical (importance) samples.
+"""Where to sample along rays: stratified samples, samples spaced for a contracted scene, and
+hierarchical (importance) samples.
 
 # Shapes: N rays, S samples per ray, M bins of a piecewise-constant pdf, K new samples.
 """
@@ -114,3 +115,91 @@ def points_along_rays(origins: Tensor, dirs: Tensor, t: Tensor) -> Tensor:
         t: sample depths, [N, S].
     """
     return origins[:, None, :] + t[..., None] * dirs[:, None, :]
+
+
+def box_exit(origins: Tensor, dirs: Tensor, bounds: Tensor) -> Tensor:
+    """t [N] at which each ray leaves the box bounds [2, 3] (slab test: min over axes of the
+    far slab, ``max((lo − o)/d, (hi − o)/d)``); 0 for rays that start outside and miss it."""
+    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    ta, tb = (bounds[0] - origins) / safe, (bounds[1] - origins) / safe
+    t_far = torch.maximum(ta, tb).min(dim=-1).values
+    t_near = torch.minimum(ta, tb).max(dim=-1).values
+    return torch.where(t_near <= t_far, t_far, torch.zeros_like(t_far)).clamp(min=0.0)
+
+
+def box_span(origins: Tensor, dirs: Tensor, bounds: Tensor) -> tuple[Tensor, Tensor]:
+    """Depths t_in, t_out [N] (≥ 0) at which each ray enters and leaves the box bounds [2, 3];
+    for a ray that misses it, both are the depth of its closest approach to the box's centre."""
+    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    ta, tb = (bounds[0] - origins) / safe, (bounds[1] - origins) / safe
+    t_out = torch.maximum(ta, tb).min(dim=-1).values
+    t_in = torch.minimum(ta, tb).max(dim=-1).values
+    closest = ((bounds.mean(dim=0) - origins) * dirs).sum(-1) / (dirs * dirs).sum(-1)
+    hit = (t_in <= t_out) & (t_out > 0)
+    t_in, t_out = torch.where(hit, t_in, closest), torch.where(hit, t_out, closest)
+    return t_in.clamp(min=0.0), t_out.clamp(min=0.0)
+
+
+def warp_depth(t: Tensor, t_in: Tensor, t_out: Tensor, scale: Tensor | float) -> Tensor:
+    """g(t): t inside [t_in, t_out]; beyond it ``t_out + h y / (y + h)``, y = t − t_out, and
+    before it ``t_in − h y / (y + h)``, y = t_in − t (h = ``scale``). Space outside the box
+    along a ray fills at most h on either side, as a contracted scene's space beyond the box
+    fills a shell one half-side thick. All arguments broadcast."""
+    after, before = (t - t_out).clamp(min=0.0), (t_in - t).clamp(min=0.0)
+    return t + scale * after / (after + scale) - after - scale * before / (before + scale) + before
+
+
+def unwarp_depth(g: Tensor, t_in: Tensor, t_out: Tensor, scale: Tensor | float) -> Tensor:
+    """The inverse of `warp_depth`: y = h z / (h − z) for the warped distance z beyond t_out or
+    before t_in."""
+    after, before = (g - t_out).clamp(min=0.0), (t_in - g).clamp(min=0.0)
+    tiny = 1e-6 * scale
+    grow_after = scale * after / (scale - after).clamp(min=tiny) - after
+    grow_before = scale * before / (scale - before).clamp(min=tiny) - before
+    return g + grow_after - grow_before
+
+
+def contracted_samples(
+    origins: Tensor,
+    dirs: Tensor,
+    near: float,
+    far: float,
+    n_samples: int,
+    bounds: Tensor,
+    *,
+    perturb: bool = False,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """Depths t [N, S] for a scene contracted beyond the box ``bounds`` [2, 3]: stratified in
+    g = `warp_depth` (linear in t inside the box, ever sparser away from it), with h the box's
+    half-side. The same generator calls as `stratified_samples`."""
+    t_in, t_out = (t.clamp(min=near, max=far) for t in box_span(origins, dirs, bounds))
+    scale = 0.5 * (bounds[1] - bounds[0]).max()
+    lo = warp_depth(torch.full_like(t_in, near), t_in, t_out, scale)
+    hi = torch.maximum(warp_depth(torch.full_like(t_in, far), t_in, t_out, scale), lo + 1e-6)
+    g = stratified_samples(lo, hi, n_samples, perturb=perturb, generator=generator)
+    return unwarp_depth(g, t_in[:, None], t_out[:, None], scale)
+
+
+def ray_depths(
+    field: object,
+    origins: Tensor,
+    dirs: Tensor,
+    near: float,
+    far: float,
+    n_samples: int,
+    *,
+    perturb: bool = False,
+    generator: torch.Generator | None = None,
+) -> Tensor:
+    """The first pass's depths [N, S]: `contracted_samples` for a field that contracts space
+    beyond its box (``field.contract``, the fast field's), else `stratified_samples`."""
+    if getattr(field, "contract", False):
+        return contracted_samples(
+            origins, dirs, near, far, n_samples, field.bounds, perturb=perturb,
+            generator=generator,
+        )
+    return stratified_samples(
+        near, far, n_samples, n_rays=origins.shape[0], perturb=perturb, generator=generator,
+        device=origins.device, dtype=origins.dtype,
+    )

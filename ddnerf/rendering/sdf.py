@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ddnerf.rendering.sampling import stratified_samples
+from ddnerf.rendering.sampling import box_exit, stratified_samples
 
 SHARPNESS = 0.1
 """β of ``sdf_weights``: the bell's width in units of τ (Co-SLAM's value)."""
@@ -118,16 +118,6 @@ def total_loss(losses: dict[str, Tensor], weights: RGBDLossWeights) -> Tensor:
         + weights.sdf * losses["sdf"]
         + weights.free * losses["free"]
     )
-
-
-def box_exit(origins: Tensor, dirs: Tensor, bounds: Tensor) -> Tensor:
-    """t [B] at which each ray leaves the box bounds [2, 3] (slab test: min over axes of the
-    far slab, ``max((lo − o)/d, (hi − o)/d)``); 0 for rays that start outside and miss it."""
-    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
-    ta, tb = (bounds[0] - origins) / safe, (bounds[1] - origins) / safe
-    t_far = torch.maximum(ta, tb).min(dim=-1).values
-    t_near = torch.minimum(ta, tb).max(dim=-1).values
-    return torch.where(t_near <= t_far, t_far, torch.zeros_like(t_far)).clamp(min=0.0)
 
 
 @torch.no_grad()

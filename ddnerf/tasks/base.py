@@ -6,7 +6,8 @@ agent trains on and how it is judged:
 
 - ``prepare``: which of the training views this agent holds (and whatever the task reads once
   at set-up, e.g. a ground-truth mesh), before the model exists;
-- ``bounds``: the scene box the field is built over, for fields that take one from the data;
+- ``bounds``, ``contract``: the scene box the field is built over, for fields that take one
+  from the data, and whether space beyond it is contracted;
 - ``loss_fn``: the data loss L_i on a fresh batch, the closure the algorithm minimises;
 - ``start_round`` and ``round_row``: what changes per round and what metrics.jsonl records;
 - ``quick_eval``, ``evaluate``: scores during training and at the end (renders on disk);
@@ -53,6 +54,8 @@ class Task:
         self.device = torch.device(device)
         self.bounds: torch.Tensor | None = None
         """[2, 3] the scene box the field is built over, or None (the field's own)."""
+        self.contract = False
+        """Whether the field contracts space beyond that box (the fast field's setting)."""
         self.recorder: Recorder = Recorder()
         """Where the task's frames, renders and maps are recorded (``train.record``)."""
         self.views: Views | None = None

@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from ddnerf.data import RayBatcher, Views
-from ddnerf.data.scene_box import scene_box
+from ddnerf.data.scene_box import reaches_beyond, scene_box
 from ddnerf.eval.evaluate import evaluate
 from ddnerf.faults import Faults
 from ddnerf.models import FastFieldConfig, NeRF
@@ -35,20 +35,27 @@ class RadianceTask(Task):
     name = "radiance"
 
     def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
-        """This agent's views; for the fast field without ``model.bound``, also the scene box
-        from every training camera (``data.scene_box``: the same on every agent)."""
+        """This agent's views; for the fast field also the scene box from every training camera
+        unless ``model.bound`` sets it, and whether to contract space beyond it unless
+        ``model.contract`` says (``data.scene_box``: the same on every agent)."""
         views = super().prepare(train, parts, data_dir)
         m = self.cfg.model
-        if isinstance(m, FastFieldConfig) and m.bound is None:
+        if not isinstance(m, FastFieldConfig):
+            return views
+        if m.bound is None:
             box, rule = scene_box(train)
             self.bounds = torch.from_numpy(box)
-            if self.rank == 0:
-                centre, half = 0.5 * (box[0] + box[1]), 0.5 * float(box[1, 0] - box[0, 0])
-                log.info(
-                    "scene box from the cameras (%s rule): centre (%s), half-side %.3g; "
-                    "model.bound=B sets [-B, B]^3 instead",
-                    rule, ", ".join(f"{c:.3g}" for c in centre), half,
-                )
+        else:
+            box, rule = np.array([[-m.bound] * 3, [m.bound] * 3], dtype=np.float32), "model.bound"
+        self.contract = reaches_beyond(train, box) if m.contract is None else bool(m.contract)
+        if self.rank == 0:
+            centre, half = 0.5 * (box[0] + box[1]), 0.5 * float(box[1, 0] - box[0, 0])
+            log.info(
+                "scene box (%s): centre (%s), half-side %.3g%s; model.bound=B sets [-B, B]^3, "
+                "model.contract=true|false overrides",
+                rule, ", ".join(f"{c:.3g}" for c in centre), half,
+                ", space beyond it contracted" if self.contract else "",
+            )
         return views
 
     def rendering(self, model: NeRF, views: Views, train: bool) -> dict[str, Any]:

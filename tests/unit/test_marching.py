@@ -26,11 +26,11 @@ def passes(model, white: bool, train: bool, gen=None) -> dict:  # noqa: ANN001
     }
 
 
-def trained_like_model(seed: int = 0):
+def trained_like_model(seed: int = 0, contract: bool = False):
     """A fast model with large random tables (varied σ) and a grid that skips the box outside
-    a ball of radius 0.7."""
+    a ball of radius 0.7 (of its own coordinates: contracted ones when it contracts)."""
     torch.manual_seed(seed)
-    model = build_model(FAST)
+    model = build_model(FAST, contract=contract)
     field = model.coarse
     with torch.no_grad():
         field.grid.table.uniform_(-1.0, 1.0)
@@ -79,18 +79,22 @@ def test_packed_composite_by_hand() -> None:
     torch.testing.assert_close(out["rgb"], torch.tensor([[0.75, 0.5, 0.25], [1.0, 1.0, 1.0]]))
 
 
-@pytest.mark.parametrize(("train", "white"), [(True, True), (False, False)])
-def test_packed_equals_dense(train: bool, white: bool) -> None:
-    model = trained_like_model()
+@pytest.mark.parametrize(
+    ("train", "white", "contract"), [(True, True, False), (False, False, False), (True, True, True)]
+)
+def test_packed_equals_dense(train: bool, white: bool, contract: bool) -> None:
+    model = trained_like_model(contract=contract)
     packed, dense = both(model, train, white)
     assert set(packed) == {"rgb", "depth", "acc"} == set(dense)
-    assert dense["acc"].min() < 0.5 < dense["acc"].max()  # rays both through and past matter
+    if not contract:  # rays both through and past matter (contracted, none passes it all)
+        assert dense["acc"].min() < 0.5 < dense["acc"].max()
     for key in packed:
         torch.testing.assert_close(packed[key], dense[key], rtol=1e-5, atol=1e-5)
 
 
-def test_packed_gradients_equal_dense() -> None:
-    model = trained_like_model(seed=3)
+@pytest.mark.parametrize("contract", [False, True])
+def test_packed_gradients_equal_dense(contract: bool) -> None:
+    model = trained_like_model(seed=3, contract=contract)
     grads = []
     for out in both(model, True, True):
         model.zero_grad()

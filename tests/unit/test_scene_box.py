@@ -188,3 +188,89 @@ def test_every_agent_derives_the_same_box_from_every_training_camera():
     fixed = RadianceTask(to_config({"model": {"kind": "hashgrid", "bound": 1.5}}), 0)
     fixed.prepare(train, parts, Path("."))
     assert fixed.bounds is None  # the field's own [-1.5, 1.5]^3
+
+
+# --- space beyond the box: contraction and the samples that go with it
+
+
+def test_contraction_keeps_the_box_and_folds_everything_else_into_a_shell():
+    from ddnerf.models.fast import contract, uncontract
+
+    gen = torch.Generator().manual_seed(0)
+    u = torch.randn(4000, 3, generator=gen) * torch.logspace(-1, 3, 4000)[:, None]
+    v = contract(u)
+    n_u, n_v = u.abs().amax(-1), v.abs().amax(-1)
+    inside = n_u <= 1.0
+    torch.testing.assert_close(v[inside], 0.5 * u[inside])  # the box: linear, in [-1/2, 1/2]^3
+    assert (n_v[~inside] > 0.5).all() and (n_v < 1.0).all()  # the rest: the shell, never out
+    assert (torch.diff(n_v[n_u.argsort()]) >= -1e-6).all()  # farther stays farther
+    torch.testing.assert_close(uncontract(v[n_u < 100]), u[n_u < 100], rtol=1e-4, atol=1e-5)
+    edge = torch.tensor([[1.0, 0.3, -0.2]])  # continuous across the box's face
+    torch.testing.assert_close(contract(edge * (1 + 1e-6)), contract(edge), atol=1e-5, rtol=0)
+
+
+def test_contracted_samples_are_linear_in_the_box_and_sparser_away_from_it():
+    from ddnerf.rendering.sampling import box_span, contracted_samples, unwarp_depth, warp_depth
+
+    bounds = torch.tensor([[-1.0] * 3, [1.0] * 3])
+    origins = torch.tensor([[0.0, 0.0, -4.0], [0.0, -5.0, 0.0]])
+    dirs = torch.tensor([[0.0, 0.0, 1.0], [0.1, 1.0, 0.0]])
+    t = contracted_samples(origins, dirs, 0.1, 100.0, 64, bounds)
+    assert (torch.diff(t, dim=-1) > 0).all() and (t >= 0.1).all() and (t <= 100.0).all()
+    t_in, t_out = box_span(origins, dirs, bounds)
+    torch.testing.assert_close(t_in, torch.tensor([3.0, 4.0]))
+    for row, a, b in zip(t, t_in, t_out):
+        step = torch.diff(row)
+        inside = (row[:-1] >= a) & (row[1:] <= b)
+        torch.testing.assert_close(step[inside], step[inside][:1].expand(int(inside.sum())))
+        assert inside.sum() > 64 * 2 / 99.9 * 5  # far more than a uniform spacing's share
+        assert step[~inside].max() > 10 * step[inside][0]  # sparse far away
+    g = torch.linspace(0.0, 20.0, 50)
+    a, b = torch.tensor(3.0), torch.tensor(5.0)
+    torch.testing.assert_close(unwarp_depth(warp_depth(g, a, b, 1.0), a, b, 1.0), g, rtol=1e-4,
+                               atol=1e-4)
+
+
+def test_the_far_plane_decides_whether_space_beyond_the_box_is_contracted():
+    from ddnerf.data.scene_box import reaches_beyond
+
+    poses = spiral_poses(30, seed=0)
+    box, _ = scene_box(views_of(poses, 2.0, 6.0))
+    assert not reaches_beyond(views_of(poses, 2.0, 6.0), box)  # lego-like: the object alone
+    capture = views_of(poses, 0.1, 100.0)  # a capture whose background goes on and on
+    assert reaches_beyond(capture, scene_box(capture)[0])
+    ndc = views_of(forward_poses(4), 0.0, 1.0, ndc=True)
+    assert not reaches_beyond(ndc, scene_box(ndc)[0])
+
+
+def test_the_task_decides_contraction_unless_model_contract_says():
+    from ddnerf.tasks.radiance import RadianceTask
+
+    train = views_of(spiral_poses(30, seed=0), 0.1, 100.0)
+    parts = [np.arange(i, 30, 3) for i in range(3)]
+    decided = {}
+    for setting in (None, False, True):
+        model = {"kind": "hashgrid", "name": "fast", "contract": setting}
+        task = RadianceTask(to_config({"model": model}), 0)
+        task.prepare(train, parts, Path("."))
+        decided[setting] = task.contract
+    assert decided == {None: True, False: False, True: True}
+
+
+def test_a_contracted_field_has_density_beyond_its_box_and_a_checkpoint_keeps_it():
+    box = torch.tensor([[-1.0] * 3, [1.0] * 3])
+    torch.manual_seed(0)
+    field = build_model(FAST, box, contract=True).coarse
+    far = torch.tensor([[30.0, 0.0, 0.0], [0.0, -200.0, 5.0]])
+    assert field.occupied(far).all() and (field.density(far) > 0).all()
+    torch.manual_seed(0)
+    plain = build_model(FAST, box).coarse
+    assert not plain.occupied(far).any()
+    field.occupancy.update(field.box_density)  # measured where each contracted cell really is
+    u = field.occupancy.cell_centers()[:5]
+    from ddnerf.models.fast import uncontract
+
+    x = field.center + field.half * uncontract(u)
+    torch.testing.assert_close(field.unit(x), u, rtol=1e-4, atol=1e-5)
+    plain.load_state_dict(field.state_dict())
+    assert plain.contract and plain.occupied(far).all()
