@@ -54,7 +54,8 @@ def fast_field(
     grid = hash_grid(cfg)
     occupancy = OccupancyGrid(cfg.occ_resolution, cfg.occ_threshold, cfg.occ_decay, cfg.occ_every)
     return FastField(
-        grid, occupancy, bounds, cfg.width, cfg.geo_features, cfg.dir_freqs, contract=contract
+        grid, occupancy, bounds, cfg.width, cfg.geo_features, cfg.dir_freqs, contract=contract,
+        stop_below=cfg.stop_below,
     )
 
 

@@ -53,6 +53,10 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             that stopped holding density within a few updates (0.95, instant-ngp's, took 45
             rounds of lego to start skipping at all, for 4 times the step time until then).
         occ_every: training steps between occupancy updates.
+        stop_below: transmittance below which a ray's remaining samples are dropped before
+            the field is evaluated for colour and gradients (early stopping,
+            ``rendering.marching``: a gradient-free density pass first); 0 keeps every occupied
+            sample. Each dropped sample changes a pixel by less than this.
     """
 
     KIND: ClassVar[str] = "hashgrid"
@@ -67,6 +71,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
     occ_threshold: float = 0.75
     occ_decay: float = 0.8
     occ_every: int = 16
+    stop_below: float = 0.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -84,6 +89,8 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             raise ValueError(
                 f"model.occ_threshold must be a finite number >= 0, got {self.occ_threshold!r}"
             )
+        if not 0.0 <= self.stop_below < 1.0:
+            raise ValueError(f"model.stop_below must be in [0, 1), got {self.stop_below!r}")
         if not 0.0 < self.occ_decay <= 1.0:
             raise ValueError(f"model.occ_decay must be in (0, 1], got {self.occ_decay!r}")
 
@@ -124,6 +131,7 @@ class FastField(nn.Module):
         dir_freqs: octaves of the direction encoding.
         march: render with `ddnerf.rendering.marching` (only the occupied samples are
             composited; the same result as the dense renderer, cheaper) where it applies.
+        stop_below: the marching renderer's early-stopping transmittance (0: off).
     """
 
     def __init__(
@@ -136,6 +144,7 @@ class FastField(nn.Module):
         dir_freqs: int,
         march: bool = True,
         contract: bool = False,
+        stop_below: float = 0.0,
     ) -> None:
         super().__init__()
         self.grid = grid
@@ -144,6 +153,7 @@ class FastField(nn.Module):
         self.register_buffer("contracted", torch.tensor(bool(contract)))
         self.contract = bool(contract)
         self.march = march
+        self.stop_below = stop_below
         self.density_net = nn.Sequential(
             nn.Linear(grid.out_dim, width), nn.ReLU(), nn.Linear(width, 1 + geo_features)
         )

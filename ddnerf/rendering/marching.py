@@ -16,9 +16,9 @@ visible).
 
 Early stopping (``stop_below > 0``): a first, gradient-free pass computes σ at the packed
 samples and drops those whose transmittance is below the threshold (hidden behind an opaque
-surface) before the field is queried for real. Off by default: it trades a second density
-pass for fewer colour and backward evaluations, which pays only when many occupied samples
-lie behind surfaces.
+surface) before the field is queried for real (the fast field's ``model.stop_below``). It
+trades a second density pass for fewer colour and backward evaluations, which pays only when
+many occupied samples lie behind surfaces.
 
 # Shapes: N rays, S samples per ray, M kept samples
 """

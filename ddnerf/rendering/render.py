@@ -146,7 +146,7 @@ def render_rays(
     if marching_applies(field, n_importance, noise_std):  # the same result, occupied samples only
         return render_marched(
             field, origins, dirs, n_samples, near, far, white_background, perturb, generator,
-            viewdirs,
+            viewdirs, stop_below=getattr(field, "stop_below", 0.0),
         )
     t = ray_depths(field, origins, dirs, near, far, n_samples, perturb=perturb, generator=generator)
     coarse = _render_pass(field, origins, dirs, t, noise_std, white_background, generator, viewdirs)

@@ -133,3 +133,23 @@ def test_no_occupied_sample_renders_the_background() -> None:
     origins, dirs = rays(8)
     out = render.render_rays(origins, dirs, **passes(model, True, True))
     assert torch.equal(out["rgb"], torch.ones(8, 3)) and torch.equal(out["acc"], torch.zeros(8))
+
+
+def test_the_fields_stop_below_turns_on_early_stopping(monkeypatch) -> None:
+    """``model.stop_below`` reaches the renderer: the gradient-free pass runs, and the colour
+    moves by less than the dropped samples' bound."""
+    model = trained_like_model(seed=5)
+    calls = []
+    real = marching.visible
+    monkeypatch.setattr(marching, "visible", lambda *a: calls.append(1) or real(*a))
+    origins, dirs = rays(64)
+    full = render.render_rays(origins, dirs, **passes(model, True, False))
+    assert not calls
+    model.coarse.stop_below = 1e-3
+    stopped = render.render_rays(origins, dirs, **passes(model, True, False))
+    assert calls
+    torch.testing.assert_close(stopped["rgb"], full["rgb"], rtol=0, atol=32 * 1e-3)
+    field = build_model(dataclasses.replace(FAST, stop_below=1e-3)).coarse
+    assert field.stop_below == 1e-3
+    with pytest.raises(ValueError, match="model.stop_below"):
+        dataclasses.replace(FAST, stop_below=1.0)
