@@ -113,7 +113,9 @@ def uncontract(v: Tensor) -> Tensor:
 class FastField(nn.Module):
     """Radiance field ``(x, d) -> (c, σ)`` on a hash grid, with empty-space skipping.
 
-    ``[h, g] = MLP_σ(enc(u))``, ``σ = exp(min(h, 15))``, ``c = sigmoid(MLP_c([g, γ(d)]))``, where
+    ``[h, g] = MLP_σ(enc(u))``, ``σ = exp(min(h, 15)) / s``, ``c = sigmoid(MLP_c([g, γ(d)]))``,
+    with s the box's half-side (the network gives density per half-side, so the same weights
+    give the same opacities whatever the scene's units), where
     u = (x − centre) / half-side is x in the scene box's own coordinates, [−1, 1]³, and enc is
     the hash encoding of (u + 1) / 2. σ = 0 (and c = 0) outside the box and wherever the
     occupancy grid (over the box, in u) says the cell is empty; the MLPs run only on the
@@ -191,7 +193,7 @@ class FastField(nn.Module):
     def features(self, points: Tensor) -> tuple[Tensor, Tensor]:
         """σ [N] and the geometry feature [N, G] at points [N, 3] (no skipping)."""
         h = self.density_net(self.grid(0.5 * (self.unit(points) + 1.0)))
-        return torch.exp(h[:, 0].clamp(max=MAX_LOG_DENSITY)), h[:, 1:]
+        return torch.exp(h[:, 0].clamp(max=MAX_LOG_DENSITY)) / self.half, h[:, 1:]
 
     def density(self, points: Tensor) -> Tensor:
         """σ [N] at points [N, 3], without skipping."""

@@ -123,8 +123,8 @@ FAST = FastFieldConfig(
 
 def test_the_fast_field_is_the_same_field_in_other_units():
     """Two fields with the same weights over a box and over that box scaled by 5 and shifted:
-    the same features at corresponding points, the same cells skipped when the density scales
-    as it does between units (σ / 5)."""
+    the same features and a fifth of the density (per scene unit) at corresponding points, so
+    the same opacities along the same rays, and the same cells skipped."""
     torch.manual_seed(0)
     box = torch.tensor([[-1.5] * 3, [1.5] * 3])
     shift = torch.tensor([10.0, -3.0, 2.0])
@@ -134,11 +134,9 @@ def test_the_fast_field_is_the_same_field_in_other_units():
     x = torch.rand(500, 3) * 3.6 - 1.8  # some outside the box
     sigma_a, geo_a = a.features(x)
     sigma_b, geo_b = b.features(5.0 * x + shift)
-    torch.testing.assert_close(sigma_b, sigma_a, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(sigma_b, sigma_a / 5.0, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(geo_b, geo_a, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(b.unit(5.0 * x + shift), a.unit(x), rtol=1e-5, atol=1e-5)
-    b_features = b.features
-    b.features = lambda p: (lambda s, g: (s / 5.0, g))(*b_features(p))  # the scene in 5× units
     torch.manual_seed(1)
     a.occupancy.update(a.box_density)
     torch.manual_seed(1)
