@@ -30,7 +30,7 @@ CONFIGS = {
     "default": [],
     "model.bound=1.5": ["model.bound=1.5"],
     "model.stop_below=1e-3": ["model.stop_below=0.001"],
-    "model.n_coarse=64, stop_below=1e-3": ["model.n_coarse=64", "model.stop_below=0.001"],
+    "model.n_coarse=64 + stop_below=1e-3": ["model.n_coarse=64", "model.stop_below=0.001"],
 }
 """Each setting by name: its overrides on top of the common ones."""
 
