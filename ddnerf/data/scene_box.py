@@ -4,7 +4,9 @@
 
 The rule (``scene_box``), from the training cameras' poses, intrinsics and near/far only:
 
-1. NDC views (forward-facing LLFF): the box is [−1, 1]³, which holds every NDC sample.
+1. NDC views (forward-facing LLFF): the smallest cube holding every camera's border rays in
+   NDC, from the near plane (t = 0) to infinity (t = 1): [−1, 1]³ for the camera NDC is
+   defined by, wider for the cameras beside it (fern: a half-side of 1.43).
 2. Cameras that look at one place (an object captured from around it): the focus is the point
    nearest every optical axis in the least-squares sense; it must lie in front of at least
    ``FRONT_SHARE`` of the cameras, between their near and far, and the axes must not be
@@ -83,6 +85,31 @@ def frustum_points(views: Views) -> np.ndarray:
     return np.concatenate(points)
 
 
+def ndc_border_points(views: Views) -> np.ndarray:
+    """The NDC points of every view's border rays at t = 0 (the near plane) and t = 1
+    (infinity), [P, 3]: the projective map keeps lines straight, so the NDC frustums' extremes
+    lie on them."""
+    from ddnerf.data.rays import view_rays  # rays imports views, as this module does
+
+    points = []
+    for n in range(len(views)):
+        rays = view_rays(views, n)
+        o = np.concatenate(
+            [rays.origins[[0, -1]].reshape(-1, 3), rays.origins[:, [0, -1]].reshape(-1, 3)]
+        )
+        d = np.concatenate(
+            [rays.dirs[[0, -1]].reshape(-1, 3), rays.dirs[:, [0, -1]].reshape(-1, 3)]
+        )
+        points += [o, o + d]
+    return np.concatenate(points).astype(np.float64)
+
+
+def cube_around(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Centre [3] and half-side of the smallest axis-aligned cube holding points [P, 3]."""
+    lo, hi = points.min(0), points.max(0)
+    return 0.5 * (lo + hi), 0.5 * float((hi - lo).max())
+
+
 def scene_box(views: Views, margin: float = MARGIN) -> tuple[np.ndarray, str]:
     """The box [2, 3] (min corner, max corner; a cube) for the field, and which rule chose it
     ("ndc", "focus" or "frustum"; see the module doc).
@@ -93,7 +120,8 @@ def scene_box(views: Views, margin: float = MARGIN) -> tuple[np.ndarray, str]:
     if not len(views):
         raise ValueError("no training views: cannot derive the scene box from the cameras")
     if views.ndc:
-        return np.array([[-1.0] * 3, [1.0] * 3], dtype=np.float32), "ndc"
+        center, half, rule = *cube_around(ndc_border_points(views)), "ndc"
+        return np.stack([center - half, center + half]).astype(np.float32), rule
     centers, dirs = optical_axes(views)
     focus, spread = focus_point(centers, dirs)
     depth = np.einsum("ni,ni->n", focus[None] - centers, dirs)
@@ -103,9 +131,7 @@ def scene_box(views: Views, margin: float = MARGIN) -> tuple[np.ndarray, str]:
         half = margin * float(np.median(distance * np.sin(half_fov(views))))
         center, rule = focus, "focus"
     else:
-        points = frustum_points(views)
-        lo, hi = points.min(0), points.max(0)
-        center, half, rule = 0.5 * (lo + hi), 0.5 * float((hi - lo).max()), "frustum"
+        center, half, rule = *cube_around(frustum_points(views)), "frustum"
     box = np.stack([center - half, center + half]).astype(np.float32)
     if not (np.isfinite(box).all() and half > 0):
         raise ValueError(f"the training cameras give no finite scene box ({rule} rule: {box})")

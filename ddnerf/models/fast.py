@@ -35,8 +35,8 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
     Attributes:
         dir_freqs: octaves of the view-direction encoding.
         bound: null (the default): the scene box comes from the training cameras
-            (``data.scene_box``: a half-side of 1.50 around the origin on lego, [−1, 1]³ in
-            NDC); a number: the box is [−bound, bound]³ around the origin, scene units.
+            (``data.scene_box``: a half-side of 1.50 around the origin on lego, 1.43 on fern
+            in NDC); a number: the box is [−bound, bound]³ around the origin, scene units.
             Density is 0 outside the box.
         contract: whether space beyond the box is contracted into a shell around it (a
             real capture's background): u ↦ (2 − 1/‖u‖∞) u/‖u‖∞ beyond ‖u‖∞ = 1 in the box's

@@ -78,10 +78,14 @@ def test_forward_facing_cameras_get_the_box_of_everything_they_can_sample():
     assert box[:, 2].mean() == pytest.approx(-3.0, abs=1e-5)  # midway between near and far
 
 
-def test_ndc_views_get_the_unit_cube():
-    box, rule = scene_box(views_of(forward_poses(4), near=0.0, far=1.0, ndc=True))
+def test_ndc_views_get_the_cube_around_their_ndc_frustums():
+    """One camera: NDC's own [−1, 1]³ (the near plane to infinity); cameras beside it see
+    past its frustum's sides in NDC, and the box grows to hold what they see."""
+    box, rule = scene_box(views_of(np.eye(4)[None], near=0.0, far=1.0, ndc=True))
     assert rule == "ndc"
-    np.testing.assert_array_equal(box, [[-1.0] * 3, [1.0] * 3])
+    np.testing.assert_allclose(box, [[-1.0] * 3, [1.0] * 3], atol=1e-5)
+    wide, _ = scene_box(views_of(forward_poses(6), near=0.0, far=1.0, ndc=True))
+    assert (wide[0, :2] < -1.01).all() and (wide[1, :2] > 1.01).all()
 
 
 def test_cameras_looking_away_from_each_other_do_not_take_a_focus():
