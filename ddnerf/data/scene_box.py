@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ddnerf.data.rays import view_rays
 from ddnerf.data.views import Views
 
 FRONT_SHARE = 0.9
@@ -89,17 +90,12 @@ def ndc_border_points(views: Views) -> np.ndarray:
     """The NDC points of every view's border rays at t = 0 (the near plane) and t = 1
     (infinity), [P, 3]: the projective map keeps lines straight, so the NDC frustums' extremes
     lie on them."""
-    from ddnerf.data.rays import view_rays  # rays imports views, as this module does
-
     points = []
     for n in range(len(views)):
         rays = view_rays(views, n)
-        o = np.concatenate(
-            [rays.origins[[0, -1]].reshape(-1, 3), rays.origins[:, [0, -1]].reshape(-1, 3)]
-        )
-        d = np.concatenate(
-            [rays.dirs[[0, -1]].reshape(-1, 3), rays.dirs[:, [0, -1]].reshape(-1, 3)]
-        )
+        o, d = rays.origins.numpy(), rays.dirs.numpy()
+        o = np.concatenate([o[[0, -1]].reshape(-1, 3), o[:, [0, -1]].reshape(-1, 3)])
+        d = np.concatenate([d[[0, -1]].reshape(-1, 3), d[:, [0, -1]].reshape(-1, 3)])
         points += [o, o + d]
     return np.concatenate(points).astype(np.float64)
 
