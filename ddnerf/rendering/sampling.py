@@ -117,23 +117,25 @@ def points_along_rays(origins: Tensor, dirs: Tensor, t: Tensor) -> Tensor:
     return origins[:, None, :] + t[..., None] * dirs[:, None, :]
 
 
-def box_exit(origins: Tensor, dirs: Tensor, bounds: Tensor) -> Tensor:
-    """t [N] at which each ray leaves the box bounds [2, 3] (slab test: min over axes of the
-    far slab, ``max((lo − o)/d, (hi − o)/d)``); 0 for rays that start outside and miss it."""
+def _slabs(origins: Tensor, dirs: Tensor, bounds: Tensor) -> tuple[Tensor, Tensor]:
+    """The slab test of the box bounds [2, 3]: t_near = max over axes of the near slab, t_far =
+    min over axes of the far slab, each [N]; a ray meets the box where t_near <= t_far."""
     safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
     ta, tb = (bounds[0] - origins) / safe, (bounds[1] - origins) / safe
-    t_far = torch.maximum(ta, tb).min(dim=-1).values
-    t_near = torch.minimum(ta, tb).max(dim=-1).values
+    return torch.minimum(ta, tb).max(dim=-1).values, torch.maximum(ta, tb).min(dim=-1).values
+
+
+def box_exit(origins: Tensor, dirs: Tensor, bounds: Tensor) -> Tensor:
+    """t [N] at which each ray leaves the box bounds [2, 3]; 0 for rays that start outside and
+    miss it."""
+    t_near, t_far = _slabs(origins, dirs, bounds)
     return torch.where(t_near <= t_far, t_far, torch.zeros_like(t_far)).clamp(min=0.0)
 
 
 def box_span(origins: Tensor, dirs: Tensor, bounds: Tensor) -> tuple[Tensor, Tensor]:
     """Depths t_in, t_out [N] (≥ 0) at which each ray enters and leaves the box bounds [2, 3];
     for a ray that misses it, both are the depth of its closest approach to the box's centre."""
-    safe = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
-    ta, tb = (bounds[0] - origins) / safe, (bounds[1] - origins) / safe
-    t_out = torch.maximum(ta, tb).min(dim=-1).values
-    t_in = torch.minimum(ta, tb).max(dim=-1).values
+    t_in, t_out = _slabs(origins, dirs, bounds)
     closest = ((bounds.mean(dim=0) - origins) * dirs).sum(-1) / (dirs * dirs).sum(-1)
     hit = (t_in <= t_out) & (t_out > 0)
     t_in, t_out = torch.where(hit, t_in, closest), torch.where(hit, t_out, closest)
