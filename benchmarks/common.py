@@ -10,6 +10,7 @@ import shutil
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -84,6 +85,40 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
     results["job_wall_s"] = time.perf_counter() - t0
     (run_dir / "job_wall_s.txt").write_text(f"{results['job_wall_s']:.1f}\n")
     return results
+
+
+Done = list[tuple[int, dict]]
+"""Finished jobs so far: (index into the job list, results.json)."""
+
+
+def run_all(
+    jobs: list[tuple[str, list[str]]],
+    runs: Path,
+    write: Callable[[Done, list[str], list[str]], None],
+    *,
+    reuse: bool = False,
+    report_only: bool = False,
+) -> None:
+    """Runs each job (name, overrides) into ``runs / name`` in order, with `run_job`.
+
+    After each job and at the end, ``write(done, commands, missing)`` rewrites the report:
+    ``done`` the finished jobs, ``commands`` the train command of each, ``missing`` the names of
+    the jobs not run (yet), so an interrupted benchmark leaves a true partial report. With
+    ``report_only`` no job starts: finished run folders of the same config are read, the other
+    jobs are missing; ``reuse`` reads them and runs the rest.
+    """
+    done: Done = []
+    commands: list[str] = []
+    skipped: list[str] = []
+    for i, (name, overrides) in enumerate(jobs):
+        print(f"[{i + 1}/{len(jobs)}] {name}", flush=True)
+        if report_only and not finished(runs / name, overrides):
+            skipped.append(name)
+            continue
+        done.append((i, run_job(overrides, runs / name, reuse=reuse or report_only)))
+        commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
+        write(done, commands, skipped + [n for n, _ in jobs[i + 1 :]])
+    write(done, commands, skipped)
 
 
 def finished(run_dir: Path, overrides: list[str]) -> bool:

@@ -22,7 +22,7 @@ from pathlib import Path
 from statistics import mean
 
 import numpy as np
-from common import REPO, default_data_root, finished, machine, machine_block, run_job
+from common import REPO, default_data_root, machine, machine_block, run_all
 
 from ddnerf.data.load import BlenderConfig, load_dataset
 from ddnerf.data.scene_box import reaches_beyond, scene_box
@@ -152,26 +152,19 @@ def main() -> int:
         sys.exit(f"lego not found under {args.data}; pass --data PATH")
     todo = jobs(args.data, [int(s) for s in args.seeds.split(",")])
     invocation = shlex.join(["python", "benchmarks/scene_box.py", *sys.argv[1:]])
-    boxes, rows, commands, missing = {}, [], [], []
+    boxes = {}
     for _name, u, _box, _seed, _overrides, root, (scale, shift, near, far) in todo:
         if root != lego:
             moved_copy(lego, scale, shift, root)
         boxes.setdefault(u, derived_box(root, near, far))
 
-    def write(left) -> None:
-        text = report(rows, machine(), boxes, commands, left, invocation)
+    def write(done, commands, missing) -> None:
+        rows = [(todo[i][1], todo[i][2], todo[i][3], res) for i, res in done]
+        text = report(rows, machine(), boxes, commands, missing, invocation)
         write_text(OUT, text.replace(str(args.data), "PATH").replace(str(REPO) + "/", ""))
 
-    for i, (name, u, box, seed, overrides, _root, _) in enumerate(todo):
-        print(f"[{i + 1}/{len(todo)}] {name}", flush=True)
-        if args.report_only and not finished(RUNS / name, overrides):
-            missing.append(name)
-            continue
-        res = run_job(overrides, RUNS / name, reuse=args.reuse or args.report_only)
-        rows.append((u, box, seed, res))
-        commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
-        write(missing + [n for n, *_ in todo[i + 1 :]])
-    write(missing)
+    job_list = [(name, overrides) for name, _u, _box, _seed, overrides, _root, _ in todo]
+    run_all(job_list, RUNS, write, reuse=args.reuse, report_only=args.report_only)
     print(f"wrote {OUT}")
     return 0
 

@@ -12,6 +12,7 @@ model:
   width: 64
   dir_freqs: 4
   n_coarse: 128
+  n_coarse_ndc: 64    # on NDC rays (forward-facing scenes)
   hash_levels: 8
   hash_features: 2
   hash_log2_table: 14

@@ -3,14 +3,31 @@
 Both are plain B-steps-per-round optimisation with no exchange; they differ only in which views
 the agent holds, which the training driver decides. They bracket C-ADMM: centralized is the upper
 bound it should approach, independent the lower bound it must beat.
+
+Their objective never changes between rounds (no dual, no neighbours), so one Adam persists over
+the whole run: rebuilding it each round, as C-ADMM must, throws away moments that are still right
+and costs the fast field over 1.5 dB on lego (``benchmarks/results/fast_field_lego.md``).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from ddnerf.algorithms.base import Algorithm
+from ddnerf.algorithms.config import AlgorithmConfig
+
+
+@dataclass
+class LocalConfig(AlgorithmConfig):
+    """Centralized and independent training's settings: the shared ones, with one persistent
+    optimiser by default (``reset_optimizer=false``)."""
+
+    name: str = "centralized"
+    reset_optimizer: bool = False
 
 
 class LocalTraining(Algorithm):
     """Minimises the agent's own data loss; never calls the exchange."""
 
+    Config = LocalConfig
     communicates = False

@@ -53,6 +53,10 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             that stopped holding density within a few updates (0.95, instant-ngp's, took 45
             rounds of lego to start skipping at all, for 4 times the step time until then).
         occ_every: training steps between occupancy updates.
+        n_coarse_ndc: samples per ray on NDC rays (forward-facing scenes, ``dataset.ndc``) in
+            place of ``n_coarse``. An NDC ray runs from the near plane to infinity and its
+            uniform samples are uniform in disparity, so half as many suffice: on fern 64 give
+            the PSNR of 128 in half the time (``benchmarks/results/fast_field_fern.md``).
         stop_below: transmittance below which a ray's remaining samples are dropped before
             the field is evaluated for colour and gradients (early stopping,
             ``rendering.marching``: a gradient-free density pass first); 0 keeps every occupied
@@ -64,6 +68,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
     RHO: ClassVar[float] = 1e-4
 
     n_coarse: int = 128
+    n_coarse_ndc: int = 64
     dir_freqs: int = 4
     bound: float | None = None
     contract: bool | None = None
@@ -78,7 +83,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
         self.check_rays()
         self.check_grid()
         check_min("dir_freqs", self.dir_freqs, 0)
-        for name, low in (("occ_resolution", 1), ("occ_every", 1)):
+        for name, low in (("n_coarse_ndc", 1), ("occ_resolution", 1), ("occ_every", 1)):
             check_min(name, getattr(self, name), low)
         if self.bound is not None and not 0.0 < self.bound < math.inf:
             raise ValueError(

@@ -60,15 +60,17 @@ class RadianceTask(Task):
 
     def rendering(self, model: NeRF, views: Views, train: bool) -> dict[str, Any]:
         """``render_rays``' keyword arguments for ``model`` over ``views``' ray segment: the
-        sample counts of the field's settings, jitter and density noise only in training."""
+        sample counts of the field's settings (the fast field's ``n_coarse_ndc`` on NDC rays),
+        jitter and density noise only in training."""
         m = self.cfg.model
         n_fine = getattr(m, "n_fine", 0)  # only the NeRF MLP has a hierarchical pass
+        n_samples = m.n_coarse_ndc if views.ndc and isinstance(m, FastFieldConfig) else m.n_coarse
         return {
             "field": model.coarse,
             "fine_field": model.fine_or_coarse if n_fine else None,
             "near": views.near,
             "far": views.far,
-            "n_samples": m.n_coarse,
+            "n_samples": n_samples,
             "n_importance": n_fine,
             "perturb": train and m.perturb,
             "noise_std": m.raw_noise_std if train else 0.0,

@@ -107,6 +107,16 @@ def test_presets_keep_their_values():
     assert (small.model.depth, small.model.width, small.model.n_fine) == (4, 64, 32)
     assert small.algorithm.rho == 1e-3 and not small.model.fine
     assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
+    assert composed("model=fast").model.n_coarse_ndc == 64
+
+
+def test_only_cadmm_rebuilds_its_optimiser_each_round():
+    """C-ADMM's objective moves with its dual each round; training alone keeps one Adam."""
+    for name in ("centralized", "independent", "dsgd", "dsgt"):
+        assert composed(f"algorithm={name}").algorithm.reset_optimizer is False, name
+    assert composed("algorithm=cadmm").algorithm.reset_optimizer is True
+    reset = composed("algorithm=centralized", "algorithm.reset_optimizer=true").algorithm
+    assert reset.reset_optimizer is True
 
 
 def test_rho_is_the_field_kinds_unless_given():

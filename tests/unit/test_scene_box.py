@@ -276,3 +276,25 @@ def test_a_contracted_field_has_density_beyond_its_box_and_a_checkpoint_keeps_it
     torch.testing.assert_close(field.unit(x), u, rtol=1e-4, atol=1e-5)
     plain.load_state_dict(field.state_dict())
     assert plain.contract and plain.occupied(far).all()
+
+
+def test_ndc_rays_take_the_fast_fields_ndc_sample_count():
+    """On NDC views the fast field samples ``n_coarse_ndc`` depths per ray, elsewhere
+    ``n_coarse``; a NeRF MLP takes ``n_coarse`` on both."""
+    from ddnerf.tasks.radiance import RadianceTask
+
+    ndc = views_of(forward_poses(4), 0.0, 1.0, ndc=True)
+    metric = views_of(spiral_poses(8, seed=0), 2.0, 6.0)
+    fast = {"kind": "hashgrid", "name": "fast", "n_coarse": 96, "n_coarse_ndc": 40}
+    nerf = {"kind": "nerf", "name": "small", "n_coarse": 24}
+    counts = {}
+    for kind, model in (("fast", fast), ("nerf", nerf)):
+        cfg = to_config({"model": model})
+        for views in (ndc, metric):
+            rendering = RadianceTask(cfg, 0).rendering(build_model(cfg.model), views, train=True)
+            counts[kind, views.ndc] = rendering["n_samples"]
+    assert counts == {
+        ("fast", True): 40, ("fast", False): 96, ("nerf", True): 24, ("nerf", False): 24
+    }
+    with pytest.raises(ValueError, match="n_coarse_ndc"):
+        to_config({"model": {**fast, "n_coarse_ndc": 0}})
