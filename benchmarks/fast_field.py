@@ -50,6 +50,7 @@ CONFIGS = {
     "model.n_coarse_ndc=32": ["model.n_coarse_ndc=32"],
     "model.stop_below=1e-3": ["model.stop_below=0.001"],
     "model.bound=1.5": ["model.bound=1.5"],
+    "adam beta2=0.99": ["algorithm.betas=[0.9,0.99]"],
 }
 """Each config by name: its overrides on top of the scene's."""
 

@@ -220,7 +220,8 @@ class Algorithm:
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
         lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
-        return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=lr)
+        options = {"betas": tuple(self.cfg.betas)} if self.cfg.optimizer == "adam" else {}
+        return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=lr, **options)
 
     def heard(self, k: int, buf: torch.Tensor) -> Received | None:
         """Sends ``buf`` [P] to the peers whose links are up in round k; returns what they sent.

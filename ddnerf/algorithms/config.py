@@ -10,7 +10,7 @@ algorithm is refused before any agent starts.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 
 @dataclass
@@ -29,6 +29,7 @@ class AlgorithmConfig:
             (``lr_t = lr · (lr_final / lr)^(t / T)`` over T = rounds × B steps).
         reset_optimizer: rebuild the optimiser (fresh Adam moments) at the start of every round,
             as DiNNO does; ``false`` keeps one persistent optimiser (the DSGD/DSGT default).
+        betas: Adam's decay rates of its first and second moments (β1, β2), each in [0, 1).
     """
 
     name: str = "cadmm"
@@ -37,6 +38,7 @@ class AlgorithmConfig:
     lr: float = 5e-3
     lr_final: float = 5e-4
     reset_optimizer: bool = True
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
 
     def __post_init__(self) -> None:
         from ddnerf.algorithms.base import OPTIMIZERS  # the registry lives with the classes
@@ -48,6 +50,10 @@ class AlgorithmConfig:
             )
         if isinstance(self.primal_steps, bool) or self.primal_steps < 1:
             raise ValueError(f"algorithm.primal_steps={self.primal_steps} must be >= 1")
+        if len(self.betas) != 2 or not all(0.0 <= b < 1.0 for b in self.betas):
+            raise ValueError(
+                f"algorithm.betas={list(self.betas)} must be two numbers in [0, 1) (beta1, beta2)"
+            )
         for field_name in ("lr", "lr_final"):
             check_positive(field_name, getattr(self, field_name))
 

@@ -153,3 +153,26 @@ def test_the_apartment_preset_derives_its_budget_and_hold_out_from_the_data():
         to_config({"dataset": {"name": "apartment", "rooms": 0}})
     with pytest.raises(ValueError, match="model.culling='icp' is unknown"):
         to_config({"model": {"kind": "sdf", "culling": "icp"}})
+
+
+def test_adams_betas_reach_the_optimiser_and_bad_ones_are_refused():
+    from types import SimpleNamespace
+
+    import torch
+    from torch import nn
+
+    from ddnerf.algorithms.base import Algorithm
+
+    def optimiser(**settings):
+        overrides = (f"algorithm.{k}={v}" for k, v in settings.items())
+        cfg = composed("algorithm=centralized", *overrides)
+        flat = SimpleNamespace(params=[nn.Parameter(torch.zeros(3))])
+        state = SimpleNamespace(cfg=cfg.algorithm, flat=flat, step_count=0, total_steps=10)
+        return Algorithm._new_optimizer(state)
+
+    assert optimiser().defaults["betas"] == (0.9, 0.999)
+    assert optimiser(betas="[0.8,0.95]").defaults["betas"] == (0.8, 0.95)
+    assert "betas" not in optimiser(optimizer="sgd").defaults
+    for bad in ("[0.9,1.0]", "[0.9]", "[-0.1,0.99]"):
+        with pytest.raises(ValueError, match=r"algorithm\.betas"):
+            optimiser(betas=bad)
