@@ -86,6 +86,32 @@ def profile_table(step, steps: int, top: int) -> list[tuple[str, float, float]]:
     ]
 
 
+def profile_sections(tables: dict, steps: int) -> list[str]:
+    """Markdown lines: one table per variant of `profile_table`'s rows."""
+    lines = []
+    for name, rows in tables.items():
+        lines += ["", f"## Profile: {name} (self CPU time, {steps} steps, with profiler overhead)"]
+        lines += ["", "| operator | ms per step | share |", "| --- | --- | --- |"]
+        lines += [f"| `{op}` | {ms:.2f} | {100 * share:.1f} % |" for op, ms, share in rows]
+    return lines
+
+
+def interleaved_ms(steps: dict, rounds: int, per_round: int) -> dict[str, list[float]]:
+    """Each variant's ms per step in each of `rounds` rounds of `per_round` steps, the
+    variants taking turns round by round (so a noisy neighbour slows them alike), after one
+    warm-up step each (allocator, caches)."""
+    times: dict[str, list[float]] = {name: [] for name in steps}
+    for step in steps.values():
+        step()
+    for _ in range(rounds):
+        for name, step in steps.items():
+            start = time.perf_counter()
+            for _ in range(per_round):
+                step()
+            times[name].append(1e3 * (time.perf_counter() - start) / per_round)
+    return times
+
+
 def warmed_up(cfg, views, steps: int, cache: Path | None) -> tuple[dict, float]:  # noqa: ANN001
     """The field's state after `steps` training steps and the seconds they took; read from
     `cache` when it exists (written there otherwise), so the warm-up can run apart."""
@@ -128,15 +154,7 @@ def main() -> None:
     if args.warm_only:
         return
     steps = {name: variant(cfg, state, train, name) for name in VARIANTS}
-    times: dict[str, list[float]] = {name: [] for name in VARIANTS}
-    for step in steps.values():  # warm-up of each variant (allocator, caches)
-        step()
-    for _ in range(args.rounds):
-        for name, step in steps.items():
-            start = time.perf_counter()
-            for _ in range(args.steps):
-                step()
-            times[name].append(1e3 * (time.perf_counter() - start) / args.steps)
+    times = interleaved_ms(steps, args.rounds, args.steps)
     tables = {name: profile_table(step, 10, 12) for name, step in steps.items()}
     text = report(args, machine(), warm_s, occupied, times, tables)
     print(text)
@@ -168,10 +186,7 @@ def report(args, mach, warm_s, occupied, times, tables) -> str:  # noqa: ANN001
         median = statistics.median(times[name])
         renderer = "packed (marching)" if march else "dense"
         lines.append(f"| {name} | {kernel} | {renderer} | {median:.1f} | {base / median:.2f}x |")
-    for name, rows in tables.items():
-        lines += ["", f"## Profile: {name} (self CPU time, 10 steps, with profiler overhead)", ""]
-        lines += ["| operator | ms per step | share |", "| --- | --- | --- |"]
-        lines += [f"| `{op}` | {ms:.2f} | {100 * share:.1f} % |" for op, ms, share in rows]
+    lines += profile_sections(tables, 10)
     return "\n".join(lines) + "\n"
 
 
