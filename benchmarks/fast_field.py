@@ -9,8 +9,8 @@ training view (``algorithm=centralized``). ``--scene fern``: LLFF fern at 252×1
 (``dataset=llff dataset.downscale=16``, NDC rays), 2 C-ADMM agents on the ring. Both with
 ``+experiment=fast`` (300 rounds × 5 steps of 1024 rays) and each config of ``CONFIGS`` on top:
 the defaults, then one change each: the settings of before (a fresh Adam every round for
-centralised training, 128 samples per NDC ray, the hand-set box) or candidates (fewer samples,
-earlier stopping of rays, Adam's β2, half the rounds).
+centralised training, 128 samples per NDC ray, the hand-set box, Adam's β2 = 0.999) or
+candidates (fewer samples, earlier stopping of rays, half the rounds).
 Reports each config's PSNR (mean over seeds, and the worst agent of any seed), SSIM and training
 time (the round loop's, ``wall_s``). Writes benchmarks/results/fast_field_<scene>.md; runs go
 under benchmarks/runs/fast_field/.
@@ -51,7 +51,7 @@ CONFIGS = {
     "model.n_coarse_ndc=32": ["model.n_coarse_ndc=32"],
     "model.stop_below=1e-3": ["model.stop_below=0.001"],
     "model.bound=1.5": ["model.bound=1.5"],
-    "adam beta2=0.99": ["algorithm.betas=[0.9,0.99]"],
+    "adam beta2=0.999": ["algorithm.betas=[0.9,0.999]"],
     "train.rounds=150": ["train.rounds=150"],
 }
 """Each config by name: its overrides on top of the scene's."""

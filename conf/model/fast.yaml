@@ -1,7 +1,7 @@
 # @package _global_
 # Hash-grid field with empty-space skipping: 8 levels of 2^14 entries x 2 features (16 to 256
 # cells per side), 64-unit MLPs, 128 samples per ray of which the occupancy grid skips the
-# empty ones. The default field. Choosing it also chooses its step sizes (Adam 1e-2 -> 1e-3;
+# empty ones. The default field. Choosing it also chooses its step sizes (Adam 1e-2 -> 1e-3, beta2 0.99;
 # C-ADMM takes the hash grid's own rho, 1e-4) and its budget, 300 rounds x 5 steps (the default
 # run: benchmarks/results/default_run.md), which an override on the command line replaces.
 defaults:
@@ -27,5 +27,6 @@ model:
 algorithm:
   lr: 0.01
   lr_final: 0.001
+  betas: [0.9, 0.99]  # Adam's beta2 0.99: +0.1-0.2 dB on lego (benchmarks/results/fast_field_lego.md)
 train:
   rounds: 300

@@ -108,6 +108,8 @@ def test_presets_keep_their_values():
     assert small.algorithm.rho == 1e-3 and not small.model.fine
     assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
     assert composed("model=fast").model.n_coarse_ndc == 64
+    assert composed("model=fast").algorithm.betas == fast.algorithm.betas == [0.9, 0.99]
+    assert small.algorithm.betas == [0.9, 0.999]
 
 
 def test_only_cadmm_rebuilds_its_optimiser_each_round():
@@ -165,7 +167,7 @@ def test_adams_betas_reach_the_optimiser_and_bad_ones_are_refused():
 
     def optimiser(**settings):
         overrides = (f"algorithm.{k}={v}" for k, v in settings.items())
-        cfg = composed("algorithm=centralized", *overrides)
+        cfg = composed("algorithm=centralized", "model=small", *overrides)
         flat = SimpleNamespace(params=[nn.Parameter(torch.zeros(3))])
         state = SimpleNamespace(cfg=cfg.algorithm, flat=flat, step_count=0, total_steps=10)
         return Algorithm._new_optimizer(state)
