@@ -88,19 +88,19 @@ def report(scene, rows, info, commands, missing, invocation) -> str:
         f"{SCENES[scene][2]}, `+experiment=fast` (300 rounds × 5 steps of 1024 rays), each "
         "config's overrides on top. PSNR and SSIM over the held-out views: the mean over agents "
         "and seeds, and the worst agent of any seed; training time is the round loop's "
-        "(`wall_s`), the mean over seeds.",
+        "(`wall_s`), the mean over seeds and the slowest seed.",
         "",
         "## Results",
         "",
-        "| config | seeds | PSNR dB, mean | worst agent | SSIM | training s |",
-        "|---|---|---|---|---|---|",
+        "| config | seeds | PSNR dB, mean | worst agent | SSIM | training s, mean | slowest |",
+        "|---|---|---|---|---|---|---|",
     ]
     for config, runs in by_config.items():
         worst = min(min(a["psnr"] for a in r["per_agent"]) for r in runs)
         lines.append(
             f"| {config} | {len(runs)} | {mean(r['mean']['psnr'] for r in runs):.2f} | "
             f"{worst:.2f} | {mean(r['mean']['ssim'] for r in runs):.3f} | "
-            f"{mean(r['wall_s'] for r in runs):.0f} |"
+            f"{mean(r['wall_s'] for r in runs):.0f} | {max(r['wall_s'] for r in runs):.0f} |"
         )
     lines += ["", "## Not measured", ""]
     lines += [f"- {n}: not run yet" for n in missing] or ["- nothing: every job ran"]
