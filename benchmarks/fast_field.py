@@ -2,6 +2,8 @@
 
     python benchmarks/fast_field.py --data PATH --scene lego --seeds 0,1,2   # every config
     python benchmarks/fast_field.py --data PATH --scene fern --configs default
+    python benchmarks/fast_field.py --data PATH --scene fern --seeds 0,1,2 --configs default \
+        --one-seed model.n_coarse_ndc=128 --reuse   # that one at seed 0 only
     python benchmarks/fast_field.py --data PATH --scene fern --report-only   # rewrite the report
 
 ``--scene lego``: lego 100×100 (``dataset=blender dataset.downscale=2``), one agent with every
@@ -114,6 +116,9 @@ def main() -> int:
     parser.add_argument("--scene", choices=list(SCENES), default="lego")
     parser.add_argument("--seeds", default="0")
     parser.add_argument("--configs", default=",".join(CONFIGS), help="names from CONFIGS")
+    parser.add_argument(
+        "--one-seed", default="", help="more names from CONFIGS, run at the first seed only"
+    )
     parser.add_argument("--reuse", action="store_true", help="keep finished runs, same config")
     parser.add_argument(
         "--report-only", action="store_true", help="start no run: report the finished ones"
@@ -122,11 +127,13 @@ def main() -> int:
     if not (args.data / SCENES[args.scene][0]).is_dir():
         sys.exit(f"{args.scene} not found under {args.data}; pass --data PATH")
     configs = args.configs.split(",")
-    unknown = [c for c in configs if c not in CONFIGS]
+    one_seed = [c for c in args.one_seed.split(",") if c and c not in configs]
+    unknown = [c for c in configs + one_seed if c not in CONFIGS]
     if unknown:
-        sys.exit(f"--configs: {unknown[0]!r} is not one of {', '.join(CONFIGS)}")
+        sys.exit(f"--configs, --one-seed: {unknown[0]!r} is not one of {', '.join(CONFIGS)}")
     seeds = [int(s) for s in args.seeds.split(",")]
     todo = [(c, s) for s in seeds for c in configs]  # seed by seed: a partial report compares
+    todo += [(c, seeds[0]) for c in one_seed]
     jobs = [(name_of(args.scene, c, s), overrides_of(args.data, args.scene, c, s)) for c, s in todo]
     label = {name: f"{c}, seed {s}" for (name, _), (c, s) in zip(jobs, todo)}
     invocation = shlex.join(["python", "benchmarks/fast_field.py", *sys.argv[1:]])
