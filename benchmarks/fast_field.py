@@ -8,11 +8,12 @@
 
 ``--scene lego``: lego 100×100 (``dataset=blender dataset.downscale=2``), one agent with every
 training view (``algorithm=centralized``). ``--scene fern``: LLFF fern at 252×189
-(``dataset=llff dataset.downscale=16``, NDC rays), 2 C-ADMM agents on the ring. Both with
+(``dataset=llff dataset.downscale=16``, NDC rays), 2 C-ADMM agents on the ring; ``--scene
+fern504`` the same at 504×378 (``dataset.downscale=8``). Each with
 ``+experiment=fast`` (300 rounds × 5 steps of 1024 rays) and each config of ``CONFIGS`` on top:
 the defaults, then one change each: the settings of before (a fresh Adam every round for
-centralised training, 128 samples per NDC ray, the hand-set box, Adam's β2 = 0.999) or
-candidates (fewer samples, earlier stopping of rays, half the rounds).
+centralised training, 64 or 128 samples per NDC ray, the hand-set box, Adam's β2 = 0.999) or
+candidates (earlier stopping of rays, half the rounds).
 Reports each config's PSNR (mean over seeds, and the worst agent of any seed), SSIM and training
 time (the round loop's, ``wall_s``). Writes benchmarks/results/fast_field_<scene>.md; runs go
 under benchmarks/runs/fast_field/.
@@ -44,13 +45,19 @@ SCENES = {
         "LLFF fern at 252×189 (`dataset=llff dataset.downscale=16`, NDC rays, every 8th image "
         "held out: 3 test views), 2 C-ADMM agents on the ring",
     ),
+    "fern504": (
+        "nerf_llff_data/fern",
+        ["dataset=llff", "dataset.downscale=8", "agents=2"],
+        "LLFF fern at 504×378 (`dataset=llff dataset.downscale=8`, NDC rays, every 8th image "
+        "held out: 3 test views), 2 C-ADMM agents on the ring",
+    ),
 }
 """Each scene: its folder under --data, its overrides, and how the report describes it."""
 CONFIGS = {
     "default": [],
     "algorithm.reset_optimizer=true": ["algorithm.reset_optimizer=true"],
     "model.n_coarse_ndc=128": ["model.n_coarse_ndc=128"],
-    "model.n_coarse_ndc=32": ["model.n_coarse_ndc=32"],
+    "model.n_coarse_ndc=64": ["model.n_coarse_ndc=64"],
     "model.stop_below=1e-3": ["model.stop_below=0.001"],
     "model.bound=1.5": ["model.bound=1.5"],
     "adam beta2=0.999": ["algorithm.betas=[0.9,0.999]"],

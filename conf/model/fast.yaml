@@ -1,7 +1,7 @@
 # @package _global_
 # Hash-grid field with empty-space skipping: 8 levels of 2^14 entries x 2 features (16 to 256
-# cells per side), 64-unit MLPs, 128 samples per ray of which the occupancy grid skips the
-# empty ones. The default field. Choosing it also chooses its step sizes (Adam 1e-2 -> 1e-3, beta2 0.99;
+# cells per side), 64-unit MLPs, 128 samples per ray (32 on NDC rays) of which the occupancy grid
+# skips the empty ones. The default field. Choosing it also chooses its step sizes (Adam 1e-2 -> 1e-3, beta2 0.99;
 # C-ADMM takes the hash grid's own rho, 1e-4) and its budget, 300 rounds x 5 steps (the default
 # run: benchmarks/results/default_run.md), which an override on the command line replaces.
 defaults:
@@ -12,7 +12,7 @@ model:
   width: 64
   dir_freqs: 4
   n_coarse: 128
-  n_coarse_ndc: 64    # on NDC rays (forward-facing scenes)
+  n_coarse_ndc: 32    # on NDC rays (forward-facing scenes): benchmarks/results/fast_field_fern.md
   hash_levels: 8
   hash_features: 2
   hash_log2_table: 14

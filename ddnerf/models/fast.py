@@ -55,8 +55,9 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
         occ_every: training steps between occupancy updates.
         n_coarse_ndc: samples per ray on NDC rays (forward-facing scenes, ``dataset.ndc``) in
             place of ``n_coarse``. An NDC ray runs from the near plane to infinity and its
-            uniform samples are uniform in disparity, so half as many suffice: on fern 64 give
-            the PSNR of 128 in half the time (``benchmarks/results/fast_field_fern.md``).
+            uniform samples are uniform in disparity, and there the occupancy grid skips few of
+            them, so each one costs: on fern 2 agents with 32 end 0.1 dB below 64 in half the
+            time (``benchmarks/results/fast_field_fern.md``); 128 buys 0.7 dB for 1.6× of 64's.
         stop_below: transmittance below which a ray's remaining samples are dropped before
             the field is evaluated for colour and gradients (early stopping,
             ``rendering.marching``: a gradient-free density pass first); 0 keeps every occupied
@@ -68,7 +69,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
     RHO: ClassVar[float] = 1e-4
 
     n_coarse: int = 128
-    n_coarse_ndc: int = 64
+    n_coarse_ndc: int = 32
     dir_freqs: int = 4
     bound: float | None = None
     contract: bool | None = None

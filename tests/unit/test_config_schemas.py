@@ -107,7 +107,7 @@ def test_presets_keep_their_values():
     assert (small.model.depth, small.model.width, small.model.n_fine) == (4, 64, 32)
     assert small.algorithm.rho == 1e-3 and not small.model.fine
     assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
-    assert composed("model=fast").model.n_coarse_ndc == 64
+    assert composed("model=fast").model.n_coarse_ndc == 32
     assert composed("model=fast").algorithm.betas == fast.algorithm.betas == [0.9, 0.99]
     assert small.algorithm.betas == [0.9, 0.999]
 
