@@ -121,6 +121,15 @@ def run_all(
     write(done, commands, skipped)
 
 
+def report_tail(missing: list[str], invocation: str, commands: list[str]) -> list[str]:
+    """A `run_all` report's last sections, as markdown lines: the jobs not run yet, the command
+    that wrote the report and the train command of every job in it."""
+    lines = ["", "## Not measured", ""]
+    lines += [f"- {n}: not run yet" for n in missing] or ["- nothing: every job ran"]
+    lines += ["", "## Commands", "", f"This report: `{invocation}`.", "", "```", *commands, "```"]
+    return lines
+
+
 def finished(run_dir: Path, overrides: list[str]) -> bool:
     """Whether ``run_dir`` holds a finished run of exactly the config these overrides compose,
     as ``run_job`` runs it (``overrides`` as it gets them)."""

@@ -13,7 +13,7 @@ fern504`` the same at 504×378 (``dataset.downscale=8``). Each with
 ``+experiment=fast`` (300 rounds × 5 steps of 1024 rays) and each config of ``CONFIGS`` on top:
 the defaults, then one change each: the settings of before (a fresh Adam every round for
 centralised training, 64 or 128 samples per NDC ray, the hand-set box, Adam's β2 = 0.999) or
-candidates (earlier stopping of rays, half the rounds).
+candidates (earlier stopping of rays).
 Reports each config's PSNR (mean over seeds, and the worst agent of any seed), SSIM and training
 time (the round loop's, ``wall_s``). Writes benchmarks/results/fast_field_<scene>.md; runs go
 under benchmarks/runs/fast_field/.
@@ -27,7 +27,7 @@ import sys
 from pathlib import Path
 from statistics import mean
 
-from common import REPO, default_data_root, machine, machine_block, run_all
+from common import REPO, default_data_root, machine, machine_block, report_tail, run_all
 
 from ddnerf.io import write_text
 
@@ -61,7 +61,6 @@ CONFIGS = {
     "model.stop_below=1e-3": ["model.stop_below=0.001"],
     "model.bound=1.5": ["model.bound=1.5"],
     "adam beta2=0.999": ["algorithm.betas=[0.9,0.999]"],
-    "train.rounds=150": ["train.rounds=150"],
 }
 """Each config by name: its overrides on top of the scene's."""
 
@@ -111,9 +110,7 @@ def report(scene, rows, info, commands, missing, invocation) -> str:
             f"{worst:.2f} | {mean(r['mean']['ssim'] for r in runs):.3f} | "
             f"{mean(r['wall_s'] for r in runs):.0f} | {max(r['wall_s'] for r in runs):.0f} |"
         )
-    lines += ["", "## Not measured", ""]
-    lines += [f"- {n}: not run yet" for n in missing] or ["- nothing: every job ran"]
-    lines += ["", "## Commands", "", f"This report: `{invocation}`.", "", "```", *commands, "```"]
+    lines += report_tail(missing, invocation, commands)
     return "\n".join(lines) + "\n"
 
 

@@ -22,7 +22,7 @@ from pathlib import Path
 from statistics import mean
 
 import numpy as np
-from common import REPO, default_data_root, machine, machine_block, run_all
+from common import REPO, default_data_root, machine, machine_block, report_tail, run_all
 
 from ddnerf.data.load import BlenderConfig, load_dataset
 from ddnerf.data.scene_box import reaches_beyond, scene_box
@@ -132,9 +132,7 @@ def report(rows, info, boxes: dict[str, str], commands: list[str], missing, invo
         )
     lines += ["", "## The box each copy's cameras give", ""]
     lines += [f"- {u}: {b}" for u, b in boxes.items()]
-    lines += ["", "## Not measured", ""]
-    lines += [f"- {n}: not run yet" for n in missing] or ["- nothing: every job ran"]
-    lines += ["", "## Commands", "", f"This report: `{invocation}`.", "", "```", *commands, "```"]
+    lines += report_tail(missing, invocation, commands)
     return "\n".join(lines) + "\n"
 
 
