@@ -65,7 +65,7 @@ def run_case(root: Path, store: str, agents: int, work: Path, batches: int, rays
     import torch
 
     from ddnerf.data.partition import contiguous
-    from ddnerf.data.replica import load_replica
+    from ddnerf.data.readers.replica import load_replica
     from ddnerf.data.stream import RGBDBatcher
 
     torch.set_num_threads(1)

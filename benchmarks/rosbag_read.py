@@ -27,10 +27,10 @@ import numpy as np
 import torch
 from common import REPO, machine, machine_block
 
-from ddnerf.data.replica import load_replica
-from ddnerf.data.room import generate_room
-from ddnerf.data.room_bags import COLOR, DEPTH, INFO, POSE, BagSpec, write_room_bag
-from ddnerf.data.rosbag import RosbagSettings, read_bags
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.ros.bag import RosbagSettings, read_bags
+from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.scenes.room_bags import COLOR, DEPTH, INFO, POSE, BagSpec, write_room_bag
 
 FORMS = {
     "ROS 1, rgb8": BagSpec("ros1", "rgb8"),

@@ -11,11 +11,11 @@ runs side by side (paper Fig. 6), e.g. a centralized run beside a multi-agent on
 
 ``ddnerf bag-info BAG [BAG ...]`` lists each rosbag's topics, message types, counts, rates and
 time span, and prints the ``dataset=rosbag`` overrides that would read the bags
-(``ddnerf.data.bag_info``).
+(``ddnerf.data.ros.info``).
 
 ``ddnerf room-bags OUT_DIR`` generates the room (``dataset=room``'s scene) into ``OUT_DIR/room``
 and writes one rosbag per trajectory into ``OUT_DIR/bags`` (ROS 1, ROS 2 sqlite3, ROS 2 MCAP;
-``ddnerf.data.room_bags``): bags to try ``dataset=rosbag`` on without a robot.
+``ddnerf.data.scenes.room_bags``): bags to try ``dataset=rosbag`` on without a robot.
 """
 
 from __future__ import annotations
@@ -129,7 +129,7 @@ def _gradients(args: argparse.Namespace) -> int:
 
 
 def _bag_info(args: argparse.Namespace) -> int:
-    from ddnerf.data import bag_info
+    from ddnerf.data.ros import info as bag_info
 
     summaries = [bag_info.describe_bag(path) for path in args.bags]
     for summary in summaries:
@@ -142,8 +142,8 @@ def _bag_info(args: argparse.Namespace) -> int:
 
 
 def _room_bags(args: argparse.Namespace) -> int:
-    from ddnerf.data.room import generate_room
-    from ddnerf.data.room_bags import write_room_bags
+    from ddnerf.data.scenes.room import generate_room
+    from ddnerf.data.scenes.room_bags import write_room_bags
 
     try:
         room = generate_room(args.out / "room", args.seed, args.width, args.frames)

@@ -1,4 +1,4 @@
-# A generated apartment (ddnerf/data/apartment.py): a seeded floor plan, one exploring robot
+# A generated apartment (ddnerf/data/scenes/apartment.py): a seeded floor plan, one exploring robot
 # per zone, exact RGB-D and a ground-truth mesh. 3 robots x 80 frames at 80x60; every 16th
 # frame of each trajectory is held out, so each robot trains on 75.
 defaults:

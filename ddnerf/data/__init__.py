@@ -1,7 +1,5 @@
 """Datasets: readers, the procedural scene, room and apartments, camera rays and view partitions."""
 
-from ddnerf.data.apartment import ApartmentSettings, generate_apartment
-from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig
 from ddnerf.data.load import (
     DATASETS,
@@ -17,10 +15,12 @@ from ddnerf.data.load import (
     prepare_scene,
 )
 from ddnerf.data.partition import PARTITIONS, partition_views, select_views
-from ddnerf.data.procedural import generate_procedural
 from ddnerf.data.rays import RayBatcher, camera_rays
-from ddnerf.data.replica import load_replica
-from ddnerf.data.room import generate_room, read_room_scene
+from ddnerf.data.readers.blender import load_blender
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.scenes.apartment import ApartmentSettings, generate_apartment
+from ddnerf.data.scenes.procedural import generate_procedural
+from ddnerf.data.scenes.room import generate_room, read_room_scene
 from ddnerf.data.views import DatasetError, Views
 
 __all__ = [

@@ -18,17 +18,17 @@ from typing import ClassVar
 
 import numpy as np
 
-from ddnerf.data.apartment import ApartmentSettings, generate_apartment
-from ddnerf.data.blender import load_blender
 from ddnerf.data.config import DatasetConfig, HoldOut, NearFar, check_int
-from ddnerf.data.eyeful import load_eyeful
-from ddnerf.data.llff import load_llff
-from ddnerf.data.nerfstudio import load_nerfstudio
 from ddnerf.data.partition import select_views
-from ddnerf.data.procedural import generate_procedural, scene_params
-from ddnerf.data.replica import load_replica
-from ddnerf.data.room import generate_room, room_params
-from ddnerf.data.rosbag import RosbagSettings, load_rosbag
+from ddnerf.data.readers.blender import load_blender
+from ddnerf.data.readers.eyeful import load_eyeful
+from ddnerf.data.readers.llff import load_llff
+from ddnerf.data.readers.nerfstudio import load_nerfstudio
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.ros.bag import RosbagSettings, load_rosbag
+from ddnerf.data.scenes.apartment import ApartmentSettings, generate_apartment
+from ddnerf.data.scenes.procedural import generate_procedural, scene_params
+from ddnerf.data.scenes.room import generate_room, room_params
 from ddnerf.data.views import Views
 
 
@@ -122,7 +122,7 @@ def _generate_room(cfg: RoomConfig, cache_dir: Path) -> Path:
 @dataclass
 class ReplicaConfig(DatasetConfig, NearFar, HoldOut):
     """An RGB-D sequence in NICE-SLAM's Replica or Apartment layout (``dataset=replica``,
-    ``data/replica.py``); "downscale" keeps the depth pixel nearest each block's centre.
+    ``data/readers/replica.py``); "downscale" keeps the depth pixel nearest each block's centre.
 
     Attributes:
         depth_scale: PNG depth units per metre (> 0); null takes ``scale`` from
@@ -162,8 +162,8 @@ def _read_replica(cfg: ReplicaConfig, cache_dir: Path) -> tuple[Views, Views]:
 
 @dataclass
 class RoomConfig(DatasetConfig, NearFar, HoldOut):
-    """The built-in three-zone room (``dataset=room``, ``data/room.py``), generated from a seed
-    in the Replica layout, with one trajectory per zone and its own ground-truth mesh.
+    """The built-in three-zone room (``dataset=room``, ``data/scenes/room.py``), generated from a
+    seed in the Replica layout, with one trajectory per zone and its own ground-truth mesh.
 
     Attributes:
         resolution: image width (>= 16; height 0.75 x width).
@@ -210,7 +210,7 @@ def _read_room(cfg: RoomConfig, cache_dir: Path) -> tuple[Views, Views]:
 
 @dataclass
 class ApartmentConfig(DatasetConfig, NearFar, HoldOut):
-    """A generated apartment (``dataset=apartment``, ``data/apartment.py``): a seeded floor
+    """A generated apartment (``dataset=apartment``, ``data/scenes/apartment.py``): a seeded floor
     plan of 2-6 rooms with corridors, doorways and furniture, one exploring robot per zone,
     exact RGB-D and a ground-truth mesh, in the Replica layout. The settings are
     ``apartment.ApartmentSettings``' (their docstring there).
@@ -309,7 +309,8 @@ def _read_procedural(cfg: ProceduralConfig, cache_dir: Path) -> tuple[Views, Vie
 
 @dataclass
 class BlenderConfig(DatasetConfig, NearFar):
-    """A NeRF-synthetic (Blender) scene at ``root`` (``dataset=blender``, ``data/blender.py``)."""
+    """A NeRF-synthetic (Blender) scene at ``root`` (``dataset=blender``,
+    ``data/readers/blender.py``)."""
 
     name: str = "blender"
 
@@ -324,7 +325,7 @@ def _read_blender(cfg: BlenderConfig, cache_dir: Path) -> tuple[Views, Views]:
 
 @dataclass
 class LLFFConfig(DatasetConfig, HoldOut):
-    """A forward-facing LLFF scene (``dataset=llff``, ``data/llff.py``); its ray bounds come
+    """A forward-facing LLFF scene (``dataset=llff``, ``data/readers/llff.py``); its ray bounds come
     from ``poses_bounds.npy`` (or NDC's 0 and 1), and "downscale" is relative to full
     resolution and picks ``images_{downscale}/``.
 
@@ -347,7 +348,8 @@ def _read_llff(cfg: LLFFConfig, cache_dir: Path) -> tuple[Views, Views]:
 @dataclass
 class NerfstudioConfig(DatasetConfig, NearFar, HoldOut):
     """A nerfstudio / instant-ngp ``transforms.json`` capture (``dataset=nerfstudio``,
-    ``data/nerfstudio.py``); without split lists, every ``hold_every``-th image is a test view."""
+    ``data/readers/nerfstudio.py``); without split lists, every ``hold_every``-th image is a test
+    view."""
 
     name: str = "nerfstudio"
 
@@ -366,7 +368,7 @@ def _read_nerfstudio(cfg: NerfstudioConfig, cache_dir: Path) -> tuple[Views, Vie
 @dataclass
 class EyefulConfig(DatasetConfig, NearFar):
     """A VR-NeRF Eyeful Tower capture, ``cameras.json`` + ``splits.json`` (``dataset=eyeful``,
-    ``data/eyeful.py``).
+    ``data/readers/eyeful.py``).
 
     Attributes:
         images: image folder under root, e.g. "images-jpeg-2k"; null picks the smallest JPEG
@@ -388,7 +390,7 @@ def _read_eyeful(cfg: EyefulConfig, cache_dir: Path) -> tuple[Views, Views]:
 @dataclass
 class RosbagConfig(DatasetConfig, NearFar, HoldOut):
     """One rosbag per robot, or one bag for the whole team (``dataset=rosbag``,
-    ``data/rosbag.py``, read with the ``rosbags`` library: no ROS install). The settings below
+    ``data/ros/bag.py``, read with the ``rosbags`` library: no ROS install). The settings below
     are ``rosbag.RosbagSettings``' (their docstring there); "downscale", "hold_every", "near"
     and "far" as for every reader.
 

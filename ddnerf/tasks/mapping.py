@@ -21,9 +21,9 @@ import torch
 
 from ddnerf import record
 from ddnerf.data import Views
-from ddnerf.data.bag_stream import BagStream
 from ddnerf.data.load import apartment_root, room_root
 from ddnerf.data.partition import agent_parts
+from ddnerf.data.ros.stream import BagStream
 from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.eval import mapping
 from ddnerf.eval.evaluate import save_images

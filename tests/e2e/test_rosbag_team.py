@@ -9,8 +9,8 @@ import pytest
 from test_mapping import TINY_SDF
 from test_train import run
 
-from ddnerf.data.room import generate_room
-from ddnerf.data.room_bags import write_room_bags
+from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.scenes.room_bags import write_room_bags
 
 pytestmark = pytest.mark.slow
 

@@ -9,13 +9,13 @@ import torch
 import trimesh
 
 from ddnerf.data import camera_rays
-from ddnerf.data.apartment import (
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.scenes.apartment import (
     ApartmentSettings,
     build_apartment,
     generate_apartment,
     read_apartment_scene,
 )
-from ddnerf.data.replica import load_replica
 from ddnerf.data.views import DatasetError
 
 SMALL = ApartmentSettings(seed=1, width=24, height=18, frames=4)

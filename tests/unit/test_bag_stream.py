@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ddnerf.data.bag_stream import BagStream
+from ddnerf.data.ros.stream import BagStream
 
 
 def test_frames_arrive_by_their_stamps_from_each_segment_start():

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ddnerf.data import DatasetError, EyefulConfig, load_dataset
-from ddnerf.data.eyeful import load_eyeful
 from ddnerf.data.rays import view_rays
+from ddnerf.data.readers.eyeful import load_eyeful
 
 FULL = (5784, 8660)  # (width, height) that K refers to
 FOLDERS = {"images-jpeg-1k": (8, 12), "images-jpeg-2k": (16, 24)}  # (W, H), portrait
@@ -166,7 +166,7 @@ def test_radial_tangential_is_undistorted_like_cv2(tmp_path):
 def test_fisheye_is_undistorted_like_cv2_fisheye_and_warns_about_tangential(tmp_path, caplog):
     coeffs = [0.1, 0.02, -0.01, 0.0, 0.0, 0.0, 0.001, 0.0]  # k1, k2, k3, _, _, _, p1, p2
     root = _make_scene(tmp_path, lens=("Fisheye", coeffs))
-    with caplog.at_level(logging.WARNING, logger="ddnerf.data.eyeful"):
+    with caplog.at_level(logging.WARNING, logger="ddnerf.data.readers.eyeful"):
         train, _ = load_eyeful(root)
     assert "p1, p2 of 4 fisheye image(s) ignored" in caplog.text
     raw = _raw(root, "images-jpeg-1k", IDS[2])

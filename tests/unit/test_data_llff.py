@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from ddnerf.data import DatasetError, LLFFConfig, load_dataset
-from ddnerf.data.llff import load_llff
 from ddnerf.data.rays import camera_rays, ndc_rays, view_rays
+from ddnerf.data.readers.llff import load_llff
 
 FULL_H, FULL_W, FULL_F = 48, 64, 60.0
 FERN = Path(os.environ.get("DDNERF_DATA", Path(__file__).parents[3] / "shared" / "data"))

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from ddnerf.data import DatasetError, NerfstudioConfig, load_dataset
-from ddnerf.data.nerfstudio import load_nerfstudio
 from ddnerf.data.rays import view_rays
+from ddnerf.data.readers.nerfstudio import load_nerfstudio
 
 W, H = 8, 6
 GLOBAL = {"fl_x": 7.0, "fl_y": 6.5, "cx": 4.25, "cy": 2.75, "w": W, "h": H}

@@ -10,9 +10,10 @@ import pytest
 import torch
 import trimesh
 
-from ddnerf.data import DatasetError, ProceduralConfig, camera_rays, load_dataset, procedural
+from ddnerf.data import DatasetError, ProceduralConfig, camera_rays, load_dataset
 from ddnerf.data import generate_procedural as generate
 from ddnerf.data.cameras import TEST_ELEVATION_DEG
+from ddnerf.data.scenes import procedural
 
 SMALL = {"resolution": 32, "train_views": 6, "test_views": 4}
 

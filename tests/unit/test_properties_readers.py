@@ -28,10 +28,10 @@ from test_data_eyeful import _make_scene as make_eyeful
 from test_data_llff import make_llff
 from test_data_nerfstudio import _make_scene as make_nerfstudio
 
-from ddnerf.data.blender import load_blender
-from ddnerf.data.eyeful import load_eyeful
-from ddnerf.data.llff import load_llff
-from ddnerf.data.nerfstudio import load_nerfstudio
+from ddnerf.data.readers.blender import load_blender
+from ddnerf.data.readers.eyeful import load_eyeful
+from ddnerf.data.readers.llff import load_llff
+from ddnerf.data.readers.nerfstudio import load_nerfstudio
 from ddnerf.data.views import Views
 
 FAST = settings(

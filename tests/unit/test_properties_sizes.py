@@ -25,10 +25,10 @@ from test_data_nerfstudio import _make_scene as make_nerfstudio
 from test_replica import make_replica
 
 from ddnerf.data import DatasetError, ProceduralConfig, RoomConfig, load_dataset, load_replica
-from ddnerf.data.blender import load_blender
-from ddnerf.data.eyeful import load_eyeful
-from ddnerf.data.llff import load_llff
-from ddnerf.data.nerfstudio import load_nerfstudio
+from ddnerf.data.readers.blender import load_blender
+from ddnerf.data.readers.eyeful import load_eyeful
+from ddnerf.data.readers.llff import load_llff
+from ddnerf.data.readers.nerfstudio import load_nerfstudio
 
 FEW = settings(
     max_examples=12,

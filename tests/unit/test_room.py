@@ -20,9 +20,9 @@ from ddnerf.data import (
     partition_views,
     prepare_scene,
     read_room_scene,
-    room,
 )
-from ddnerf.data.primitives import Primitive
+from ddnerf.data.scenes import room
+from ddnerf.data.scenes.primitives import Primitive
 
 SMALL = {"seed": 0, "width": 16, "frames": 4, "trajectories": 3}
 

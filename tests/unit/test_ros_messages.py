@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from ddnerf.data.ros_messages import decode_color, decode_depth, read_calibration
-from ddnerf.data.ros_poses import TfTree, Track
+from ddnerf.data.ros.messages import decode_color, decode_depth, read_calibration
+from ddnerf.data.ros.poses import TfTree, Track
 from ddnerf.data.views import DatasetError
 
 IMAGE = "sensor_msgs/msg/Image"

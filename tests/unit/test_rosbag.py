@@ -13,9 +13,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from ddnerf.cli import main
-from ddnerf.data.replica import load_replica
-from ddnerf.data.room import generate_room
-from ddnerf.data.room_bags import (
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.ros.bag import RosbagSettings, arrivals, bag_parts, check_agents, read_bags
+from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.scenes.room_bags import (
     CAMERA_FRAME,
     COLOR,
     DEPTH,
@@ -27,7 +28,6 @@ from ddnerf.data.room_bags import (
     BagWriter,
     write_room_bag,
 )
-from ddnerf.data.rosbag import RosbagSettings, arrivals, bag_parts, check_agents, read_bags
 from ddnerf.data.views import DatasetError
 
 FRAMES, HOLD = 8, 4

@@ -106,7 +106,7 @@ def test_no_views_is_refused_in_one_line():
 
 
 def test_lego_gets_the_box_it_is_usually_given_by_hand():
-    from ddnerf.data.blender import load_blender
+    from ddnerf.data.readers.blender import load_blender
 
     default = Path(__file__).resolve().parents[3] / "shared" / "data"
     root = Path(os.environ.get("DDNERF_DATA", default)) / "nerf_synthetic" / "lego"

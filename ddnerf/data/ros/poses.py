@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from ddnerf.data.ros_messages import stamp_ns
+from ddnerf.data.ros.messages import stamp_ns
 
 OPTICAL_TO_BLENDER = np.diag([1.0, -1.0, -1.0, 1.0])
 BODY_TO_OPTICAL = np.array(

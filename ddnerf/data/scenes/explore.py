@@ -32,8 +32,8 @@ from scipy import ndimage, sparse
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
-from ddnerf.data.floorplan import Plan
-from ddnerf.data.primitives import Primitive
+from ddnerf.data.scenes.floorplan import Plan
+from ddnerf.data.scenes.primitives import Primitive
 
 GRID = 0.05
 """Grid cell size, metres."""

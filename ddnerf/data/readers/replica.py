@@ -36,7 +36,9 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ddnerf.data.blender import (
+from ddnerf.data.frames import EncodedFrames, FrameBuffer
+from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
+from ddnerf.data.readers.blender import (
     area_downscale,
     check_downscale,
     finite_float32,
@@ -46,8 +48,6 @@ from ddnerf.data.blender import (
     require_file,
     scene_folder,
 )
-from ddnerf.data.frames import EncodedFrames, FrameBuffer
-from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger("ddnerf")

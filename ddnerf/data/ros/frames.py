@@ -13,22 +13,22 @@ from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from ddnerf.data.blender import area_downscale
 from ddnerf.data.lens import undistort
-from ddnerf.data.replica import check_pose, crop_to_multiple, downscale_nearest
-from ddnerf.data.ros_messages import (
+from ddnerf.data.readers.blender import area_downscale
+from ddnerf.data.readers.replica import check_pose, crop_to_multiple, downscale_nearest
+from ddnerf.data.ros.io import BagMessages, Ref, read_messages, read_selected
+from ddnerf.data.ros.messages import (
     Calibration,
     decode_color,
     decode_depth,
     read_calibration,
     undistort_depth,
 )
-from ddnerf.data.ros_poses import BODY_TO_OPTICAL, Track
-from ddnerf.data.rosbag_io import BagMessages, Ref, read_messages, read_selected
+from ddnerf.data.ros.poses import BODY_TO_OPTICAL, Track
 from ddnerf.data.views import DatasetError
 
 if TYPE_CHECKING:
-    from ddnerf.data.rosbag import RosbagSettings
+    from ddnerf.data.ros.bag import RosbagSettings
 
 log = logging.getLogger("ddnerf")
 

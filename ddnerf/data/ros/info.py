@@ -15,9 +15,9 @@ import os
 from pathlib import Path
 from typing import NamedTuple
 
-from ddnerf.data.ros_messages import COLOR_ENCODINGS, DEPTH_ENCODINGS
-from ddnerf.data.ros_poses import POSE_TYPES, TfTree
-from ddnerf.data.rosbag_io import INFO_TYPE, TF_TOPICS, TF_TYPE, bag_kind, open_bag
+from ddnerf.data.ros.io import INFO_TYPE, TF_TOPICS, TF_TYPE, bag_kind, open_bag
+from ddnerf.data.ros.messages import COLOR_ENCODINGS, DEPTH_ENCODINGS
+from ddnerf.data.ros.poses import POSE_TYPES, TfTree
 
 TF_SAMPLE = 200
 """/tf messages read to find the tf frames (every /tf_static message is read)."""

@@ -46,7 +46,8 @@ from pathlib import Path, PurePosixPath
 
 import numpy as np
 
-from ddnerf.data.blender import (
+from ddnerf.data.lens import Lens, build_views, to_pinhole, unique_names
+from ddnerf.data.readers.blender import (
     as_matrix,
     finite_float32,
     read_json,
@@ -54,7 +55,6 @@ from ddnerf.data.blender import (
     read_rgba,
     scene_folder,
 )
-from ddnerf.data.lens import Lens, build_views, to_pinhole, unique_names
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger(__name__)

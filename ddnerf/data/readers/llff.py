@@ -32,14 +32,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.blender import (
+from ddnerf.data.partition import hold_out
+from ddnerf.data.readers.blender import (
     area_downscale,
     finite_float32,
     read_npy,
     read_rgba,
     scene_folder,
 )
-from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")

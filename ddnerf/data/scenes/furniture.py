@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddnerf.data.floorplan import HALF_WALL, Plan
-from ddnerf.data.primitives import Primitive
-from ddnerf.data.room import corner_box, furniture_look
+from ddnerf.data.scenes.floorplan import HALF_WALL, Plan
+from ddnerf.data.scenes.primitives import Primitive
+from ddnerf.data.scenes.room import corner_box, furniture_look
 
 DOOR_AREA = 1.0
 """Depth of the area kept clear in front of (and behind) each doorway, metres."""

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ddnerf.data.rosbag import arrivals
+from ddnerf.data.ros.bag import arrivals
 from ddnerf.data.stream import FrameStream
 
 

@@ -38,9 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.primitives import PATTERNS, Primitive
-from ddnerf.data.procedural import AMBIENT, LIGHT, publish_generated
-from ddnerf.data.sequence import (
+from ddnerf.data.scenes.primitives import PATTERNS, Primitive
+from ddnerf.data.scenes.procedural import AMBIENT, LIGHT, publish_generated
+from ddnerf.data.scenes.sequence import (
     Camera,
     is_generated,
     read_scene,

@@ -29,13 +29,13 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ddnerf.data import explore
-from ddnerf.data.floorplan import DOOR_JAMB, HALF_WALL, Plan, make_plan
-from ddnerf.data.furniture import room_furniture
-from ddnerf.data.primitives import Primitive
-from ddnerf.data.procedural import AMBIENT, LIGHT, publish_generated
-from ddnerf.data.room import camera_pose, corner_box, two_tone
-from ddnerf.data.sequence import (
+from ddnerf.data.scenes import explore
+from ddnerf.data.scenes.floorplan import DOOR_JAMB, HALF_WALL, Plan, make_plan
+from ddnerf.data.scenes.furniture import room_furniture
+from ddnerf.data.scenes.primitives import Primitive
+from ddnerf.data.scenes.procedural import AMBIENT, LIGHT, publish_generated
+from ddnerf.data.scenes.room import camera_pose, corner_box, two_tone
+from ddnerf.data.scenes.sequence import (
     Camera,
     is_generated,
     read_scene,

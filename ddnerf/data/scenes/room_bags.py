@@ -31,8 +31,8 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
-from ddnerf.data.procedural import publish_generated
-from ddnerf.data.room import read_room_scene
+from ddnerf.data.scenes.procedural import publish_generated
+from ddnerf.data.scenes.room import read_room_scene
 
 T0 = 1_700_000_000 * 10**9
 PERIOD = 100_000_000

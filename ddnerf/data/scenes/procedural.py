@@ -36,7 +36,7 @@ import numpy as np
 import trimesh
 
 from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
-from ddnerf.data.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
+from ddnerf.data.scenes.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
 from ddnerf.data.views import DatasetError
 
 CAMERA_ANGLE_X = 0.6911112070083618

@@ -37,8 +37,8 @@ from typing import NamedTuple
 import numpy as np
 
 from ddnerf.data.partition import hold_out
-from ddnerf.data.ros_poses import OPTICAL_TO_BLENDER
-from ddnerf.data.rosbag_frames import BagFrames, read_bag
+from ddnerf.data.ros.frames import BagFrames, read_bag
+from ddnerf.data.ros.poses import OPTICAL_TO_BLENDER
 from ddnerf.data.views import DatasetError, Views
 
 POSE_AXES = ("optical", "body")

@@ -48,7 +48,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ddnerf.data.blender import (
+from ddnerf.data.lens import Camera, Lens, build_views, to_pinhole, unique_names
+from ddnerf.data.partition import hold_out
+from ddnerf.data.readers.blender import (
     check_frames,
     focal_from_angle,
     read_json,
@@ -56,8 +58,6 @@ from ddnerf.data.blender import (
     read_rgba,
     scene_folder,
 )
-from ddnerf.data.lens import Camera, Lens, build_views, to_pinhole, unique_names
-from ddnerf.data.partition import hold_out
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger(__name__)

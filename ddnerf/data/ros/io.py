@@ -13,14 +13,14 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
-from ddnerf.data.ros_messages import stamp_ns
-from ddnerf.data.ros_poses import POSE_TYPES, TfTree, pose_message
+from ddnerf.data.ros.messages import stamp_ns
+from ddnerf.data.ros.poses import POSE_TYPES, TfTree, pose_message
 from ddnerf.data.views import DatasetError
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
 
-    from ddnerf.data.rosbag import RosbagSettings
+    from ddnerf.data.ros.bag import RosbagSettings
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 INFO_TYPE = "sensor_msgs/msg/CameraInfo"

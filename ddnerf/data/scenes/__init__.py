@@ -1,0 +1,1 @@
+"""Generated scenes: the procedural object, the room and the apartments."""
