@@ -25,10 +25,11 @@ from __future__ import annotations
 import functools
 import logging
 from pathlib import Path
-from typing import NamedTuple
 
 import torch
 from torch import Tensor
+
+from ddnerf.models.hashgrid_reference import GridLayout, reference_encode
 
 LOG = logging.getLogger(__name__)
 
@@ -103,23 +104,6 @@ def _register_autograd() -> None:
     _REGISTERED = True
 
 
-class GridLayout(NamedTuple):
-    """Where each level's table lies in θ [Σ_l T_l, F], and how its rows are indexed."""
-
-    resolutions: list[int]
-    """N_l, cells per side of each level."""
-    offsets: list[int]
-    """First row of each level in θ."""
-    sizes: list[int]
-    """T_l, rows of each level."""
-    dense: list[bool]
-    """Whether (N_l + 1)^3 <= T_l (one row per lattice point) rather than hashed."""
-
-    def op_args(self) -> tuple[list[int], list[int], list[int], list[int]]:
-        """The operator's integer-list arguments."""
-        return self.resolutions, self.offsets, self.sizes, [int(d) for d in self.dense]
-
-
 def _encode_fake(x: Tensor, table: Tensor, resolutions, *_) -> Tensor:  # noqa: ANN001
     return table.new_empty(x.shape[0], len(resolutions) * table.shape[1])
 
@@ -146,8 +130,6 @@ def _reference_vjp(
     x: Tensor, table: Tensor, grad: Tensor, layout: GridLayout, need_x: bool, need_table: bool
 ) -> tuple[Tensor | None, Tensor | None]:
     """(gᵀ ∂y/∂x, gᵀ ∂y/∂θ) from the reference encoding's differentiable ops."""
-    from ddnerf.models.hashgrid import reference_encode
-
     wrt = [t for t, need in ((x, need_x), (table, need_table)) if need]
     out = reference_encode(x, table, layout)
     grads = iter(torch.autograd.grad(out, wrt, grad, create_graph=True, allow_unused=True))
