@@ -36,7 +36,7 @@ from common import (
     scenes_of,
 )
 
-from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.codecs import CodecSpec, wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES
 from ddnerf.eval.traffic import format_break_even, paper_scale
 from ddnerf.io import write_text
@@ -158,7 +158,7 @@ def slow_verdict(row: dict[str, Any]) -> str:
 
 def int4_ratio(params: int) -> float:
     """float32 message bytes over int4 message bytes, headers included (both fixed sizes)."""
-    return (HEADER_BYTES + 4 * params) / (HEADER_BYTES + wire_bytes("int4", params))
+    return (HEADER_BYTES + 4 * params) / (HEADER_BYTES + wire_bytes(CodecSpec("int4"), params))
 
 
 def shares(summary: list[dict[str, Any]], scene: str, model: str, params: int) -> list[str]:

@@ -87,11 +87,8 @@ def check_identity(path: Path, stored: dict[str, Any], expected: dict[str, Any])
         "algorithm": "algorithm.name",
         "model": "model config",
         "parameters": "model parameters",
-        "compress": "comm.compress",
-        "int_levels": "comm.int_levels",
-        "entropy": "comm.entropy",
-        "trigger": "comm.trigger",
-        "trigger_threshold": "comm.trigger_threshold",
+        # the codec's settings, each named as in the config (CodecSpec.identity)
+        **{key: key for key in expected if key.startswith("comm.")},
     }
     for key, label in labels.items():
         if stored.get(key) != expected.get(key):

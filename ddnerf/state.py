@@ -113,11 +113,8 @@ class AgentRun:
             "parameters": self.algo.flat.numel,
             # the kernel computes the same values: a run may resume with the other one
             "model": {k: v for k, v in self.config["model"].items() if k != "kernel"},
-            "compress": self.cfg.comm.compress,
-            "int_levels": self.cfg.comm.int_levels,
-            "entropy": self.cfg.comm.entropy,
-            "trigger": self.cfg.comm.trigger,
-            "trigger_threshold": self.cfg.comm.trigger_threshold,
+            # every codec setting: the codecs' state and the wire depend on each
+            **self.cfg.comm.codec.identity(),
         }
 
     def elapsed(self) -> float:

@@ -187,7 +187,7 @@ class Algorithm:
         if not comm.encoded:
             payload = self.message_numel * self.flat.data.element_size()
         else:
-            payload = wire_bytes(comm.compress, self.message_numel, **comm.codec_options)
+            payload = wire_bytes(self.exchange.codec, self.message_numel)
         return payload + self.exchange.header_bytes
 
     def state_dict(self, into: dict[str, Any] | None = None) -> dict[str, Any]:

@@ -39,7 +39,7 @@ import torch
 import torch.distributed as dist
 
 from ddnerf.comm import auth
-from ddnerf.comm.codecs import Codec, CodecError, build_codec
+from ddnerf.comm.codecs import Codec, CodecError, CodecSpec, build_codec
 from ddnerf.comm.ledger import ByteLedger
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import Graph
@@ -185,6 +185,7 @@ class Exchange(ABC):
         neighbors: Sorted neighbour ranks.
         ledger: Bytes sent and received so far, and the messages rejected.
         comm: The codec and the emulated link (``configure``); default: no compression, no delay.
+        codec: ``comm``'s codec settings, passed whole to every codec this exchange builds.
         auth: Signs every message sent and verifies every message received (``configure``
             with a key); None: messages carry no tag.
         outgoing: Optional ``(round, peer, wire) -> tensor`` applied to what is sent, after the
@@ -199,13 +200,14 @@ class Exchange(ABC):
         self.neighbors = graph.neighbors(rank)
         self.ledger = ByteLedger()
         self.comm = CommConfig()
+        self.codec = CodecSpec()
         self.outgoing: Outgoing | None = None
         self.auth: auth.Signer | None = None
         self._encoders: dict[int, Codec] = {}
         self._decoders: dict[int, Codec] = {}
 
     def configure(self, comm: CommConfig) -> None:
-        """Uses ``comm.compress`` (with ``topk_fraction``, ``int8_chunk``) on every link and
+        """Uses ``comm``'s codec (``comm.codec``: ``compress`` and its options) on every link and
         emulates ``comm.bandwidth_mbps`` and ``comm.latency_ms``. Call before the first exchange.
 
         A stateful codec starts each link, at both ends, from the first buffer this agent
@@ -217,6 +219,7 @@ class Exchange(ABC):
             PeerRefused: the key file cannot be used (one line naming it).
         """
         self.comm = comm
+        self.codec = comm.codec
         try:
             self.auth = auth.signer_for(comm.secret_file)
         except auth.KeyFileError as e:
@@ -230,7 +233,7 @@ class Exchange(ABC):
     @property
     def compressed(self) -> bool:
         """Whether messages go through codecs (``comm.compress``, ``entropy`` or ``trigger``)."""
-        return self.comm.encoded
+        return self.codec.encoded
 
     def longest_wire_bytes(self, own: torch.Tensor) -> int:
         """The longest payload a neighbour may announce, for a buffer like ``own`` (what this
@@ -344,7 +347,7 @@ class Exchange(ABC):
         if not self.compressed:
             return buf, buf
         if not buf.is_floating_point():
-            raise ValueError(f"comm.compress={self.comm.compress} needs a floating-point buffer")
+            raise ValueError(f"comm.compress={self.codec.compress} needs a floating-point buffer")
         if not self._encoders:
             self._start_codecs(buf)
         return self._encoders[peer].encode(buf)
@@ -356,7 +359,7 @@ class Exchange(ABC):
                 table[j] = self._new_codec(first.numel(), first.detach())
 
     def _new_codec(self, numel: int, initial: torch.Tensor | None = None) -> Codec:
-        return build_codec(self.comm.compress, numel, initial, **self.comm.codec_options)
+        return build_codec(self.codec, numel, initial)
 
     def _accept(
         self, peer: int, got: torch.Tensor, got_round: int, pending: Pending

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ddnerf.comm.codecs import CODECS, check_levels, check_stages
+from ddnerf.comm.codecs import CodecSpec
 from ddnerf.comm.topology import (
     Graph,
     TopologyConfig,
@@ -30,8 +30,11 @@ from ddnerf.comm.topology import (
 
 
 @dataclass
-class CommConfig:
-    """How often agents talk and how reliable their links are (the ``comm`` config group).
+class CommConfig(CodecSpec):
+    """How often agents talk, how reliable their links are and what their messages go through
+    (the ``comm`` config group): the codec's settings (``compress``, ``topk_fraction``,
+    ``int8_chunk``, ``int_levels``, ``entropy``, ``zstd_level``, ``trigger``,
+    ``trigger_threshold``) are those of :class:`~ddnerf.comm.codecs.CodecSpec`, documented there.
 
     Attributes:
         every: c, agents exchange only in rounds k with ``k % c == 0`` (the paper's 100 / 50 /
@@ -43,18 +46,6 @@ class CommConfig:
         timeout_s: how long an agent waits for a neighbour's message, or for the other agents
             at a round's bookkeeping, before it stops with a message naming the agent that
             stalled (seconds).
-        compress: the codec of every message (``ddnerf.comm.codecs``): ``none`` (float32 as
-            is), ``fp16``/``bf16`` (half the bytes), ``int8`` (the change since the last value
-            sent, a float32 scale per ``int8_chunk`` values: about 4x fewer bytes), ``int4``
-            (the same with 4-bit values, two per byte: about 8x fewer bytes), ``topk``
-            (the ``topk_fraction`` largest changes since the last value sent, as int32 index
-            and float32 value: 5x fewer bytes at 0.1). int8 and topk carry what they leave out
-            into later rounds (error feedback), so nothing is lost over time (int4 too).
-        topk_fraction: share of the values ``topk`` sends each round, in (0, 1].
-        int8_chunk: values per float32 scale of ``int8`` and ``int4``.
-        int_levels: narrows ``int8``'s and ``int4``'s values to ``[−int_levels, int_levels]``
-            (null: their full range, 127 and 7). Coarser steps leave values that are mostly
-            near 0, which ``entropy=zstd`` shrinks; error feedback sends the rest later.
         bandwidth_mbps: emulate a link of this many Mbit/s: each message arrives
             ``8 bytes / (bandwidth_mbps · 10⁶) + latency_ms / 10³`` seconds after it was posted
             (0: no emulation). For showing the effect of a robot's radio on one machine.
@@ -68,78 +59,30 @@ class CommConfig:
             without the key is refused (``ddnerf.comm.auth``, docs/security.md). null: the
             ``DDNERF_SECRET_FILE`` environment variable, or no key. The path is recorded with
             the run's config; the key itself never is.
-        entropy: lossless coding of what ``compress`` produced: ``none``, or ``zstd`` (each
-            message's bytes as one zstd frame, or as they are when that is not shorter; one
-            flag byte more). Pays where the values are skewed: int4/int8 changes that are
-            mostly near zero.
-        zstd_level: zstd's compression level, 1 (fastest) to 22 (smallest).
-        trigger: event-triggered sending: ``none`` (every communication round), ``relative``
-            (a link sends only when ``||x − x̂||₂ / ||x̂||₂ > trigger_threshold``, x̂ the value
-            both ends last agreed on), ``max`` (only when ``max |x − x̂| >
-            trigger_threshold``). A round that does not send costs the header and one byte,
-            and both ends use x̂; the change left out is sent once it grows past the threshold.
-        trigger_threshold: the change a link must exceed to send, >= 0 (0: send every round
-            in which anything changed).
     """
 
     every: int = 1
     drop_prob: float = 0.0
     timeout_s: float = 120.0
-    compress: str = "none"
-    topk_fraction: float = 0.1
-    int8_chunk: int = 1024
-    int_levels: int | None = None
     bandwidth_mbps: float = 0.0
     latency_ms: float = 0.0
     overlap: bool = False
     secret_file: str | None = None
-    entropy: str = "none"
-    zstd_level: int = 3
-    trigger: str = "none"
-    trigger_threshold: float = 0.0
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.every < 1:
             raise ValueError(f"comm.every={self.every} must be >= 1")
         if not 0.0 <= self.drop_prob < 1.0:
             raise ValueError(f"comm.drop_prob={self.drop_prob} must be in [0, 1)")
         if not 0 < self.timeout_s < 1e9:
             raise ValueError(f"comm.timeout_s={self.timeout_s} must be a finite number > 0")
-        if self.compress not in CODECS:
-            raise ValueError(f"comm.compress={self.compress!r} is not one of {', '.join(CODECS)}")
-        if not 0.0 < self.topk_fraction <= 1.0:
-            raise ValueError(f"comm.topk_fraction={self.topk_fraction} must be in (0, 1]")
-        if self.int8_chunk < 1:
-            raise ValueError(f"comm.int8_chunk={self.int8_chunk} must be >= 1")
         for name in ("bandwidth_mbps", "latency_ms"):
             value = getattr(self, name)
             if not 0.0 <= value < 1e12:
                 raise ValueError(f"comm.{name}={value} must be a finite number >= 0")
         if self.secret_file is not None and not str(self.secret_file).strip():
             raise ValueError(f"comm.secret_file={self.secret_file!r} must be a path or null")
-        check_stages(self.entropy, self.zstd_level, self.trigger, self.trigger_threshold)
-        check_levels(self.compress, self.int_levels)
-
-    @property
-    def encoded(self) -> bool:
-        """Whether messages go through a codec at all (``compress``, ``entropy`` or
-        ``trigger`` set), rather than as the buffer itself."""
-        return (self.compress, self.entropy, self.trigger) != ("none", "none", "none")
-
-    @property
-    def codec_options(self) -> dict[str, float | int | str]:
-        """The options of ``codecs.build_codec``: ``fraction`` (topk_fraction), ``chunk``
-        (int8_chunk), ``entropy``, ``level`` (zstd_level), ``trigger``, ``threshold``
-        (trigger_threshold), ``levels`` (int_levels)."""
-        return {
-            "fraction": self.topk_fraction,
-            "chunk": self.int8_chunk,
-            "entropy": self.entropy,
-            "level": self.zstd_level,
-            "trigger": self.trigger,
-            "threshold": self.trigger_threshold,
-            "levels": self.int_levels,
-        }
 
 
 def link_up(seed: int, round: int, i: int, j: int, drop_prob: float) -> bool:

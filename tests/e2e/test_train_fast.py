@@ -10,7 +10,7 @@ from test_reliability import TORCHRUN_RESTART, results
 from test_train import TINY, metrics, run
 
 from ddnerf import checkpoint
-from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.codecs import CodecSpec, wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES, link_delay
 
 pytestmark = pytest.mark.slow
@@ -41,7 +41,7 @@ def clean(tmp_path_factory) -> Path:
 def test_fast_field_with_int8_counts_the_compressed_bytes(clean):
     res = results(clean)
     numel = res["model_bytes"] // 4
-    message = HEADER_BYTES + wire_bytes("int8", numel)
+    message = HEADER_BYTES + wire_bytes(CodecSpec("int8"), numel)
     assert res["communication"]["message_bytes"] == message
     for agent in res["per_agent"]:  # 2 agents, one link: one message each way per round
         assert agent["bytes_sent"] == agent["bytes_received"] == 8 * message

@@ -7,7 +7,7 @@ import torch
 from gloo import run_group
 from test_wire import LINE, LOSSY, ROUNDS, P, _timed, compressed_agent, message
 
-from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.codecs import CodecSpec, wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub, link_delay
 from ddnerf.comm.schedule import CommConfig
 
@@ -27,7 +27,7 @@ def over_gloo(tmp_path_factory) -> dict:
 def test_a_compressed_message_decodes_to_what_the_sender_expects(compress, over_gloo):
     loop = LoopbackHub(LINE).run(compressed_agent, compress)
     real = over_gloo[compress]
-    per_message = HEADER_BYTES + wire_bytes(compress, P, fraction=0.1)
+    per_message = HEADER_BYTES + wire_bytes(CodecSpec(compress, topk_fraction=0.1), P)
     assert per_message < 4 * P  # fewer bytes than float32, header included
     for res in (loop, real):
         for me, other in ((0, 1), (1, 0)):

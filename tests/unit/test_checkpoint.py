@@ -11,6 +11,7 @@ from quadratic import make_agent, trajectory
 
 from ddnerf import checkpoint
 from ddnerf.algorithms import CADMMConfig, DSGDConfig, DSGTConfig
+from ddnerf.comm.codecs import CodecSpec
 from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import TopologyConfig, build_graph
@@ -70,7 +71,10 @@ def test_load_refuses_what_is_not_a_checkpoint_of_this_format(tmp_path, content,
     assert str(path) in str(err.value) and "\n" not in str(err.value)
 
 
-IDENTITY = {"agents": 2, "rank": 0, "algorithm": "cadmm", "parameters": 10, "model": {"w": 8}}
+IDENTITY = {
+    "agents": 2, "rank": 0, "algorithm": "cadmm", "parameters": 10, "model": {"w": 8},
+    **CodecSpec().identity(),
+}
 
 
 @pytest.mark.parametrize(
@@ -80,7 +84,8 @@ IDENTITY = {"agents": 2, "rank": 0, "algorithm": "cadmm", "parameters": 10, "mod
         ({"algorithm": "dsgd"}, "algorithm.name dsgd, but this run has cadmm"),
         ({"parameters": 11}, "model parameters 11"),
         ({"model": {"w": 16}}, "model config {'w': 16}, but this run has {'w': 8}"),
-        ({"int_levels": 2}, "comm.int_levels 2, but this run has None"),  # another wire
+        ({"comm.int_levels": 2}, "comm.int_levels 2, but this run has None"),  # another wire
+        ({"comm.topk_fraction": 0.2}, "comm.topk_fraction 0.2, but this run has 0.1"),
     ],
 )
 def test_a_checkpoint_of_another_run_is_refused(tmp_path, change, message):

@@ -7,14 +7,8 @@ import math
 import pytest
 import torch
 
-from ddnerf.comm.codecs import (
-    CODECS,
-    CodecError,
-    Int4Codec,
-    build_codec,
-    topk_count,
-    wire_bytes,
-)
+from ddnerf.comm.codecs import CODECS, CodecError, CodecSpec, Int4Codec, build_codec, wire_bytes
+from ddnerf.comm.codecs.sparse import topk_count
 
 P = 1000
 CHUNK = 64  # 1000 = 15 * 64 + 40: the last chunk is partial
@@ -22,10 +16,15 @@ FRACTION = 0.1
 STATEFUL = ("int8", "int4", "topk")
 
 
-def pair(name, initial, fraction=FRACTION, chunk=CHUNK, **options):
+def spec(name, fraction=FRACTION, chunk=CHUNK, **fields):
+    """``comm.compress=name`` with this file's top-k share and int8 chunk."""
+    return CodecSpec(compress=name, topk_fraction=fraction, int8_chunk=chunk, **fields)
+
+
+def pair(name, initial, **options):
     """A sender and a receiver codec for one link direction, both starting from ``initial``."""
-    kw = {"fraction": fraction, "chunk": chunk, **options}
-    return build_codec(name, P, initial, **kw), build_codec(name, P, initial, **kw)
+    both = spec(name, **options)
+    return build_codec(both, P, initial), build_codec(both, P, initial)
 
 
 def walk(seed, steps, dtype=torch.float32):
@@ -78,7 +77,12 @@ def test_cast_codecs_within_relative_bound(name, rel, sub):
 
 @pytest.mark.parametrize(
     ("name", "levels", "options"),
-    [("int8", 127, {}), ("int4", 7, {}), ("int4", 2, {"levels": 2}), ("int8", 1, {"levels": 1})],
+    [
+        ("int8", 127, {}),
+        ("int4", 7, {}),
+        ("int4", 2, {"int_levels": 2}),
+        ("int8", 1, {"int_levels": 1}),
+    ],
 )
 def test_int_codecs_error_within_half_a_step_per_chunk(name, levels, options):
     initial, (x,) = walk(2, 1)
@@ -97,7 +101,7 @@ def test_int_codecs_error_within_half_a_step_per_chunk(name, levels, options):
 
 def test_narrowed_levels_bound_the_values_and_the_receiver_refuses_wider_ones():
     initial, (x1, x2) = walk(4, 2)
-    tx, rx = pair("int4", initial, levels=2)
+    tx, rx = pair("int4", initial, int_levels=2)
     wire, decoded = tx.encode(x1)
     q = Int4Codec.unpack(tx, wire[4 * math.ceil(P / CHUNK) :])
     assert set(q.unique().tolist()) == {-2, -1, 0, 1, 2}  # every value in range, the top used
@@ -133,7 +137,7 @@ def test_wire_shape_and_bytes_match_the_declared_ones(name):
     wire, decoded = tx.encode(x)
     assert wire.dim() == 1 and wire.is_contiguous()
     assert wire.dtype == tx.wire_dtype and wire.numel() == tx.wire_numel
-    assert wire.nbytes == wire_bytes(name, P, fraction=FRACTION, chunk=CHUNK)
+    assert wire.nbytes == wire_bytes(spec(name), P)
     assert decoded.shape == (P,) and decoded.dtype == torch.float32
 
 
@@ -210,7 +214,7 @@ def test_int8_converges_on_a_constant():
 
 def test_compression_ratios_for_100k_float32_values():
     n = 100_000
-    size = {name: wire_bytes(name, n, fraction=0.1, chunk=1024) for name in CODECS}
+    size = {name: wire_bytes(CodecSpec(name), n) for name in CODECS}
     assert size["none"] == 4 * n
     assert size["fp16"] == size["bf16"] == 2 * n
     assert size["topk"] <= 0.8 * n  # 5x fewer bytes than float32
@@ -218,7 +222,7 @@ def test_compression_ratios_for_100k_float32_values():
     assert size["int4"] == n // 2 + 4 * 98  # two values a byte: 7.9x fewer than float32
     x = torch.randn(n, generator=torch.Generator().manual_seed(10))
     for name in CODECS:
-        wire, _ = build_codec(name, n).encode(x)
+        wire, _ = build_codec(CodecSpec(name), n).encode(x)
         assert wire.nbytes == size[name]
 
 
@@ -301,27 +305,27 @@ def test_state_dict_round_trip_continues_bit_identically(name):
 
 def test_stateless_codecs_have_empty_state():
     for name in ("none", "fp16", "bf16"):
-        codec = build_codec(name, P)
+        codec = build_codec(CodecSpec(name), P)
         assert codec.state_dict() == {}
         with pytest.raises(ValueError, match="stateless"):
             codec.load_state_dict({"reference": torch.zeros(P)})
 
 
-def test_build_codec_rejects_unknown_names_and_bad_options():
+def test_the_spec_refuses_unknown_names_and_bad_options_and_build_codec_bad_buffers():
     with pytest.raises(ValueError, match="'gzip' is not one of none, fp16, bf16, int8, int4, topk"):
-        build_codec("gzip", P)
-    with pytest.raises(ValueError, match="comm.compress='gzip'"):
-        wire_bytes("gzip", P)
+        CodecSpec("gzip")
     for fraction in (0.0, -0.1, 1.5, float("nan")):
         with pytest.raises(ValueError, match=rf"comm\.topk_fraction={fraction!r}"):
-            build_codec("topk", P, fraction=fraction)
+            spec("topk", fraction=fraction)
     for chunk in (0, -3):
         with pytest.raises(ValueError, match=rf"comm\.int8_chunk={chunk}"):
-            build_codec("int8", P, chunk=chunk)
+            spec("int8", chunk=chunk)
     with pytest.raises(ValueError, match="length"):
-        build_codec("none", 0)
+        build_codec(CodecSpec("none"), 0)
+    with pytest.raises(ValueError, match="length"):
+        wire_bytes(CodecSpec("none"), 0)
     with pytest.raises(ValueError, match=r"\[1000\]"):
-        build_codec("int8", P, torch.zeros(P + 1))
+        build_codec(CodecSpec("int8"), P, torch.zeros(P + 1))
 
 
 def test_topk_count_rounds_up_without_float_noise():

@@ -15,13 +15,13 @@ import zstandard
 from ddnerf.algorithms import CADMMConfig
 from ddnerf.comm.codecs import (
     CodecError,
+    CodecSpec,
     TriggeredCodec,
     ZstdCodec,
     build_codec,
-    max_change,
-    relative_change,
     wire_bytes,
 )
+from ddnerf.comm.codecs.trigger import max_change, relative_change
 from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
@@ -44,9 +44,14 @@ def sparse_walk(seed: int, steps: int, share: float = 0.05) -> tuple[torch.Tenso
     return initial, xs
 
 
-def pair(name: str, initial: torch.Tensor, **options) -> tuple:
+def spec(name: str, **fields) -> CodecSpec:
+    """``comm.compress=name`` with this file's int8 chunk."""
+    return CodecSpec(compress=name, int8_chunk=CHUNK, **fields)
+
+
+def pair(name: str, initial: torch.Tensor, **fields) -> tuple:
     """A sender and a receiver codec of one link direction, both starting from ``initial``."""
-    return tuple(build_codec(name, P, initial, chunk=CHUNK, **options) for _ in range(2))
+    return tuple(build_codec(spec(name, **fields), P, initial) for _ in range(2))
 
 
 @pytest.mark.parametrize("name", ["none", "fp16", "int8", "int4", "topk"])
@@ -68,7 +73,7 @@ def test_zstd_shrinks_sparse_int4_changes_and_keeps_random_bytes_raw():
     initial, (x,) = sparse_walk(1, 1)
     tx, _ = pair("int4", initial, entropy="zstd")
     wire, _ = tx.encode(x)
-    plain = wire_bytes("int4", P, chunk=CHUNK)
+    plain = wire_bytes(spec("int4"), P)
     assert wire[0] == 1 and wire.numel() < plain / 3  # most 4-bit values are 0
     noise = torch.randn(P, generator=torch.Generator().manual_seed(2))
     tx, rx = pair("none", torch.zeros(P), entropy="zstd")
@@ -84,19 +89,19 @@ def test_narrower_int4_levels_leave_values_that_zstd_shrinks_further():
     x = initial + 1e-3 * torch.randn(P, generator=g)
     size = {}
     for levels in (None, 2):
-        tx, rx = pair("int4", initial, entropy="zstd", levels=levels)
+        tx, rx = pair("int4", initial, entropy="zstd", int_levels=levels)
         wire, decoded = tx.encode(x)
         assert torch.equal(rx.decode(wire), decoded)
         size[levels] = wire.numel()
-    assert size[None] > 0.85 * wire_bytes("int4", P, chunk=CHUNK)  # 4-bit Gaussian: little
+    assert size[None] > 0.85 * wire_bytes(spec("int4"), P)  # 4-bit Gaussian: little
     assert size[2] < 0.7 * size[None]  # five values, mostly 0: about 2 bits a value
 
 
 def test_int4_at_its_full_range_sends_the_same_bytes_as_plain_int4():
     # comm=lean comm.int_levels=7, the mapping setting, is int4 + zstd bit for bit
     initial, xs = sparse_walk(6, 3)
-    plain, full = pair("int4", initial, entropy="zstd"), pair("int4", initial, entropy="zstd",
-                                                              levels=7)
+    plain = pair("int4", initial, entropy="zstd")
+    full = pair("int4", initial, entropy="zstd", int_levels=7)
     for x in xs:
         (a, _), (b, _) = plain[0].encode(x), full[0].encode(x)
         assert torch.equal(a, b)
@@ -133,7 +138,7 @@ def test_zstd_rejects_bad_wires_and_keeps_its_state(wire, why):
 
 def test_trigger_skips_small_changes_and_sends_them_once_they_add_up():
     x0 = torch.ones(P)
-    tx, rx = pair("none", x0, trigger="relative", threshold=0.01)
+    tx, rx = pair("none", x0, trigger="relative", trigger_threshold=0.01)
     assert isinstance(tx, TriggeredCodec)
     wire, decoded = tx.encode(x0)  # round 0: both ends start from it, nothing to send
     assert wire.tolist() == [0] and torch.equal(decoded, x0) and torch.equal(rx.decode(wire), x0)
@@ -158,12 +163,12 @@ def test_trigger_rules():
 
 @pytest.mark.parametrize("wire", [[0, 0], [2], [1]], ids=["skip+bytes", "flag", "send-empty"])
 def test_trigger_rejects_bad_wires(wire):
-    _, rx = pair("int4", torch.zeros(P), trigger="max", threshold=0.1)
+    _, rx = pair("int4", torch.zeros(P), trigger="max", trigger_threshold=0.1)
     with pytest.raises(CodecError):
         rx.decode(torch.tensor(wire, dtype=torch.uint8))
 
 
-LEAN = {"entropy": "zstd", "trigger": "relative", "threshold": 0.02}
+LEAN = {"entropy": "zstd", "trigger": "relative", "trigger_threshold": 0.02}
 
 
 def test_codec_state_round_trip_continues_bit_identically():
@@ -182,7 +187,7 @@ def test_codec_state_round_trip_continues_bit_identically():
         assert torch.equal(a, b) and torch.equal(da, db)
         assert torch.equal(straight[1].decode(a), resumed[1].decode(b))
     with pytest.raises(ValueError, match="'last' state"):
-        resumed[0].load_state_dict(build_codec("int4", P, chunk=CHUNK).state_dict())
+        resumed[0].load_state_dict(build_codec(spec("int4"), P).state_dict())
 
 
 def lean_agent(ex, comm: CommConfig, rounds: int) -> dict:

@@ -9,7 +9,7 @@ import quadratic
 import torch
 
 from ddnerf.algorithms import CADMMConfig, DSGDConfig
-from ddnerf.comm.codecs import wire_bytes
+from ddnerf.comm.codecs import CodecSpec, wire_bytes
 from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub, link_delay
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
@@ -80,7 +80,7 @@ def _timed(ex, comm: CommConfig, numel: int) -> list[float]:
 def test_emulated_delay_is_size_over_bandwidth_plus_latency(compress):
     numel = 125_000  # 500 kB of float32: 0.4 s at 10 Mbit/s
     comm = CommConfig(compress=compress, bandwidth_mbps=10.0, latency_ms=20.0)
-    expected = link_delay(HEADER_BYTES + wire_bytes(compress, numel), 10.0, 20.0)
+    expected = link_delay(HEADER_BYTES + wire_bytes(CodecSpec(compress), numel), 10.0, 20.0)
     for times in LoopbackHub(LINE).run(_timed, comm, numel):
         for t in times:  # never early; late only by the codec's own work on a busy machine
             assert expected <= t <= 1.1 * expected + 0.3, (t, expected)
