@@ -28,8 +28,8 @@ import torch
 from common import REPO, machine, machine_block
 
 from ddnerf.data.readers.replica import load_replica
-from ddnerf.data.ros.bag import RosbagSettings, read_bags
-from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.ros.bag import RosbagConfig, read_bags
+from ddnerf.data.scenes.room import RoomConfig, generate_room
 from ddnerf.data.scenes.room_bags import COLOR, DEPTH, INFO, POSE, BagSpec, write_room_bag
 
 FORMS = {
@@ -73,7 +73,8 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(2)
     with tempfile.TemporaryDirectory() as tmp:
-        room = generate_room(Path(tmp) / "room", width=args.width, frames=args.frames)
+        spec = RoomConfig(resolution=args.width, frames=args.frames)
+        room = generate_room(Path(tmp) / "room", spec)
         n = 3 * args.frames
         t_replica, (train, test) = timed(lambda: load_replica(room, hold_every=8), args.repeats)
         peak = peak_mb(lambda: load_replica(room, hold_every=8))
@@ -82,7 +83,7 @@ def main() -> None:
         for name, spec in FORMS.items():
             suffix = ".bag" if spec.storage == "ros1" else ""
             bag = write_room_bag(Path(tmp) / f"{len(rows)}{suffix}", room, range(n), spec)
-            s = RosbagSettings(
+            s = RosbagConfig(
                 bags=[str(bag)], color_topic=COLOR, info_topic=INFO, depth_topic=DEPTH,
                 pose_topic=POSE, hold_every=8,
             )

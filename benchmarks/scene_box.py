@@ -24,7 +24,7 @@ from statistics import mean
 import numpy as np
 from common import REPO, default_data_root, machine, machine_block, report_tail, run_all
 
-from ddnerf.data.load import BlenderConfig, load_dataset
+from ddnerf.data import BlenderConfig, load_dataset
 from ddnerf.data.scene_box import reaches_beyond, scene_box
 from ddnerf.io import write_text
 

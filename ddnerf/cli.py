@@ -142,11 +142,12 @@ def _bag_info(args: argparse.Namespace) -> int:
 
 
 def _room_bags(args: argparse.Namespace) -> int:
-    from ddnerf.data.scenes.room import generate_room
+    from ddnerf.data.scenes.room import RoomConfig, generate_room
     from ddnerf.data.scenes.room_bags import write_room_bags
 
     try:
-        room = generate_room(args.out / "room", args.seed, args.width, args.frames)
+        cfg = RoomConfig(scene_seed=args.seed, resolution=args.width, frames=args.frames)
+        room = generate_room(args.out / "room", cfg)
     except ValueError as e:
         raise DatasetError(str(e)) from None
     bags = write_room_bags(room, args.out / "bags")

@@ -25,7 +25,7 @@ from ddnerf.algorithms import ALGORITHMS
 from ddnerf.algorithms.cadmm import CADMMConfig
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig
-from ddnerf.data.load import DATASETS, ProceduralConfig
+from ddnerf.data import DATASETS, ProceduralConfig
 from ddnerf.faults import FaultConfig
 from ddnerf.models import FIELDS, NeRFConfig
 

@@ -1,9 +1,15 @@
 """What every dataset reader's settings share (the ``dataset`` config group).
 
-Each reader has its own schema at the end of its module (``BlenderConfig`` in ``blender.py``,
-``LLFFConfig`` in ``llff.py``, ...), registered with the reader in ``data.DATASETS``;
-``conf/dataset/*.yaml`` are presets of one schema each. A key that is not a setting of the
-chosen reader is refused before any agent starts.
+Each reader's schema is a ``DatasetConfig`` subclass in the reader's own module
+(``BlenderConfig`` in ``readers/blender.py``, ``RosbagConfig`` in ``ros/bag.py``,
+``RoomConfig`` in ``scenes/room.py``, ...), registered with its ``read`` in ``data.DATASETS``
+(``data/registry.py``); ``conf/dataset/*.yaml`` are presets of one schema each. A key that is
+not a setting of the chosen reader is refused before any agent starts.
+
+A schema is built from ``DatasetConfig`` and the shared bases it needs (``NearFar``,
+``HoldOut``, ``RGBD``). Each class declares its checks once, in a method ``check``;
+``DatasetConfig.__post_init__`` runs every one of them (module ``run_checks``), so a reader
+cannot forget a shared check, and a reader's own ``check`` holds only what is its own.
 """
 
 from __future__ import annotations
@@ -49,7 +55,18 @@ class DatasetConfig:
     test_views: int | None = 8
     white_background: bool = True
 
+    def __init_subclass__(cls, **kwargs) -> None:
+        super().__init_subclass__(**kwargs)
+        if "__post_init__" in vars(cls):
+            raise TypeError(
+                f"{cls.__name__}: put its checks in a method 'check'; DatasetConfig.__post_init__ "
+                "runs every class's check"
+            )
+
     def __post_init__(self) -> None:
+        run_checks(self)
+
+    def check(self) -> None:
         if self.NEEDS_ROOT and not self.root:
             raise ValueError(
                 f"dataset.root is not set: dataset={self.name} needs dataset.root=PATH (its folder)"
@@ -78,7 +95,7 @@ class NearFar:
     near: float = 2.0
     far: float = 6.0
 
-    def check_near_far(self) -> None:
+    def check(self) -> None:
         if not 0.0 < self.near < self.far < math.inf:
             raise ValueError(
                 f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far < inf"
@@ -95,8 +112,42 @@ class HoldOut:
 
     hold_every: int = 8
 
-    def check_hold_out(self) -> None:
+    def check(self) -> None:
         check_int("hold_every", self.hold_every, 2)
+
+
+@dataclass
+class RGBD:
+    """An RGB-D sequence for RGB-D mapping.
+
+    Attributes:
+        gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping, e.g.
+            Replica's ``office0_mesh.ply``; null: a generated scene's own ``mesh.ply``, and no
+            mesh metrics for a sequence read from disk.
+        frame_store: null keeps every frame as float32; "memory" keeps colour as uint8 and
+            depth as uint16 in memory; a folder keeps them there in an unlinked file read per
+            batch (long sequences: 2000 frames at 1200 x 680 in 0.35 GB of RSS).
+    """
+
+    gt_mesh: str | None = None
+    frame_store: str | None = None
+
+
+def run_checks(cfg: DatasetConfig) -> None:
+    """Every ``check`` the schema's classes declare, each once: ``DatasetConfig``'s, then the
+    shared bases' in the order the schema lists them (``NearFar``, ``HoldOut``, ...), then the
+    reader's own.
+
+    Raises:
+        ValueError: the first check that fails, naming the field and value.
+    """
+    mro = type(cfg).__mro__
+    readers = [c for c in reversed(mro) if issubclass(c, DatasetConfig)]
+    shared = [c for c in mro if not issubclass(c, DatasetConfig)]
+    for cls in readers[:1] + shared + readers[1:]:
+        check = vars(cls).get("check")
+        if check is not None:
+            check(cfg)
 
 
 def check_int(name: str, value: object, low: int) -> None:

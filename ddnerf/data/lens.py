@@ -27,7 +27,7 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from ddnerf.data.readers.blender import area_downscale, check_downscale, finite_float32
+from ddnerf.data.readers.files import area_downscale, check_downscale, finite_float32
 from ddnerf.data.views import DatasetError, Views
 
 ASPECT_TOLERANCE = 0.02

@@ -20,8 +20,7 @@ import numpy as np
 import torch
 
 from ddnerf import record
-from ddnerf.data import Views
-from ddnerf.data.load import apartment_root, room_root
+from ddnerf.data import Views, apartment_root, room_root
 from ddnerf.data.partition import agent_parts
 from ddnerf.data.ros.stream import BagStream
 from ddnerf.data.stream import FrameStream, RGBDBatcher

@@ -9,7 +9,7 @@ import pytest
 from test_mapping import TINY_SDF
 from test_train import run
 
-from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.scenes.room import RoomConfig, generate_room
 from ddnerf.data.scenes.room_bags import write_room_bags
 
 pytestmark = pytest.mark.slow
@@ -21,7 +21,7 @@ TOPICS = [
 
 
 def test_three_bags_score_as_the_replica_layout(tmp_path):
-    room = generate_room(tmp_path / "room", seed=0, width=32, frames=16)
+    room = generate_room(tmp_path / "room", RoomConfig(resolution=32, frames=16))
     bags = write_room_bags(room, tmp_path / "bags")
     assert [b.name for b in bags][0].endswith(".bag") and len(bags) == 3
     team = [*TINY_SDF, "agents=3", "algorithm=cadmm", "dataset.hold_every=8"]
@@ -42,7 +42,7 @@ def test_three_bags_score_as_the_replica_layout(tmp_path):
 
 
 def test_bags_and_agents_must_agree(tmp_path):
-    room = generate_room(tmp_path / "room", seed=0, width=16, frames=8)
+    room = generate_room(tmp_path / "room", RoomConfig(resolution=16, frames=8))
     bags = write_room_bags(room, tmp_path / "bags")
     args = [*TINY_SDF, "agents=2", "dataset=rosbag", f"dataset.bags=[{','.join(map(str, bags))}]"]
     proc = run([*args, *TOPICS], tmp_path / "run")
@@ -52,7 +52,7 @@ def test_bags_and_agents_must_agree(tmp_path):
 
 
 def test_frames_arrive_at_the_pace_they_were_recorded(tmp_path):
-    room = generate_room(tmp_path / "room", seed=0, width=16, frames=8)
+    room = generate_room(tmp_path / "room", RoomConfig(resolution=16, frames=8))
     bags = write_room_bags(room, tmp_path / "bags")
     args = [*TINY_SDF, "agents=3", "dataset=rosbag", f"dataset.bags=[{','.join(map(str, bags))}]"]
     args += ["train.rounds=null", "train.round_s=0.5", "train.log_every=1"]

@@ -11,14 +11,14 @@ import trimesh
 from ddnerf.data import camera_rays
 from ddnerf.data.readers.replica import load_replica
 from ddnerf.data.scenes.apartment import (
-    ApartmentSettings,
+    ApartmentConfig,
     build_apartment,
     generate_apartment,
     read_apartment_scene,
 )
 from ddnerf.data.views import DatasetError
 
-SMALL = ApartmentSettings(seed=1, width=24, height=18, frames=4)
+SMALL = ApartmentConfig(scene_seed=1, resolution=24, frames=4)  # 24 x 18
 
 
 @pytest.fixture(scope="module")
@@ -138,7 +138,7 @@ def test_every_camera_keeps_its_distance_from_every_surface(scene, frames):
 
 
 def test_each_trajectory_explores_every_room_of_its_zone():
-    apt = build_apartment(ApartmentSettings(seed=5, frames=60))
+    apt = build_apartment(ApartmentConfig(scene_seed=5, frames=60))
     for zone, poses in zip(apt.plan.zones, apt.trajectories):
         xy = poses[:, :2, 3]
         for i in zone:
@@ -157,7 +157,7 @@ def test_same_seed_same_apartment_other_seed_another(scene, tmp_path):
     again = generate_apartment(tmp_path / "again", SMALL)
     for name in ("scene.json", "traj.txt", "results/depth000007.png", "results/frame000003.jpg"):
         assert (again / name).read_bytes() == (scene / name).read_bytes(), name
-    other = build_apartment(ApartmentSettings(seed=2, width=24, height=18, frames=4))
+    other = build_apartment(ApartmentConfig(scene_seed=2, resolution=24, frames=4))
     mine = build_apartment(SMALL)
     assert other.prims != mine.prims
     assert [p.tolist() for p in mine.trajectories] == [
@@ -176,7 +176,7 @@ def test_layout_reuse_and_conflict(scene):
     assert generate_apartment(scene, SMALL) == scene
     assert (scene / "scene.json").stat().st_mtime_ns == stamp
     with pytest.raises(DatasetError, match="not an apartment"):
-        generate_apartment(scene, ApartmentSettings(seed=1, width=24, height=18, frames=5))
+        generate_apartment(scene, ApartmentConfig(scene_seed=1, resolution=24, frames=5))
     info = read_apartment_scene(scene)
     built = [asdict(p) for p in build_apartment(SMALL).prims]
     assert info["primitives"] == json.loads(json.dumps(built))
@@ -185,17 +185,18 @@ def test_layout_reuse_and_conflict(scene):
 @pytest.mark.parametrize(
     "bad, message",
     [
-        ({"rooms": 0}, r"^rooms=0 must be an integer in 2\.\.6$"),
-        ({"rooms": 2, "trajectories": 3}, r"^trajectories=3 exceeds rooms=2"),
-        ({"outline": "T"}, r"^outline='T'"),
-        ({"frames": 1}, r"^frames=1"),
-        ({"size_x": 16.0}, r"^size_x=16.0"),
-        ({"camera_height": 0.4}, r"^camera_height=0.4"),
+        ({"rooms": 0}, r"^dataset\.rooms=0 must be an integer in 2\.\.6$"),
+        ({"rooms": 2, "trajectories": 3}, r"^dataset\.trajectories=3 exceeds rooms=2"),
+        ({"outline": "T"}, r"^dataset\.outline='T'"),
+        ({"frames": 1}, r"^dataset\.frames=1"),
+        ({"size_x": 16.0}, r"^dataset\.size_x=16.0"),
+        ({"camera_height": 0.4}, r"^dataset\.camera_height=0.4"),
+        ({"resolution": 8}, r"^dataset\.resolution=8 must be an integer >= 16$"),
     ],
 )
 def test_bad_settings_name_the_field(bad, message):
     with pytest.raises(ValueError, match=message):
-        ApartmentSettings(**bad)
+        ApartmentConfig(**bad)
 
 
 @pytest.mark.parametrize(
@@ -215,6 +216,6 @@ def test_bad_settings_name_the_field(bad, message):
 )
 def test_unbuildable_apartments_are_refused_before_writing(tmp_path, settings, message):
     with pytest.raises(ValueError, match=message) as err:
-        generate_apartment(tmp_path / "apt", ApartmentSettings(**settings))
+        generate_apartment(tmp_path / "apt", ApartmentConfig(**settings))
     assert "\n" not in str(err.value)
     assert list(tmp_path.iterdir()) == []

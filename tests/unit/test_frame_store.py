@@ -4,14 +4,15 @@ import numpy as np
 import pytest
 import torch
 
-from ddnerf.data import generate_room, load_replica
+from ddnerf.data import RoomConfig, generate_room, load_replica
 from ddnerf.data.frames import EncodedFrames, FrameBuffer
 from ddnerf.data.stream import RGBDBatcher
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    return generate_room(tmp_path_factory.mktemp("room") / "room", 0, 16, 4, 3)
+    return generate_room(tmp_path_factory.mktemp("room") / "room",
+                         RoomConfig(resolution=16, frames=4))
 
 
 @pytest.mark.parametrize("downscale", [1, 2])

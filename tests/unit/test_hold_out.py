@@ -51,9 +51,9 @@ def test_labels_and_refusals():
 
 
 def test_load_replica_holds_out_within_each_trajectory(tmp_path):
-    from ddnerf.data import generate_room, load_replica
+    from ddnerf.data import RoomConfig, generate_room, load_replica
 
-    root = generate_room(tmp_path / "room", seed=0, width=16, frames=4, trajectories=3)
+    root = generate_room(tmp_path / "room", RoomConfig(resolution=16, frames=4))
     train, test = load_replica(root, hold_every=3, trajectories=3)
     assert test.names == [f"frame{i:06d}" for i in (0, 3, 4, 7, 8, 11)]
     assert train.names == [f"frame{i:06d}" for i in (1, 2, 5, 6, 9, 10)]

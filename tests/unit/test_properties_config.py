@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from ddnerf.algorithms import ALGORITHMS, OPTIMIZERS
 from ddnerf.comm.topology import DYNAMIC_TOPOLOGIES, MIXING_WEIGHTS, TOPOLOGIES
 from ddnerf.config import Config, to_config
-from ddnerf.data.load import DATASETS
+from ddnerf.data import DATASETS
 from ddnerf.data.partition import PARTITIONS
 
 

@@ -25,11 +25,13 @@ from ddnerf.data.scenes import room
 from ddnerf.data.scenes.primitives import Primitive
 
 SMALL = {"seed": 0, "width": 16, "frames": 4, "trajectories": 3}
+"""The room's parameters (``room.room_params``) of ``SMALL_CFG``."""
+SMALL_CFG = RoomConfig(resolution=16, frames=4)
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory) -> Path:
-    return generate_room(tmp_path_factory.mktemp("room") / "room", **SMALL)
+    return generate_room(tmp_path_factory.mktemp("room") / "room", SMALL_CFG)
 
 
 @pytest.fixture(scope="module")
@@ -63,15 +65,16 @@ def test_layout_camera_and_scene_files(scene):
 
 def test_reuse_conflict_and_bad_parameters(scene, tmp_path):
     stamp = (scene / "scene.json").stat().st_mtime_ns
-    assert generate_room(scene, **SMALL) == scene
+    assert room.room_params(SMALL_CFG) == SMALL
+    assert generate_room(scene, SMALL_CFG) == scene
     assert (scene / "scene.json").stat().st_mtime_ns == stamp
     with pytest.raises(DatasetError, match="not a room"):
-        generate_room(scene, **SMALL | {"trajectories": 2})
-    for bad, name in (({"width": 8}, "width"), ({"frames": 1}, "frames")):
+        generate_room(scene, RoomConfig(resolution=16, frames=4, trajectories=2))
+    for bad, name in (({"resolution": 8}, "resolution=8"), ({"frames": 1}, "frames=1")):
         with pytest.raises(ValueError, match=name):
-            generate_room(tmp_path / "r", **SMALL | bad)
-    with pytest.raises(ValueError, match="trajectories"):
-        generate_room(tmp_path / "r", **SMALL | {"trajectories": 4})
+            generate_room(tmp_path / "r", RoomConfig(**bad))
+    with pytest.raises(ValueError, match="trajectories=4 must be 1, 2 or 3"):
+        generate_room(tmp_path / "r", RoomConfig(trajectories=4))
     assert list(tmp_path.iterdir()) == []
     with pytest.raises(DatasetError, match="scene.json"):
         read_room_scene(tmp_path)

@@ -14,8 +14,8 @@ from scipy.spatial.transform import Rotation
 
 from ddnerf.cli import main
 from ddnerf.data.readers.replica import load_replica
-from ddnerf.data.ros.bag import RosbagSettings, arrivals, bag_parts, check_agents, read_bags
-from ddnerf.data.scenes.room import generate_room
+from ddnerf.data.ros.bag import RosbagConfig, arrivals, bag_parts, check_agents, read_bags
+from ddnerf.data.scenes.room import RoomConfig, generate_room
 from ddnerf.data.scenes.room_bags import (
     CAMERA_FRAME,
     COLOR,
@@ -35,7 +35,8 @@ FRAMES, HOLD = 8, 4
 
 @pytest.fixture(scope="module")
 def room(tmp_path_factory) -> Path:
-    return generate_room(tmp_path_factory.mktemp("room") / "room", width=24, frames=FRAMES)
+    cfg = RoomConfig(resolution=24, frames=FRAMES)
+    return generate_room(tmp_path_factory.mktemp("room") / "room", cfg)
 
 
 @pytest.fixture(scope="module")
@@ -43,14 +44,14 @@ def replica(room):
     return load_replica(room, hold_every=HOLD)
 
 
-def settings(bags: list[Path], **kw) -> RosbagSettings:
+def settings(bags: list[Path], **kw) -> RosbagConfig:
     base = dict(color_topic=COLOR, info_topic=INFO, depth_topic=DEPTH, pose_topic=POSE)
     base.update(hold_every=HOLD)
     base.update(kw)
-    return RosbagSettings(bags=[str(b) for b in bags], **base)
+    return RosbagConfig(bags=[str(b) for b in bags], **base)
 
 
-def tf_settings(bags: list[Path], **kw) -> RosbagSettings:
+def tf_settings(bags: list[Path], **kw) -> RosbagConfig:
     return settings(
         bags, **{"pose_topic": None, "world_frame": "map", "camera_frame": CAMERA_FRAME, **kw}
     )
@@ -325,9 +326,9 @@ def test_not_a_bag_and_missing_bag(tmp_path):
 
 
 def test_agents_must_equal_the_number_of_bags():
-    s = RosbagSettings(bags=["a.bag", "b.bag", "c.bag"], pose_topic=POSE)
+    s = RosbagConfig(bags=["a.bag", "b.bag", "c.bag"], pose_topic=POSE)
     check_agents(s, 3)
-    check_agents(RosbagSettings(bags=["a.bag"], pose_topic=POSE), 5)  # one bag: partitioned
+    check_agents(RosbagConfig(bags=["a.bag"], pose_topic=POSE), 5)  # one bag: partitioned
     with pytest.raises(DatasetError, match="dataset.bags has 3 bags .* but agents=2"):
         check_agents(s, 2)
 
@@ -353,7 +354,7 @@ def test_settings_name_the_bad_field(kw, field):
     base = {"bags": ["a.bag"], "pose_topic": POSE}
     base.update(kw)
     with pytest.raises(ValueError, match=field.replace(".", r"\.").replace("(", r"\(")):
-        RosbagSettings(**base)
+        RosbagConfig(**base)
 
 
 def test_zero_quaternion_names_the_topic_and_stamp(tmp_path):

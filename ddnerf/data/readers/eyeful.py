@@ -42,12 +42,14 @@ v1, 17 on v2), each split in ``cameras.json`` order. Images in neither are not r
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
 import numpy as np
 
+from ddnerf.data.config import DatasetConfig, NearFar
 from ddnerf.data.lens import Lens, build_views, to_pinhole, unique_names
-from ddnerf.data.readers.blender import (
+from ddnerf.data.readers.files import (
     as_matrix,
     finite_float32,
     read_json,
@@ -214,3 +216,21 @@ def load_eyeful(
     train = [k for k, cid in enumerate(ids) if cid in train_ids]
     test = [k for k, cid in enumerate(ids) if cid in test_ids]
     return views.subset(train), views.subset(test)
+
+
+@dataclass
+class EyefulConfig(DatasetConfig, NearFar):
+    """A VR-NeRF Eyeful Tower capture, ``cameras.json`` + ``splits.json`` (``dataset=eyeful``).
+
+    Attributes:
+        images: image folder under root, e.g. "images-jpeg-2k"; null picks the smallest JPEG
+            folder present (see ``IMAGE_FOLDERS``).
+    """
+
+    name: str = "eyeful"
+    images: str | None = None
+
+
+def read(cfg: EyefulConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the capture at ``cfg.root``, split by its ``splits.json``."""
+    return load_eyeful(cfg.root, cfg.images, cfg.downscale, cfg.white_background, cfg.near, cfg.far)

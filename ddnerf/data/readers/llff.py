@@ -28,12 +28,14 @@ along world rays from ``0.9 min(bounds)`` to ``max(bounds)``.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ddnerf.data.config import DatasetConfig, HoldOut
 from ddnerf.data.partition import hold_out
-from ddnerf.data.readers.blender import (
+from ddnerf.data.readers.files import (
     area_downscale,
     finite_float32,
     read_npy,
@@ -257,3 +259,22 @@ def normalise_poses(c2w: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np
     c2w = llff_to_views_axes(c2w)
     c2w[:, :, 3] *= scale
     return recenter(c2w).astype(np.float32), bounds * scale
+
+
+@dataclass
+class LLFFConfig(DatasetConfig, HoldOut):
+    """A forward-facing LLFF scene (``dataset=llff``); its ray bounds come from
+    ``poses_bounds.npy`` (or NDC's 0 and 1), and "downscale" is relative to full resolution and
+    picks ``images_{downscale}/``.
+
+    Attributes:
+        ndc: sample rays in normalised device coordinates (forward-facing scenes).
+    """
+
+    name: str = "llff"
+    ndc: bool = True
+
+
+def read(cfg: LLFFConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the scene at ``cfg.root``: every ``hold_every``-th image is a test view."""
+    return load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)

@@ -43,14 +43,16 @@ from __future__ import annotations
 
 import logging
 import posixpath
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 from typing import NamedTuple
 
 import numpy as np
 
+from ddnerf.data.config import DatasetConfig, HoldOut, NearFar
 from ddnerf.data.lens import Camera, Lens, build_views, to_pinhole, unique_names
 from ddnerf.data.partition import hold_out
-from ddnerf.data.readers.blender import (
+from ddnerf.data.readers.files import (
     check_frames,
     focal_from_angle,
     read_json,
@@ -272,3 +274,18 @@ def load_nerfstudio(
     views = build_views(images, cameras, poses, names, [root / r for r in rel], near, far)
     pos = {i: k for k, i in enumerate(used)}
     return views.subset([pos[i] for i in train]), views.subset([pos[i] for i in test])
+
+
+@dataclass
+class NerfstudioConfig(DatasetConfig, NearFar, HoldOut):
+    """A nerfstudio / instant-ngp ``transforms.json`` capture (``dataset=nerfstudio``); without
+    split lists, every ``hold_every``-th image is a test view."""
+
+    name: str = "nerfstudio"
+
+
+def read(cfg: NerfstudioConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the capture at ``cfg.root``."""
+    return load_nerfstudio(
+        cfg.root, cfg.downscale, cfg.hold_every, cfg.white_background, cfg.near, cfg.far
+    )

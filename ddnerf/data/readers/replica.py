@@ -30,248 +30,35 @@ from __future__ import annotations
 
 import logging
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import NamedTuple
 
-import cv2
 import numpy as np
 
+from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar
 from ddnerf.data.frames import EncodedFrames, FrameBuffer
 from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
-from ddnerf.data.readers.blender import (
+from ddnerf.data.readers.files import (
     area_downscale,
     check_downscale,
-    finite_float32,
-    read_json,
-    read_number,
+    check_pose,
+    crop_to_multiple,
+    downscale_nearest,
+    read_colour_u8,
+    read_depth,
     read_rgba,
-    require_file,
     scene_folder,
+)
+from ddnerf.data.readers.replica_layout import (
+    detect_layout,
+    pair_files,
+    read_camera,
+    read_trajectory,
 )
 from ddnerf.data.views import DatasetError, Views
 
 log = logging.getLogger("ddnerf")
-
-CAMERA_KEYS = ("w", "h", "fx", "fy", "cx", "cy")
-ROTATION_TOLERANCE = 1e-3
-"""Largest ``|RᵀR − I|`` entry and ``|det R − 1|`` accepted for a pose's rotation."""
-
-
-class Layout(NamedTuple):
-    """Where one layout keeps its files, and its camera when there is no ``cam_params.json``."""
-
-    name: str
-    colour: str
-    depth: str
-    colour_prefix: str
-    depth_prefix: str
-    trajectory: str
-    camera: dict
-
-
-REPLICA = Layout(
-    "NICE-SLAM Replica", "results/frame*.jpg", "results/depth*.png", "frame", "depth",
-    "traj.txt", {"w": 1200, "h": 680, "fx": 600.0, "fy": 600.0, "cx": 599.5, "cy": 339.5,
-                 "scale": 6553.5},
-)
-APARTMENT = Layout(
-    # camera from NICE-SLAM's configs/Apartment/apartment.yaml (Azure Kinect, depth in mm)
-    "NICE-SLAM Apartment", "color/*.jpg", "depth/*.png", "", "", "scene/trajectory.log",
-    {"w": 1280, "h": 720, "fx": 607.4694213867188, "fy": 607.4534912109375,
-     "cx": 636.9967041015625, "cy": 369.2689514160156, "scale": 1000.0},
-)
-
-
-def detect_layout(root: Path) -> Layout:
-    """Replica when ``results/`` or ``traj.txt`` exists, Apartment for ``color/`` or ``scene/``.
-
-    Raises:
-        DatasetError: neither layout is there.
-    """
-    if (root / "results").is_dir() or (root / "traj.txt").is_file():
-        return REPLICA
-    if (root / "color").is_dir() or (root / "scene" / "trajectory.log").is_file():
-        return APARTMENT
-    raise DatasetError(
-        f"{root}: found neither results/frame*.jpg, results/depth*.png and traj.txt (NICE-SLAM "
-        "Replica) nor color/*.jpg, depth/*.png and scene/trajectory.log (NICE-SLAM Apartment)"
-    )
-
-
-def pair_files(root: Path, layout: Layout) -> list[tuple[Path, Path]]:
-    """(colour, depth) paths of every frame, sorted by name; each file must have its partner.
-
-    Raises:
-        DatasetError: no colour image, or a colour image without its depth image or the reverse.
-    """
-    colours, depths = sorted(root.glob(layout.colour)), sorted(root.glob(layout.depth))
-    if not colours:
-        raise DatasetError(f"{root / layout.colour}: no colour images ({layout.name} layout)")
-    key_c = {p.stem[len(layout.colour_prefix) :]: p for p in colours}
-    key_d = {p.stem[len(layout.depth_prefix) :]: p for p in depths}
-    counts = f"{len(colours)} colour images, {len(depths)} depth files"
-    for keys, others, what, prefix, pattern in (
-        (key_c, key_d, "depth file", layout.depth_prefix, layout.depth),
-        (key_d, key_c, "colour image", layout.colour_prefix, layout.colour),
-    ):
-        unpaired = sorted(keys.keys() - others.keys())
-        if unpaired:
-            key = unpaired[0]
-            missing = root / Path(pattern).parent / f"{prefix}{key}{Path(pattern).suffix}"
-            raise DatasetError(f"{missing}: {what} does not exist (for {keys[key].name}; {counts})")
-    return [(key_c[k], key_d[k]) for k in key_c]
-
-
-def _numbers(path: Path, lineno: int, text: str, count: int) -> np.ndarray:
-    """The ``count`` numbers on one line of a trajectory file, float64."""
-    tokens = text.split()
-    if len(tokens) != count:
-        raise DatasetError(f"{path}: line {lineno} has {len(tokens)} numbers, expected {count}")
-    values = []
-    for token in tokens:
-        try:
-            values.append(float(token))
-        except ValueError:
-            raise DatasetError(f"{path}: line {lineno}: {token[:40]!r} is not a number") from None
-    return np.array(values)
-
-
-def _lines(path: Path) -> list[tuple[int, str]]:
-    """(1-based line number, text) of the non-empty lines of a text file."""
-    require_file(path, "trajectory")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: trajectory file could not be read ({err})") from err
-    return [(i + 1, line) for i, line in enumerate(text.splitlines()) if line.strip()]
-
-
-def read_trajectory(path: Path, layout: Layout) -> list[tuple[np.ndarray, str]]:
-    """(OpenCV camera-to-world float64 [4, 4], "line 3") of every pose in the trajectory file.
-
-    Raises:
-        DatasetError: naming the file and line, for a line that is not a row of numbers, and for
-            a trajectory.log whose non-empty lines are not blocks of 1 + 4.
-    """
-    lines = _lines(path)
-    if layout is REPLICA:
-        return [(_numbers(path, n, t, 16).reshape(4, 4), f"line {n}") for n, t in lines]
-    if len(lines) % 5:
-        raise DatasetError(
-            f"{path}: {len(lines)} non-empty lines are not a multiple of 5 (per frame a header "
-            "'id id fitness' and 4 lines of 4 numbers)"
-        )
-    poses = []
-    for start in range(0, len(lines), 5):
-        _numbers(path, *lines[start], 3)
-        rows = [_numbers(path, n, t, 4) for n, t in lines[start + 1 : start + 5]]
-        poses.append((np.stack(rows), f"lines {lines[start][0]}-{lines[start + 4][0]}"))
-    return poses
-
-
-def check_pose(c2w: np.ndarray, path: Path, where: str) -> None:
-    """A rigid camera-to-world: finite in float32, rotation with ``|RᵀR − I|, |det R − 1| ≤ 1e-3``,
-    last row 0 0 0 1.
-
-    Raises:
-        DatasetError: naming ``path`` and ``where`` (the line).
-    """
-    if not finite_float32(c2w):
-        raise DatasetError(f"{path}: {where}: pose has non-finite values (or beyond float32)")
-    rot = c2w[:3, :3]
-    ortho = float(np.abs(rot.T @ rot - np.eye(3)).max())
-    det = float(np.linalg.det(rot))
-    if ortho > ROTATION_TOLERANCE or abs(det - 1.0) > ROTATION_TOLERANCE:
-        raise DatasetError(
-            f"{path}: {where}: pose's 3x3 block is not a rotation (det {det:.6g}, "
-            f"max |RᵀR − I| {ortho:.3g}, tolerance {ROTATION_TOLERANCE})"
-        )
-    if np.abs(c2w[3] - [0.0, 0.0, 0.0, 1.0]).max() > ROTATION_TOLERANCE:
-        raise DatasetError(f"{path}: {where}: pose's last row is not 0 0 0 1")
-
-
-def read_camera(root: Path, layout: Layout) -> tuple[dict, str]:
-    """Camera (w, h, fx, fy, cx, cy, scale) from ``cam_params.json`` in root or its parent,
-    else the layout's default; and where it came from, for messages.
-
-    Raises:
-        DatasetError: the file is not Co-SLAM's format, or has a non-positive size, focal length
-            or scale.
-    """
-    for folder in (root, root.parent):
-        path = folder / "cam_params.json"
-        if path.is_file():
-            return _parse_camera(path, layout.camera["scale"]), str(path)
-    return dict(layout.camera), f"the {layout.name} default camera"
-
-
-def _parse_camera(path: Path, default_scale: float) -> dict:
-    camera = read_json(path, "camera parameters").get("camera")
-    if not isinstance(camera, dict):
-        raise DatasetError(f"{path}: missing object 'camera' (Co-SLAM's cam_params.json format)")
-    for key in CAMERA_KEYS:
-        if key not in camera:
-            raise DatasetError(f"{path}: 'camera' is missing key '{key}'")
-    out = {k: read_number(camera[k], f"{path}: 'camera.{k}'") for k in CAMERA_KEYS}
-    out["scale"] = read_number(camera.get("scale", default_scale), f"{path}: 'camera.scale'")
-    for key in ("w", "h"):
-        if out[key] != int(out[key]) or out[key] < 1:
-            raise DatasetError(f"{path}: 'camera.{key}' must be an integer >= 1, got {out[key]}")
-        out[key] = int(out[key])
-    for key in ("fx", "fy", "scale"):
-        if out[key] <= 0.0:
-            raise DatasetError(f"{path}: 'camera.{key}' must be > 0, got {out[key]}")
-    return out
-
-
-def read_depth(path: Path, scale: float | None) -> np.ndarray:
-    """A uint16 depth PNG in metres, ``value / scale``, float32 [H, W] (0: no measurement); with
-    ``scale`` None the uint16 values as read.
-
-    Raises:
-        DatasetError: the file does not decode or is not single-channel 16 bit.
-    """
-    require_file(path, "depth")
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: depth image could not be decoded (truncated or not a PNG)")
-    if raw.dtype != np.uint16 or raw.ndim != 2:
-        raise DatasetError(
-            f"{path}: depth must be a single-channel 16-bit PNG, got {raw.dtype} {raw.shape}"
-        )
-    return raw if scale is None else (raw.astype(np.float64) / scale).astype(np.float32)
-
-
-def read_colour_u8(path: Path) -> np.ndarray:
-    """An 8-bit colour image as uint8 RGB [H, W, 3] (grey repeated, alpha dropped).
-
-    Raises:
-        DatasetError: the file does not decode or is not 8 bit.
-    """
-    require_file(path, "image")
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(f"{path}: image could not be decoded (truncated or not an image)")
-    if raw.dtype != np.uint8:
-        raise DatasetError(f"{path}: a frame store keeps 8-bit colour, this image is {raw.dtype}")
-    if raw.ndim == 2:
-        return np.repeat(raw[..., None], 3, axis=-1)
-    return np.ascontiguousarray(raw[..., 2::-1])
-
-
-def crop_to_multiple(image: np.ndarray, factor: int) -> np.ndarray:
-    """The top-left ``(⌊H/d⌋ d, ⌊W/d⌋ d)`` of an image, so that d divides its size."""
-    h, w = image.shape[0] // factor * factor, image.shape[1] // factor * factor
-    return image[:h, :w]
-
-
-def downscale_nearest(depth: np.ndarray, factor: int) -> np.ndarray:
-    """Depth of the pixel nearest each d x d block's centre: ``z'[v, u] = z[d v + ⌊d/2⌋, d u +
-    ⌊d/2⌋]`` (exactly the centre for odd d, ½ pixel right of and below it for even d), so no
-    depth is ever averaged across an edge. The size is floored (``crop_to_multiple``)."""
-    half = factor // 2
-    return np.ascontiguousarray(crop_to_multiple(depth, factor)[half::factor, half::factor])
-
 
 def _check_sizes(
     colour: Path,
@@ -494,3 +281,35 @@ def _stack(frames: list[np.ndarray] | EncodedFrames, idx: np.ndarray) -> np.ndar
     if isinstance(frames, EncodedFrames):
         return frames.take(idx)
     return np.stack([frames[i] for i in idx])
+
+
+@dataclass
+class ReplicaConfig(DatasetConfig, NearFar, HoldOut, RGBD):
+    """An RGB-D sequence in NICE-SLAM's Replica or Apartment layout (``dataset=replica``);
+    "downscale" keeps the depth pixel nearest each block's centre.
+
+    Attributes:
+        depth_scale: PNG depth units per metre (> 0); null takes ``scale`` from
+            ``cam_params.json``, else the layout's default (Replica 6553.5, Apartment 1000).
+        trajectories: T, the sequence is T trajectories of equal length one after another
+            (one per robot, with the "contiguous" partition): each holds out its own frames 0,
+            k, 2k, ... (``partition.hold_out_by_trajectory``), so every robot keeps exactly its
+            trajectory's training frames; null holds out every k-th frame of the whole sequence.
+    """
+
+    name: str = "replica"
+    depth_scale: float | None = None
+    trajectories: int | None = None
+
+    def check(self) -> None:
+        scale = self.depth_scale
+        if scale is not None and (isinstance(scale, bool) or not 0.0 < scale < math.inf):
+            raise ValueError(f"dataset.depth_scale={scale!r} must be null or a finite number > 0")
+
+
+def read(cfg: ReplicaConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the sequence at ``cfg.root``."""
+    return load_replica(
+        cfg.root, cfg.downscale, cfg.hold_every, cfg.near, cfg.far, cfg.depth_scale,
+        trajectories=cfg.trajectories, frame_store=cfg.frame_store,
+    )

@@ -32,126 +32,47 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from ddnerf.data.config import DatasetConfig, HoldOut, NearFar
 from ddnerf.data.partition import hold_out
 from ddnerf.data.ros.frames import BagFrames, read_bag
 from ddnerf.data.ros.poses import OPTICAL_TO_BLENDER
+from ddnerf.data.ros.topics import BagTopics, is_number
 from ddnerf.data.views import DatasetError, Views
-
-POSE_AXES = ("optical", "body")
 
 
 @dataclass
-class RosbagSettings:
-    """What to read from the bags (``dataset=rosbag``).
+class RosbagConfig(DatasetConfig, NearFar, HoldOut, BagTopics):
+    """One rosbag per robot, or one bag for the whole team (``dataset=rosbag``, read with the
+    ``rosbags`` library: no ROS install). The topics and how they are matched are
+    ``topics.BagTopics``' settings; "downscale" is the factor d of the module doc, frames 0, k,
+    2k, ... (k = ``hold_every``) of all bags' frames are the test split, and ``near``/``far``
+    are metres.
 
     Attributes:
         bags: one entry per robot: a ROS 1 ``.bag`` file, a ROS 2 bag folder (with
             ``metadata.yaml``, sqlite3 or MCAP storage) or a bare ``.mcap`` / ``.db3`` file.
             With several, agent i reads entry i (their number must equal the agents); a single
             bag is split among the agents by ``dataset.partition``.
-        color_topic: ``sensor_msgs/Image`` (rgb8, bgr8, mono8, rgba8, bgra8) or
-            ``sensor_msgs/CompressedImage`` (jpeg, png) topic, e.g. "/camera/color/image_raw".
-        info_topic: ``sensor_msgs/CameraInfo`` topic of the colour camera; its first message gives
-            the intrinsics, the distortion and the image size.
-        depth_topic: ``sensor_msgs/Image`` depth aligned to the colour camera (16UC1 millimetres or
-            32FC1 metres), e.g. "/camera/aligned_depth_to_color/image_raw"; None reads colour only
-            (radiance fields; RGB-D mapping needs depth).
-        pose_topic: ``geometry_msgs/PoseStamped``, ``PoseWithCovarianceStamped``,
-            ``TransformStamped`` or ``nav_msgs/Odometry`` topic with the camera's pose in the world
-            frame; None takes poses from /tf and /tf_static (``world_frame``, ``camera_frame``).
-        pose_axes: the axes of the frame ``pose_topic`` gives the pose of: "optical" (x right,
-            y down, z forward: a camera optical frame) or "body" (x forward, y left, z up: REP 103,
-            e.g. a camera_link). Poses from tf are always of ``camera_frame``, read as optical.
-        pose_frame: the frame ``pose_topic`` gives the pose of when it is not the camera, e.g.
-            "base_link" of a robot's odometry; the camera's pose is then that pose times tf's
-            transform from ``pose_frame`` to ``camera_frame`` (the camera mount, usually on
-            /tf_static), and ``pose_axes`` does not apply. None: the pose is the camera's.
-        world_frame: tf: the shared world frame, e.g. "map" (every robot's must be the same).
-        camera_frame: tf and ``pose_frame``: the colour camera's optical frame, e.g.
-            "camera_color_optical_frame" (the colour images' ``header.frame_id``).
-        max_dt: seconds; an image takes a pose (and a depth image) only from messages stamped
-            within this of its own stamp. 0.05 s is half a frame at 10 Hz.
-        max_skipped: fraction in [0, 1] of colour images that may lack a pose or depth within
-            ``max_dt`` (skipped with a warning); more is an error.
-        downscale: integer factor d >= 1 (module doc).
-        hold_every: k >= 2: frames 0, k, 2k, ... of all bags' frames are the test split.
-        near: near bound of ray sampling, metres (> 0).
-        far: far bound of ray sampling, metres (> near, finite).
+        gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping.
     """
 
-    bags: list[str] = field(default_factory=list)
-    color_topic: str = "/camera/color/image_raw"
-    info_topic: str = "/camera/color/camera_info"
-    depth_topic: str | None = None
-    pose_topic: str | None = None
-    pose_axes: str = "optical"
-    pose_frame: str | None = None
-    world_frame: str | None = None
-    camera_frame: str | None = None
-    max_dt: float = 0.05
-    max_skipped: float = 0.5
-    downscale: int = 1
-    hold_every: int = 8
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "rosbag"
     near: float = 0.05
     far: float = 12.0
+    bags: list[str] = field(default_factory=list)
+    gt_mesh: str | None = None
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
         if isinstance(self.bags, str) or not self.bags:
             raise ValueError(f"dataset.bags={self.bags!r} must be a non-empty list of bag paths")
         self.bags = [str(b) for b in self.bags]
-        for name in ("color_topic", "info_topic"):
-            if not isinstance(getattr(self, name), str) or not getattr(self, name):
-                raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be a topic name")
-        for name in ("depth_topic", "pose_topic", "pose_frame", "world_frame", "camera_frame"):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, str) or not value.strip("/")):
-                raise ValueError(f"dataset.{name}={value!r} must be null or a name")
-        topics = [self.color_topic, self.info_topic, self.depth_topic, self.pose_topic]
-        if len({t for t in topics if t}) < sum(bool(t) for t in topics):
-            raise ValueError(
-                f"dataset.color_topic, info_topic, depth_topic and pose_topic must differ; got "
-                f"{self.color_topic!r}, {self.info_topic!r}, {self.depth_topic!r}, "
-                f"{self.pose_topic!r}"
-            )
-        if self.pose_topic is None and not (self.world_frame and self.camera_frame):
-            raise ValueError(
-                "dataset.pose_topic is null, so poses come from /tf: set dataset.world_frame and "
-                f"dataset.camera_frame (got {self.world_frame!r}, {self.camera_frame!r})"
-            )
-        if self.pose_frame is not None and not (self.pose_topic and self.camera_frame):
-            raise ValueError(
-                f"dataset.pose_frame={self.pose_frame!r} needs dataset.pose_topic and "
-                f"dataset.camera_frame (got {self.pose_topic!r}, {self.camera_frame!r})"
-            )
-        if self.pose_topic is None and self.world_frame == self.camera_frame:
-            raise ValueError(f"dataset.world_frame = dataset.camera_frame = {self.world_frame!r}")
-        if self.pose_axes not in POSE_AXES:
-            raise ValueError(f"dataset.pose_axes={self.pose_axes!r} must be one of {POSE_AXES}")
-        for name, ok, need in (
-            ("max_dt", _number(self.max_dt) and 0.0 < self.max_dt < math.inf, "a number > 0"),
-            ("max_skipped", _number(self.max_skipped) and 0.0 <= self.max_skipped <= 1.0,
-             "a fraction in [0, 1]"),
-            ("downscale", _integer(self.downscale) and self.downscale >= 1, "an integer >= 1"),
-            ("hold_every", _integer(self.hold_every) and self.hold_every >= 2, "an integer >= 2"),
-        ):
-            if not ok:
-                raise ValueError(f"dataset.{name}={getattr(self, name)!r} must be {need}")
-        if not (_number(self.near) and _number(self.far) and 0.0 < self.near < self.far < math.inf):
-            raise ValueError(
-                f"dataset.near={self.near!r}, dataset.far={self.far!r}: need 0 < near < far < inf"
-            )
-
-
-def _number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
-def _integer(value: object) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool)
+        self.check_topics()
 
 
 class BagScene(NamedTuple):
@@ -186,7 +107,7 @@ def _gather(bags: list[BagFrames], idx: np.ndarray, key: str) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSettings) -> Views:
+def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagConfig) -> Views:
     """Frames ``idx`` of the concatenated bags as Views with Blender poses."""
     cameras = [b._replace(camera=np.tile(np.float32(b.camera), (len(b.stamps), 1))) for b in bags]
     k = _gather(cameras, idx, "camera")
@@ -208,14 +129,14 @@ def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagSe
     )
 
 
-def read_bags(s: RosbagSettings) -> BagScene:
+def read_bags(s: RosbagConfig) -> BagScene:
     """Every bag of ``s.bags`` as (train, test) views with each bag's segment (module doc).
 
     Raises:
         DatasetError: as ``read_bag``; bags whose images differ in size; too few frames for a
             training view.
     """
-    bags = [read_bag(b, s) for b in s.bags]
+    bags = [read_bag(b, s, s.downscale) for b in s.bags]
     shapes = {b.images.shape[1:3] for b in bags}
     if len(shapes) > 1:
         sizes = ", ".join(
@@ -241,13 +162,13 @@ def read_bags(s: RosbagSettings) -> BagScene:
     return BagScene(views, _views(test, bags, names, s), segments, rel[train])
 
 
-def load_rosbag(s: RosbagSettings) -> tuple[Views, Views]:
+def read(cfg: RosbagConfig, cache_dir: Path) -> tuple[Views, Views]:
     """(train, test) of ``read_bags``, the form every dataset reader returns."""
-    scene = read_bags(s)
+    scene = read_bags(cfg)
     return scene.train, scene.test
 
 
-def check_agents(s: RosbagSettings, agents: int) -> None:
+def check_agents(s: RosbagConfig, agents: int) -> None:
     """Several bags need exactly one agent per bag; one bag fits any number of agents.
 
     Raises:
@@ -281,6 +202,6 @@ def arrivals(stamps: np.ndarray, round_s: float) -> np.ndarray:
     Raises:
         ValueError: ``round_s`` is not a finite number > 0.
     """
-    if not (_number(round_s) and 0.0 < round_s < math.inf):
+    if not (is_number(round_s) and 0.0 < round_s < math.inf):
         raise ValueError(f"round_s={round_s!r} must be a finite number > 0")
     return np.floor(np.asarray(stamps, dtype=np.float64) / round_s + 1e-9).astype(np.int64)

@@ -9,13 +9,17 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from ddnerf.data.lens import undistort
-from ddnerf.data.readers.blender import area_downscale
-from ddnerf.data.readers.replica import check_pose, crop_to_multiple, downscale_nearest
+from ddnerf.data.readers.files import (
+    area_downscale,
+    check_pose,
+    crop_to_multiple,
+    downscale_nearest,
+)
 from ddnerf.data.ros.io import BagMessages, Ref, read_messages, read_selected
 from ddnerf.data.ros.messages import (
     Calibration,
@@ -25,10 +29,8 @@ from ddnerf.data.ros.messages import (
     undistort_depth,
 )
 from ddnerf.data.ros.poses import BODY_TO_OPTICAL, Track
+from ddnerf.data.ros.topics import BagTopics
 from ddnerf.data.views import DatasetError
-
-if TYPE_CHECKING:
-    from ddnerf.data.ros.bag import RosbagSettings
 
 log = logging.getLogger("ddnerf")
 
@@ -100,8 +102,8 @@ def _check_frames(msgs: BagMessages, names: dict[str, str]) -> None:
         raise DatasetError(f"{msgs.path}: tf has no chain of frames from {a!r} to {b!r}")
 
 
-def pose_source(msgs: BagMessages, s: RosbagSettings) -> Callable[[int], np.ndarray | None]:
-    """``stamp -> OpenCV camera-to-world or None`` (``RosbagSettings`` for the three ways):
+def pose_source(msgs: BagMessages, s: BagTopics) -> Callable[[int], np.ndarray | None]:
+    """``stamp -> OpenCV camera-to-world or None`` (``BagTopics`` for the three ways):
     the pose topic's ``T_w_p(t)`` (times ``R_bo`` for body axes), or ``T_w_p(t) T_p_c(t)`` with
     ``T_p_c`` from tf when ``pose_frame`` is set, or tf's ``T_w_c(t)``."""
     max_dt_ns = int(round(s.max_dt * 1e9))
@@ -133,9 +135,8 @@ class _Pixels:
     """The second pass's handler (``rosbag_io.read_selected``): decodes, checks, undistorts and
     downscales each selected message into its frames' slots of ``images`` and ``depths``."""
 
-    def __init__(self, n: int, calib: Calibration, s: RosbagSettings, where: str) -> None:
+    def __init__(self, n: int, calib: Calibration, s: BagTopics, d: int, where: str) -> None:
         w, h = calib.size
-        d = s.downscale
         self.images = np.zeros((n, h // d, w // d, 3), dtype=np.float32)
         self.depths = None if s.depth_topic is None else np.zeros(self.images.shape[:3], np.float32)
         self.filled = np.zeros((2, n), dtype=bool)
@@ -173,9 +174,14 @@ def _slots(refs: list[Ref | None]) -> dict[int, list[int]]:
     return out
 
 
-def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
+def read_bag(path: str | Path, s: BagTopics, downscale: int) -> BagFrames:
     """One bag's posed frames (module doc for the matching, decoding and downscaling), read in
     two passes: stamps, poses and calibration first, then only the pixels of the frames kept.
+
+    Args:
+        path: the bag.
+        s: its topics and matching tolerances.
+        downscale: d, the factor the images are shrunk by (``bag``'s module doc).
 
     Raises:
         DatasetError: one line naming the bag (and topic): unreadable or truncated, a missing
@@ -191,8 +197,8 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
     if msgs.info is None:
         raise DatasetError(f"{msgs.path}: {s.info_topic}: no CameraInfo message on the topic")
     calib = read_calibration(msgs.info, f"{msgs.path}: {s.info_topic}")
-    if min(calib.size) < s.downscale:
-        raise DatasetError(f"{where}: downscale {s.downscale} exceeds the image size {calib.size}")
+    if min(calib.size) < downscale:
+        raise DatasetError(f"{where}: downscale {downscale} exceeds the image size {calib.size}")
     colour = sorted(msgs.colour, key=lambda r: r.stamp)
     depth = None if s.depth_topic is None else msgs.depth
     if depth is not None and not depth:
@@ -201,7 +207,7 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
     pairs, poses, _ = _match(where, colour, depth, pose_source(msgs, s), max_dt_ns, s.max_skipped)
     for pose, (ref, _) in zip(poses, pairs):
         check_pose(pose, msgs.path, f"pose at stamp {ref.stamp / 1e9:.9f} s")
-    pixels = _Pixels(len(pairs), calib, s, where)
+    pixels = _Pixels(len(pairs), calib, s, downscale, where)
     wanted = {s.color_topic: _slots([c for c, _ in pairs])}
     if s.depth_topic is not None:
         wanted[s.depth_topic] = _slots([d for _, d in pairs])
@@ -217,7 +223,7 @@ def read_bag(path: str | Path, s: RosbagSettings) -> BagFrames:
             log.warning("%s: %d depth image(s) all zero (no measurement); frames skipped",
                         f"{msgs.path}: {s.depth_topic}", int((~keep).sum()))
     keep = slice(None) if keep.all() else keep  # a view, not a copy, when every frame stays
-    k = np.array(calib.camera) / s.downscale
+    k = np.array(calib.camera) / downscale
     position = {id(ref): i for i, ref in enumerate(colour)}
     return BagFrames(
         images=pixels.images[keep],

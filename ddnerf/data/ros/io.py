@@ -15,12 +15,12 @@ from typing import TYPE_CHECKING, NamedTuple
 
 from ddnerf.data.ros.messages import stamp_ns
 from ddnerf.data.ros.poses import POSE_TYPES, TfTree, pose_message
+from ddnerf.data.ros.topics import BagTopics
 from ddnerf.data.views import DatasetError
 
 if TYPE_CHECKING:
     from rosbags.highlevel import AnyReader
 
-    from ddnerf.data.ros.bag import RosbagSettings
 
 IMAGE_TYPES = ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage")
 INFO_TYPE = "sensor_msgs/msg/CameraInfo"
@@ -127,7 +127,7 @@ def _require_topics(path: Path, reader: AnyReader, wanted: dict[str, tuple[str, 
             raise DatasetError(f"{path}: topic {topic} is {topics[topic]}, expected {short}")
 
 
-def _wanted(s: RosbagSettings) -> dict[str, tuple[str, ...]]:
+def _wanted(s: BagTopics) -> dict[str, tuple[str, ...]]:
     wanted = {s.color_topic: IMAGE_TYPES, s.info_topic: (INFO_TYPE,)}
     if s.depth_topic is not None:
         wanted[s.depth_topic] = IMAGE_TYPES
@@ -153,7 +153,7 @@ def _add_pose(out: BagMessages, topic: str, msgtype: str, msg: object) -> None:
         raise DatasetError(f"{out.path}: {topic}: at stamp {stamp / 1e9:.9f} s: {err}") from None
 
 
-def read_messages(path: Path, s: RosbagSettings) -> BagMessages:
+def read_messages(path: Path, s: BagTopics) -> BagMessages:
     """First pass: the topics of ``s`` in the bag's time order (images as ``Ref``, no pixels).
 
     Raises:

@@ -25,16 +25,19 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
+from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, check_int
+from ddnerf.data.readers.replica import load_replica
 from ddnerf.data.scenes import explore
 from ddnerf.data.scenes.floorplan import DOOR_JAMB, HALF_WALL, Plan, make_plan
-from ddnerf.data.scenes.furniture import room_furniture
+from ddnerf.data.scenes.furniture import WALL_HEIGHT, room_furniture, room_shell
+from ddnerf.data.scenes.generated import hashed_folder, publish_generated
 from ddnerf.data.scenes.primitives import Primitive
-from ddnerf.data.scenes.procedural import AMBIENT, LIGHT, publish_generated
-from ddnerf.data.scenes.room import camera_pose, corner_box, two_tone
+from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
+from ddnerf.data.scenes.room import camera_pose
 from ddnerf.data.scenes.sequence import (
     Camera,
     is_generated,
@@ -42,9 +45,9 @@ from ddnerf.data.scenes.sequence import (
     write_camera_and_mesh,
     write_frames,
 )
+from ddnerf.data.views import Views
 
 FORMAT_VERSION = 1
-WALL_HEIGHT, DOOR_HEIGHT = 2.5, 2.05
 DEPTH_SCALE = 1000.0
 """PNG depth units per metre (millimetres): the apartment's 17 m diagonal fits a uint16."""
 MAX_SIZE = (15.0, 8.0)
@@ -54,24 +57,28 @@ BOB = 0.15
 SCENE_KEYS = ("params", "plan", "bounds", "zones", "trajectories", "primitives")
 
 
-@dataclass(frozen=True)
-class ApartmentSettings:
-    """Everything that determines a generated apartment (same settings, same bytes).
+@dataclass
+class ApartmentConfig(DatasetConfig, NearFar, HoldOut, RGBD):
+    """A generated apartment (``dataset=apartment``): everything that determines it (same
+    settings, same bytes), a seeded floor plan of 2-6 rooms with corridors, doorways and
+    furniture, one exploring robot per zone, exact RGB-D and a ground-truth mesh (``gt_mesh``
+    null), in the Replica layout.
 
     Attributes:
-        seed: seed of the plan, furniture, colours and trajectories.
-        rooms: number of rooms, 2..6 (a corridor counts as one); None draws it from the seed
+        scene_seed: seed of the plan, furniture, colours and trajectories.
+        rooms: number of rooms, 2..6 (a corridor counts as one); null draws it from the seed
             in max(2, trajectories)..6.
         outline: "rect", "L", "U" (needs 3 rooms or more) or "any" (drawn from the seed).
-        size_x: extent of the outline along x, metres (3..15); None draws 2.0–2.6 m per room
+        size_x: extent of the outline along x, metres (3..15); null draws 2.0–2.6 m per room
             plus 1.5–3 m, within 6..15.
-        size_y: extent along y, metres (3..8); None draws 5..8.
+        size_y: extent along y, metres (3..8); null draws 5..8.
         corridor: cut a corridor (1.3–1.7 m wide) that the rooms open onto, when the plan has
-            room for it (rect: 3 rooms or more, L: 3, U: 4); False never.
-        trajectories: T robots, one per zone of connected rooms, 1..6 and at most ``rooms``.
+            room for it (rect: 3 rooms or more, L: 3, U: 4); false never.
+        trajectories: T robots, one per zone of connected rooms, 1..6 and at most ``rooms``;
+            each holds out its own frames, so the "contiguous" partition gives robot t exactly
+            its trajectory.
         frames: F frames per trajectory (>= 2).
-        width: image width W in pixels (>= 16).
-        height: image height H in pixels (>= 12).
+        resolution: image width W in pixels (>= 16); height H = round(0.75 W).
         fov: horizontal field of view, degrees (30..150); f_x = f_y = ½ W / tan(½ fov).
         clearance: least distance from every camera centre to every surface, metres (> 0).
         door_width: width of the doorways, metres (0.6..2.0).
@@ -79,7 +86,15 @@ class ApartmentSettings:
             it, at least ``clearance`` above the floor.
     """
 
-    seed: int = 0
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "apartment"
+    partition: str = "contiguous"
+    white_background: bool = False
+    test_views: int | None = None
+    near: float = 0.05
+    far: float = 20.0
+    scene_seed: int = 0
     rooms: int | None = None
     outline: str = "any"
     size_x: float | None = None
@@ -87,21 +102,19 @@ class ApartmentSettings:
     corridor: bool = True
     trajectories: int = 3
     frames: int = 75
-    width: int = 80
-    height: int = 60
+    resolution: int = 80
     fov: float = 90.0
     clearance: float = 0.3
     door_width: float = 1.0
     camera_height: float = 1.4
 
-    def __post_init__(self) -> None:
+    def check(self) -> None:
+        check_int("resolution", self.resolution, 16)
         for name, low, high in (
-            ("seed", -math.inf, math.inf),
+            ("scene_seed", -math.inf, math.inf),
             ("rooms", 2, 6),
             ("trajectories", 1, 6),
             ("frames", 2, math.inf),
-            ("width", 16, math.inf),
-            ("height", 12, math.inf),
         ):
             value = getattr(self, name)
             if value is None and name == "rooms":
@@ -109,7 +122,7 @@ class ApartmentSettings:
             if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
                 span = f">= {low}" if high == math.inf else f"in {low}..{high}"
                 span = "an integer" if low == -math.inf else f"an integer {span}"
-                raise ValueError(f"{name}={value!r} must be {span}")
+                raise ValueError(f"dataset.{name}={value!r} must be {span}")
         for name, low, high in (
             ("size_x", 3.0, MAX_SIZE[0]),
             ("size_y", 3.0, MAX_SIZE[1]),
@@ -123,28 +136,46 @@ class ApartmentSettings:
                 continue
             ok = isinstance(value, (int, float)) and not isinstance(value, bool)
             if not ok or not low <= value <= high:
-                raise ValueError(f"{name}={value!r} must be a number in [{low}, {high}]")
+                raise ValueError(f"dataset.{name}={value!r} must be a number in [{low}, {high}]")
+        self._check_plan()
+
+    def _check_plan(self) -> None:
         if self.outline not in OUTLINES + ("any",):
-            raise ValueError(f"outline={self.outline!r} must be one of {OUTLINES + ('any',)}")
+            raise ValueError(
+                f"dataset.outline={self.outline!r} must be one of {OUTLINES + ('any',)}"
+            )
         if not isinstance(self.corridor, bool):
-            raise ValueError(f"corridor={self.corridor!r} must be true or false")
+            raise ValueError(f"dataset.corridor={self.corridor!r} must be true or false")
         if self.rooms is not None and self.trajectories > self.rooms:
             raise ValueError(
-                f"trajectories={self.trajectories} exceeds rooms={self.rooms} "
+                f"dataset.trajectories={self.trajectories} exceeds rooms={self.rooms} "
                 "(each trajectory explores a zone of one room or more)"
             )
         if self.outline == "U" and self.rooms is not None and self.rooms < 3:
-            raise ValueError(f"rooms={self.rooms}: a U outline has 3 rooms or more")
+            raise ValueError(f"dataset.rooms={self.rooms}: a U outline has 3 rooms or more")
         if self.camera_height - BOB < self.clearance:
             raise ValueError(
-                f"camera_height={self.camera_height}: the cameras bob ±{BOB} m and must stay "
-                f"clearance={self.clearance} m above the floor"
+                f"dataset.camera_height={self.camera_height}: the cameras bob ±{BOB} m and must "
+                f"stay clearance={self.clearance} m above the floor"
             )
 
-    def camera(self) -> Camera:
-        """The pinhole camera: square pixels, principal point at the image centre."""
-        focal = 0.5 * self.width / math.tan(math.radians(0.5 * self.fov))
-        return Camera(self.width, self.height, focal, focal, 0.5 * self.width, 0.5 * self.height)
+
+def apartment_params(cfg: ApartmentConfig) -> dict:
+    """The JSON-ready parameters that fully determine the apartment (its folder's hash, its
+    ``scene.json``); W x H from ``resolution``."""
+    own = ("rooms", "outline", "size_x", "size_y", "corridor", "trajectories", "frames")
+    params = {"seed": cfg.scene_seed} | {n: getattr(cfg, n) for n in own}
+    params |= {"width": cfg.resolution, "height": round(0.75 * cfg.resolution)}
+    camera = ("fov", "clearance", "door_width", "camera_height")
+    return params | {n: getattr(cfg, n) for n in camera}
+
+
+def apartment_camera(params: dict) -> Camera:
+    """The pinhole camera of ``apartment_params``: square pixels, principal point at the image
+    centre."""
+    width, height = params["width"], params["height"]
+    focal = 0.5 * width / math.tan(math.radians(0.5 * params["fov"]))
+    return Camera(width, height, focal, focal, 0.5 * width, 0.5 * height)
 
 
 class Apartment(NamedTuple):
@@ -156,7 +187,7 @@ class Apartment(NamedTuple):
     trajectories: list[np.ndarray]
 
 
-def min_room_side(s: ApartmentSettings) -> tuple[float, str]:
+def min_room_side(s: ApartmentConfig) -> tuple[float, str]:
     """The least side of a room, metres, and why: a doorway with its jambs and wall strips, or
     the cameras' free width with a 0.6 m shelf beside it; never below 2 m."""
     door = s.door_width + 2 * (DOOR_JAMB + HALF_WALL)
@@ -169,7 +200,7 @@ def min_room_side(s: ApartmentSettings) -> tuple[float, str]:
 
 
 def draw_layout(
-    s: ApartmentSettings, min_side: float, rng: np.random.Generator
+    s: ApartmentConfig, min_side: float, rng: np.random.Generator
 ) -> tuple[str, int, tuple]:
     """(outline, rooms, (X, Y)): the settings' values, or drawn from the seed where unset; an
     outline drawn for "any" is one whose arms fit (``floorplan.outline_pieces``)."""
@@ -191,45 +222,7 @@ def draw_layout(
     return outline, rooms, (round(size_x, 2), round(size_y, 2))
 
 
-def _openings(plan: Plan, room: int, axis: int, at: float) -> list[tuple[float, float]]:
-    """Doorway spans of ``room`` on its wall line (axis, at)."""
-    return sorted(
-        d.span for d in plan.doors if room in d.rooms and d.axis == axis and abs(d.at - at) < 1e-6
-    )
-
-
-def room_shell(plan: Plan, room: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
-    """The room's floor slab, its four wall strips (cut at its doorways) and lintels."""
-    x0, y0, x1, y1 = plan.rooms[room]
-    h = HALF_WALL
-    wall = two_tone(hue, (0.35, 0.55), (0.9, 0.6))
-    pattern, freq = str(rng.choice(["checker", "stripes"])), float(rng.uniform(2.5, 4.0))
-    strips = [  # (axis, line, thickness range across it, extent along it)
-        (1, y0, (y0, y0 + h), (x0, x1)),
-        (1, y1, (y1 - h, y1), (x0, x1)),
-        (0, x0, (x0, x0 + h), (y0 + h, y1 - h)),
-        (0, x1, (x1 - h, x1), (y0 + h, y1 - h)),
-    ]
-    prims = []
-    for axis, line, across, (start, end) in strips:
-        cuts = [start]
-        for a, b in _openings(plan, room, axis, line):
-            cuts += [a, b]
-        cuts.append(end)
-        spans = [(cuts[k], cuts[k + 1], 0.0, WALL_HEIGHT) for k in range(0, len(cuts), 2)]
-        spans += [(a, b, DOOR_HEIGHT, WALL_HEIGHT) for a, b in _openings(plan, room, axis, line)]
-        for a, b, z0, z1 in spans:
-            if b - a < 1e-6:
-                continue
-            lo = (across[0], a, z0) if axis == 0 else (a, across[0], z0)
-            hi = (across[1], b, z1) if axis == 0 else (b, across[1], z1)
-            prims.append(corner_box(lo, hi, wall, pattern, freq))
-    floor = two_tone(hue + 0.5, (0.25, 0.45), (0.8, 0.45))
-    prims.append(corner_box((x0, y0, -0.1), (x1, y1, 0.0), floor, "checker", rng.uniform(1.5, 2.5)))
-    return prims
-
-
-def build_apartment(s: ApartmentSettings) -> Apartment:
+def build_apartment(s: ApartmentConfig) -> Apartment:
     """Plan, primitives and trajectories of the apartment ``s`` describes.
 
     Raises:
@@ -237,7 +230,7 @@ def build_apartment(s: ApartmentSettings) -> Apartment:
             too small for its rooms and doorways, rooms that share no wall long enough for a
             doorway, a zone whose trajectory cannot keep ``clearance``).
     """
-    rng = np.random.default_rng([s.seed, 17])
+    rng = np.random.default_rng([s.scene_seed, 17])
     side, why = min_room_side(s)
     outline, rooms, size = draw_layout(s, side, rng)
     corridor = None
@@ -267,7 +260,7 @@ def build_apartment(s: ApartmentSettings) -> Apartment:
 
 
 def zone_poses(
-    s: ApartmentSettings,
+    s: ApartmentConfig,
     plan: Plan,
     zone: int,
     blocked: np.ndarray,
@@ -293,12 +286,11 @@ def zone_poses(
 def write_apartment(folder: Path, params: dict, apt: Apartment) -> None:
     """Write every file of the built apartment ``apt`` (of settings ``params``) into
     ``folder``; ``scene.json`` last."""
-    s = ApartmentSettings(**params)
-    camera = s.camera()
+    camera = apartment_camera(params)
     poses = np.concatenate(apt.trajectories)
     write_frames(folder, apt.prims, poses, camera, DEPTH_SCALE, "apartment")
     write_camera_and_mesh(folder, apt.prims, camera, DEPTH_SCALE)
-    plan = apt.plan
+    plan, frames = apt.plan, params["frames"]
     x, y = plan.size
     scene = {
         "format_version": FORMAT_VERSION,
@@ -315,7 +307,7 @@ def write_apartment(folder: Path, params: dict, apt: Apartment) -> None:
         },
         "bounds": [[-0.1, -0.1, -0.2], [x + 0.1, y + 0.1, WALL_HEIGHT + 0.1]],
         "zones": [{"rooms": z} for z in plan.zones],
-        "trajectories": [[t * s.frames, (t + 1) * s.frames] for t in range(len(plan.zones))],
+        "trajectories": [[t * frames, (t + 1) * frames] for t in range(len(plan.zones))],
         "primitives": [asdict(p) for p in apt.prims],
     }
     (folder / "scene.json").write_text(json.dumps(scene, indent=1))
@@ -335,8 +327,9 @@ def _is_apartment(root: Path, params: dict) -> bool:
     return is_generated(root, params, "apartment", FORMAT_VERSION)
 
 
-def generate_apartment(root: str | Path, settings: ApartmentSettings) -> Path:
-    """Generate the apartment into ``root`` (NICE-SLAM Replica layout) and return ``root``.
+def generate_apartment(root: str | Path, cfg: ApartmentConfig) -> Path:
+    """Generate the apartment ``cfg`` describes into ``root`` (NICE-SLAM Replica layout) and
+    return ``root``.
 
     Built first (so an impossible apartment is refused before anything is written), then
     written into a temporary sibling and renamed to ``root`` when complete; a ``root`` that
@@ -346,12 +339,34 @@ def generate_apartment(root: str | Path, settings: ApartmentSettings) -> Path:
         ValueError: the settings describe no buildable apartment (one line naming the setting).
         DatasetError: ``root`` exists, is not empty and is not this apartment.
     """
-    params = asdict(settings)
+    params = apartment_params(cfg)
     if _is_apartment(Path(root), params):
         return Path(root)
-    apt = build_apartment(settings)
+    apt = build_apartment(cfg)
 
     def write(folder: Path, params: dict) -> None:
         write_apartment(folder, params, apt)
 
     return publish_generated(Path(root), params, _is_apartment, write, "an apartment")
+
+
+def apartment_root(cfg: ApartmentConfig, cache_dir: Path) -> Path:
+    """Folder of the generated apartment: ``cfg.root`` or ``cache_dir/apartment_s<seed>_<hash>``
+    (the hash covers every setting of the generator, ``apartment_params``)."""
+    if cfg.root:
+        return Path(cfg.root)
+    return hashed_folder(Path(cache_dir), "apartment", cfg.scene_seed, apartment_params(cfg))
+
+
+def generate(cfg: ApartmentConfig, cache_dir: Path) -> Path:
+    """Generate (or reuse) the apartment and return its folder."""
+    return generate_apartment(apartment_root(cfg, cache_dir), cfg)
+
+
+def read(cfg: ApartmentConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the generated apartment, generated first if need be; each trajectory
+    holds out its own frames."""
+    return load_replica(
+        generate(cfg, cache_dir), cfg.downscale, cfg.hold_every, cfg.near, cfg.far,
+        trajectories=cfg.trajectories, frame_store=cfg.frame_store,
+    )

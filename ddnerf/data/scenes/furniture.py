@@ -1,4 +1,5 @@
-"""Seeded furniture for one room of a floor plan: boxes, cylinders and spheres.
+"""Seeded furniture for one room of a floor plan, boxes, cylinders and spheres, and the room's
+shell: its floor slab and its wall strips cut at its doorways (``room_shell``).
 
 # Shapes: 2-D footprints (x, y) lo and hi corners.
 
@@ -18,14 +19,14 @@ import numpy as np
 
 from ddnerf.data.scenes.floorplan import HALF_WALL, Plan
 from ddnerf.data.scenes.primitives import Primitive
-from ddnerf.data.scenes.room import corner_box, furniture_look
+from ddnerf.data.scenes.room import corner_box, furniture_look, two_tone
 
 DOOR_AREA = 1.0
 """Depth of the area kept clear in front of (and behind) each doorway, metres."""
 GAP = 0.1
 """Least distance between two footprints, and from a free-standing one to a wall, metres."""
 TRIES = 100
-WALL_HEIGHT = 2.5
+WALL_HEIGHT, DOOR_HEIGHT = 2.5, 2.05
 
 
 def _apart(a: tuple, b: tuple, gap: float) -> bool:
@@ -192,3 +193,41 @@ def _solid(kind: str, got: tuple, colors, pattern: str, freq: float) -> Primitiv
                           colors, pattern, freq)
     return Primitive("cylinder", _r((x, y, half[2])), _r((half[0], half[2])), colors, pattern,
                      round(freq, 6))
+
+
+def _openings(plan: Plan, room: int, axis: int, at: float) -> list[tuple[float, float]]:
+    """Doorway spans of ``room`` on its wall line (axis, at)."""
+    return sorted(
+        d.span for d in plan.doors if room in d.rooms and d.axis == axis and abs(d.at - at) < 1e-6
+    )
+
+
+def room_shell(plan: Plan, room: int, hue: float, rng: np.random.Generator) -> list[Primitive]:
+    """The room's floor slab, its four wall strips (cut at its doorways) and lintels."""
+    x0, y0, x1, y1 = plan.rooms[room]
+    h = HALF_WALL
+    wall = two_tone(hue, (0.35, 0.55), (0.9, 0.6))
+    pattern, freq = str(rng.choice(["checker", "stripes"])), float(rng.uniform(2.5, 4.0))
+    strips = [  # (axis, line, thickness range across it, extent along it)
+        (1, y0, (y0, y0 + h), (x0, x1)),
+        (1, y1, (y1 - h, y1), (x0, x1)),
+        (0, x0, (x0, x0 + h), (y0 + h, y1 - h)),
+        (0, x1, (x1 - h, x1), (y0 + h, y1 - h)),
+    ]
+    prims = []
+    for axis, line, across, (start, end) in strips:
+        cuts = [start]
+        for a, b in _openings(plan, room, axis, line):
+            cuts += [a, b]
+        cuts.append(end)
+        spans = [(cuts[k], cuts[k + 1], 0.0, WALL_HEIGHT) for k in range(0, len(cuts), 2)]
+        spans += [(a, b, DOOR_HEIGHT, WALL_HEIGHT) for a, b in _openings(plan, room, axis, line)]
+        for a, b, z0, z1 in spans:
+            if b - a < 1e-6:
+                continue
+            lo = (across[0], a, z0) if axis == 0 else (a, across[0], z0)
+            hi = (across[1], b, z1) if axis == 0 else (b, across[1], z1)
+            prims.append(corner_box(lo, hi, wall, pattern, freq))
+    floor = two_tone(hue + 0.5, (0.25, 0.45), (0.8, 0.45))
+    prims.append(corner_box((x0, y0, -0.1), (x1, y1, 0.0), floor, "checker", rng.uniform(1.5, 2.5)))
+    return prims

@@ -24,20 +24,20 @@ from __future__ import annotations
 import colorsys
 import json
 import math
-import os
-import shutil
-import tempfile
-from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import cv2
 import numpy as np
 import trimesh
 
 from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
+from ddnerf.data.config import DatasetConfig, NearFar, check_int
+from ddnerf.data.readers.blender import splits
+from ddnerf.data.scenes.generated import hashed_folder, publish_generated
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
-from ddnerf.data.views import DatasetError
+from ddnerf.data.views import Views
 
 CAMERA_ANGLE_X = 0.6911112070083618
 SCENE_RADIUS = 1.2
@@ -230,43 +230,62 @@ def generate_procedural(
     return publish_generated(Path(root), params, _is_scene, _write_scene, "a procedural scene")
 
 
-def publish_generated(
-    root: Path,
-    params: dict,
-    is_done: Callable[[Path, dict], bool],
-    write: Callable[[Path, dict], None],
-    what: str,
-) -> Path:
-    """Generate a scene into ``root`` atomically, or reuse it: the one way generated data lands.
+@dataclass
+class ProceduralConfig(DatasetConfig, NearFar):
+    """The built-in procedural scene (``dataset=procedural``), generated from a seed: the
+    default, so that a first run needs no download.
 
-    ``write(folder, params)`` fills a temporary sibling ``root.name + ".tmp-*"``, which is
-    renamed to ``root`` only when complete, so a crash never leaves a scene that looks whole.
-    If ``is_done(root, params)`` already, ``root`` is reused as is; a copy that another process
-    published at the same moment is accepted.
-
-    Raises:
-        DatasetError: ``root`` exists, is not empty and is not this scene (``what``).
+    Attributes:
+        resolution: image side in pixels (>= 8); 64 keeps CPU runs fast.
+        train_views: number of training cameras (>= 1); 72, so that each of the default
+            run's three agents holds 24: with 36 the held-out views of the hardest of five scene
+            seeds stayed near 24.5-25.0 dB however long the agents trained.
+        scene_seed: seed of the scene and of its training cameras.
     """
-    if is_done(root, params):
-        return root
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise DatasetError(
-            f"{root}: exists but is not {what} with parameters {params}; "
-            "remove it or choose another folder"
-        )
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=root.name + ".tmp-", dir=root.parent))
-    try:
-        tmp.chmod(0o755)
-        write(tmp, params)
-        try:
-            if root.is_dir():
-                root.rmdir()
-            os.rename(tmp, root)
-        except OSError:
-            if not is_done(root, params):
-                raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-    return root
+
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "procedural"
+    resolution: int = 64
+    train_views: int = 72
+    scene_seed: int = 0
+
+    def check(self) -> None:
+        check_int("resolution", self.resolution, 8)
+        check_int("train_views", self.train_views, 1)
+
+
+def procedural_root(cfg: ProceduralConfig, cache_dir: Path) -> Path:
+    """Folder of the procedural scene: ``cfg.root`` or ``cache_dir/procedural_s<seed>_<hash>``.
+
+    The hash covers every scene parameter, so different settings never share a folder.
+    """
+    if cfg.root:
+        return Path(cfg.root)
+    params = scene_params(
+        cfg.scene_seed, cfg.resolution, cfg.train_views, _test_views(cfg), cfg.near, cfg.far
+    )
+    return hashed_folder(Path(cache_dir), "procedural", cfg.scene_seed, params)
+
+
+def _test_views(cfg: ProceduralConfig) -> int:
+    """Test cameras the procedural scene is generated with (8 when all are asked for)."""
+    return cfg.test_views or 8
+
+
+def generate(cfg: ProceduralConfig, cache_dir: Path) -> Path:
+    """Generate (or reuse) the procedural scene and return its Blender-layout folder."""
+    return generate_procedural(
+        procedural_root(cfg, cache_dir),
+        seed=cfg.scene_seed,
+        resolution=cfg.resolution,
+        train_views=cfg.train_views,
+        test_views=_test_views(cfg),
+        near=cfg.near,
+        far=cfg.far,
+    )
+
+
+def read(cfg: ProceduralConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the generated scene, generated first if need be."""
+    return splits(generate(cfg, cache_dir), cfg)

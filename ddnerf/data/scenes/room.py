@@ -33,13 +33,17 @@ from __future__ import annotations
 import colorsys
 import json
 import math
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
+from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, check_int
+from ddnerf.data.readers.replica import load_replica
+from ddnerf.data.scenes.generated import hashed_folder, publish_generated
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive
-from ddnerf.data.scenes.procedural import AMBIENT, LIGHT, publish_generated
+from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
 from ddnerf.data.scenes.sequence import (
     Camera,
     is_generated,
@@ -48,6 +52,7 @@ from ddnerf.data.scenes.sequence import (
     write_camera_and_mesh,
     write_frames,
 )
+from ddnerf.data.views import Views
 
 FORMAT_VERSION = 1
 WALL_HEIGHT, THICK, DOOR_Y = 2.4, 0.1, 0.6
@@ -270,25 +275,47 @@ def _write_room(folder: Path, params: dict) -> None:
     (folder / "scene.json").write_text(json.dumps(scene, indent=1))
 
 
-def room_params(seed: int = 0, width: int = 80, frames: int = 40, trajectories: int = 3) -> dict:
-    """The checked, JSON-ready parameters that fully determine a room.
+@dataclass
+class RoomConfig(DatasetConfig, NearFar, HoldOut, RGBD):
+    """The built-in three-zone room (``dataset=room``), generated from a seed in the Replica
+    layout, with one trajectory per zone and its own ground-truth mesh (``gt_mesh`` null).
 
-    Raises:
-        ValueError: width < 16, frames < 2, or trajectories not in 1..3 (one per zone).
+    Attributes:
+        resolution: image width W (>= 16; H = ⌊0.75 W + ½⌋).
+        frames: frames per trajectory (>= 2); 40 at 80x60 generates in seconds. A ``frames``
+            divisible by ``hold_every`` leaves every trajectory the same number of training
+            views, so a "contiguous" partition gives each agent exactly its trajectory.
+        trajectories: number of trajectories, 1..3, trajectory a exploring zone a (left,
+            middle, right); one per agent with the "contiguous" partition.
+        scene_seed: seed of the room's furniture, colours and trajectory phases.
     """
-    for name, value, low, high in (
-        ("width", width, 16, math.inf),
-        ("frames", frames, 2, math.inf),
-        ("trajectories", trajectories, 1, len(ZONES)),
-    ):
-        if isinstance(value, bool) or int(value) != value or not low <= value <= high:
-            span = f">= {low}" if high == math.inf else f"in {low}..{high} (one per zone)"
-            raise ValueError(f"{name} must be an integer {span}, got {value!r}")
+
+    NEEDS_ROOT: ClassVar[bool] = False
+
+    name: str = "room"
+    resolution: int = 80
+    frames: int = 40
+    trajectories: int = 3
+    scene_seed: int = 0
+
+    def check(self) -> None:
+        check_int("resolution", self.resolution, 16)
+        check_int("frames", self.frames, 2)
+        check_int("trajectories", self.trajectories, 1)
+        if self.trajectories > len(ZONES):
+            raise ValueError(
+                f"dataset.trajectories={self.trajectories!r} must be 1, 2 or 3 (one per room zone)"
+            )
+
+
+def room_params(cfg: RoomConfig) -> dict:
+    """The JSON-ready parameters that fully determine a room (its folder's hash, its
+    ``scene.json``)."""
     return {
-        "seed": int(seed),
-        "width": int(width),
-        "frames": int(frames),
-        "trajectories": int(trajectories),
+        "seed": int(cfg.scene_seed),
+        "width": int(cfg.resolution),
+        "frames": int(cfg.frames),
+        "trajectories": int(cfg.trajectories),
     }
 
 
@@ -311,25 +338,37 @@ def _is_room(root: Path, params: dict) -> bool:
     return is_generated(root, params, "room", FORMAT_VERSION)
 
 
-def generate_room(
-    root: str | Path, seed: int = 0, width: int = 80, frames: int = 40, trajectories: int = 3
-) -> Path:
-    """Generate the room into ``root`` (NICE-SLAM Replica layout) and return ``root``.
+def generate_room(root: str | Path, cfg: RoomConfig) -> Path:
+    """Generate the room ``cfg`` describes into ``root`` (NICE-SLAM Replica layout) and return
+    ``root``.
 
     Written into a temporary sibling ``root.name + ".tmp-*"`` and renamed to ``root`` only when
     complete; a ``root`` that already holds this room is reused as is (several processes may
     call this at once).
 
-    Args:
-        root: target folder; its parent is created if needed.
-        seed: seed of the furniture, colours and trajectory phases.
-        width: image width W in pixels (>= 16); H = ⌊0.75 W + ½⌋.
-        frames: frames per trajectory (>= 2).
-        trajectories: 1..3; trajectory a explores zone a (left, middle, right).
-
     Raises:
-        ValueError: invalid parameters.
         DatasetError: ``root`` exists, is not empty and is not this room.
     """
-    params = room_params(seed, width, frames, trajectories)
-    return publish_generated(Path(root), params, _is_room, _write_room, "a room")
+    return publish_generated(Path(root), room_params(cfg), _is_room, _write_room, "a room")
+
+
+def room_root(cfg: RoomConfig, cache_dir: Path) -> Path:
+    """Folder of the generated room: ``cfg.root`` or ``cache_dir/room_s<seed>_<hash>`` (the hash
+    covers every room parameter, ``room_params``)."""
+    if cfg.root:
+        return Path(cfg.root)
+    return hashed_folder(Path(cache_dir), "room", cfg.scene_seed, room_params(cfg))
+
+
+def generate(cfg: RoomConfig, cache_dir: Path) -> Path:
+    """Generate (or reuse) the room and return its folder."""
+    return generate_room(room_root(cfg, cache_dir), cfg)
+
+
+def read(cfg: RoomConfig, cache_dir: Path) -> tuple[Views, Views]:
+    """(train, test) of the generated room, generated first if need be."""
+    # the room's PNGs are written with its own scale, so a depth scale does not apply
+    return load_replica(
+        generate(cfg, cache_dir), cfg.downscale, cfg.hold_every, cfg.near, cfg.far,
+        frame_store=cfg.frame_store,
+    )

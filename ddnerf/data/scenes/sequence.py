@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 import trimesh
 
-from ddnerf.data.readers.blender import as_matrix, read_json
+from ddnerf.data.readers.files import as_matrix, read_json
 from ddnerf.data.scenes.primitives import Primitive, primitive_mesh, ray_cast
 from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
 from ddnerf.data.views import DatasetError
