@@ -36,8 +36,8 @@ from common import (
     scenes_of,
 )
 
+from ddnerf.comm import HEADER_BYTES
 from ddnerf.comm.codecs import CodecSpec, wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES
 from ddnerf.eval.traffic import format_break_even, paper_scale
 from ddnerf.io import write_text
 

@@ -26,8 +26,8 @@ from tqdm import tqdm
 from ddnerf import checkpoint, record
 from ddnerf.algorithms import ALGORITHMS, Algorithm
 from ddnerf.algorithms.base import NonFiniteLoss
-from ddnerf.comm import dist
-from ddnerf.comm.exchange import GlooExchange, PeerError
+from ddnerf.comm import GlooExchange, PeerError, dist
+from ddnerf.comm.checkin import announce_stop, checkin
 from ddnerf.comm.schedule import build_schedule
 from ddnerf.config import Config
 from ddnerf.data import load_dataset, prepare_scene
@@ -60,7 +60,7 @@ def run_agent(cfg: Config, info: dist.DistInfo, run_dir: Path) -> int:
     try:
         return _run(cfg, info, run_dir, t_start)
     except PeerError as e:  # a neighbour stalled or left, or the group broke
-        dist.announce_stop(str(e))
+        announce_stop(str(e))
         _error(f"{e}; stopping")
         return 3
 
@@ -248,7 +248,7 @@ def _save_checkpoint(run: AgentRun, state: dict[str, Any]) -> None:
     """Writes this agent's file of ``state``'s round; once every agent has, drops older rounds."""
     k = state["round"]
     checkpoint.save(checkpoint.agent_path(run.run_dir, k, run.info.rank), state)
-    dist.checkin(run.cfg.comm.timeout_s, f"round {k}'s checkpoint")
+    checkin(run.cfg.comm.timeout_s, f"round {k}'s checkpoint")
     checkpoint.prune(run.run_dir, run.info.rank, keep_from=k)
 
 
@@ -258,7 +258,7 @@ def _stop_non_finite(run: AgentRun, err: NonFiniteLoss) -> None:
     path = checkpoint.agent_path(run.run_dir, k, rank)
     checkpoint.save(path, run.last_good)
     reason = f"agent {rank}: {err} in round {k}"
-    dist.announce_stop(reason)
+    announce_stop(reason)
     checkpoint.write_stopped(
         run.run_dir, {"agent": rank, "round": k, "reason": reason, "checkpoint": str(path)}
     )
@@ -300,7 +300,7 @@ def _train(run: AgentRun, start: int) -> None:
         bar.update(1)
         if not logged:
             continue
-        dist.checkin(cfg.comm.timeout_s, f"round {k + 1}'s metrics")
+        checkin(cfg.comm.timeout_s, f"round {k + 1}'s metrics")
         row: dict[str, Any] = {"round": k + 1, "agent": info.rank, "loss": stats.loss}
         row["objective"] = stats.objective
         run.progress.consensus = dist.guarded(f"round {k + 1}'s metrics", _consensus, algo)

@@ -23,6 +23,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
 from ddnerf.comm import dist
+from ddnerf.comm.rendezvous import agree_under_torchrun
 from ddnerf.config import DEFAULT_AGENTS, one_line, register, to_config
 
 log = logging.getLogger("ddnerf")
@@ -161,7 +162,7 @@ def _agree_on_run_dir() -> None:
         )
     if not any(a.startswith("hydra.run.dir=") for a in sys.argv):
         stamp = datetime.now().strftime("%Y-%m-%d/%H-%M-%S")
-        run_dir = dist.agree_under_torchrun("ddnerf/run_dir", f"outputs/{stamp}")
+        run_dir = agree_under_torchrun("ddnerf/run_dir", f"outputs/{stamp}")
         sys.argv.append(f"hydra.run.dir={run_dir}")
     if _env_rank() != 0:
         # one copy of Hydra's own files and log in the shared folder, written by rank 0

@@ -11,7 +11,7 @@ environment variable) that every agent of a team holds. With it:
   is ``value ‖ HMAC-SHA256(K, label ‖ value)``, so forged entries are ignored or refused.
 
 The session is ``SHA-256(nonce_0 ‖ … ‖ nonce_{N−1})`` over the fresh random nonces every rank
-publishes when it joins (``ddnerf.comm.dist.authenticate``), so messages of an earlier attempt
+publishes when it joins (``ddnerf.comm.checkin.authenticate``), so messages of an earlier attempt
 of the same run do not verify in a later one. Nothing here encrypts: anyone on the path can
 still read the weights (see docs/security.md). The key is never logged, printed or written.
 
@@ -29,6 +29,8 @@ import struct
 from pathlib import Path
 
 import torch
+
+from ddnerf.comm.message import DTYPES, FORMAT
 
 log = logging.getLogger("ddnerf")
 
@@ -92,7 +94,7 @@ class Signer:
 
     Attributes:
         session: 16 bytes binding every tag to this attempt of the run (zeros until the group
-            agreed on one: ``ddnerf.comm.dist.authenticate``).
+            agreed on one: ``ddnerf.comm.checkin.authenticate``).
     """
 
     def __init__(self, key: bytes, session: bytes = bytes(16)) -> None:
@@ -105,8 +107,6 @@ class Signer:
         return "Signer(<key hidden>)"
 
     def _context(self, sender: int, receiver: int, round: int, t: torch.Tensor) -> bytes:
-        from ddnerf.comm.exchange import DTYPES, FORMAT
-
         code = DTYPES.index(t.dtype) if t.dtype in DTYPES else -1
         return _CONTEXT.pack(
             _VERSION, self.session, FORMAT, sender, receiver, round, t.numel(), code

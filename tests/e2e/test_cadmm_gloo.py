@@ -7,7 +7,7 @@ from gloo import run_group
 from quadratic import problem
 from test_cadmm import loopback_run, make_agent, trajectory
 
-from ddnerf.comm.exchange import GlooExchange
+from ddnerf.comm import GlooExchange
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 

@@ -10,7 +10,7 @@ from gloo import run_group
 from quadratic import make_agent, problem, trajectory
 from test_decentralized import CADMM, CASES, loopback_run, schedule, worst_error
 
-from ddnerf.comm.exchange import GlooExchange
+from ddnerf.comm import GlooExchange
 from ddnerf.comm.schedule import CommSchedule, Robots
 from ddnerf.comm.topology import TopologyConfig, build_graph
 

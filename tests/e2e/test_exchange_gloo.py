@@ -10,14 +10,8 @@ import torch
 from gloo import run_group
 from test_exchange import CASES, REASONS, bad_neighbour_agent, expected, payload, run_rounds
 
+from ddnerf.comm import HEADER_BYTES, GlooExchange, LoopbackHub, PeerLost, PeerTimeout, checkin
 from ddnerf.comm import dist as ddist
-from ddnerf.comm.exchange import (
-    HEADER_BYTES,
-    GlooExchange,
-    LoopbackHub,
-    PeerLost,
-    PeerTimeout,
-)
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 
@@ -118,12 +112,12 @@ def test_neighbour_that_dies_is_named(tmp_path):
 
 
 def _checkin_with_a_straggler(rank: int, world_size: int, late: int) -> dict:
-    ddist.checkin(10, "the first meeting")  # everyone arrives
+    checkin.checkin(10, "the first meeting")  # everyone arrives
     if rank == late:
         time.sleep(5)
         return {}
     try:
-        ddist.checkin(1.0, "round 3's metrics")
+        checkin.checkin(1.0, "round 3's metrics")
     except PeerTimeout as e:
         return {"error": str(e), "peer": e.peer}
     return {"error": None}
@@ -138,13 +132,13 @@ def test_checkin_names_the_agent_that_does_not_arrive(late, tmp_path):
 
 
 def _checkin_after_a_stop(rank: int, world_size: int) -> dict:
-    ddist.checkin(10, "the first meeting")
+    checkin.checkin(10, "the first meeting")
     if rank == 1:
-        ddist.announce_stop("agent 1: non-finite loss in round 3")
+        checkin.announce_stop("agent 1: non-finite loss in round 3")
         return {}
     start = time.monotonic()
     try:
-        ddist.checkin(30, "round 3's metrics")
+        checkin.checkin(30, "round 3's metrics")
     except PeerLost as e:
         return {"error": str(e), "peer": e.peer, "waited": time.monotonic() - start}
     return {"error": None}

@@ -8,7 +8,7 @@ import pytest
 import torch
 from gloo import run_group
 
-from ddnerf.comm.exchange import GlooExchange, LoopbackHub
+from ddnerf.comm import GlooExchange, LoopbackHub
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import Graph
 

@@ -11,7 +11,7 @@ from test_train import TINY, run
 from test_train_fast import FAST
 
 from ddnerf import checkpoint
-from ddnerf.comm.exchange import HEADER_BYTES
+from ddnerf.comm import HEADER_BYTES
 
 pytestmark = pytest.mark.slow
 

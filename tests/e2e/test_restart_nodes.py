@@ -6,7 +6,7 @@ node 1 back in and does not count one, since torchrun counts only the restarts a
 agents caused (pytorch/pytorch#108158, #135712). The two agents of the new attempt thus see
 restart counts 0 and 1. Keyed by that count, node 0 would read the addresses the old group left
 in the store and fail to connect; the attempt id the group agrees on through the store
-(``dist.agree_attempt``) brings both into one group, and the team resumes bit-identically.
+(``rendezvous.agree_attempt``) brings both into one group, and the team resumes bit-identically.
 tests/unit/test_attempt.py checks the agreement itself.
 """
 

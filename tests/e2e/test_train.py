@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from ddnerf.comm.exchange import HEADER_BYTES
+from ddnerf.comm import HEADER_BYTES
 
 REPO = Path(__file__).resolve().parents[2]
 TINY_RUN = [

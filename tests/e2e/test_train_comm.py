@@ -7,7 +7,7 @@ import json
 import pytest
 from test_train import TINY, metrics, run
 
-from ddnerf.comm.exchange import HEADER_BYTES
+from ddnerf.comm import HEADER_BYTES
 
 TWO = ["agents=2", "train.rounds=8", "train.log_every=2"]
 

@@ -10,8 +10,9 @@ from test_reliability import TORCHRUN_RESTART, results
 from test_train import TINY, metrics, run
 
 from ddnerf import checkpoint
+from ddnerf.comm import HEADER_BYTES
 from ddnerf.comm.codecs import CodecSpec, wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES, link_delay
+from ddnerf.comm.exchange import link_delay
 
 pytestmark = pytest.mark.slow
 

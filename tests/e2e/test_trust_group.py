@@ -9,9 +9,8 @@ import pytest
 import torch
 from gloo import run_group
 
-from ddnerf.comm import auth
-from ddnerf.comm import dist as ddist
-from ddnerf.comm.exchange import FORGED, GlooExchange, PeerRefused
+from ddnerf.comm import GlooExchange, PeerRefused, auth, checkin
+from ddnerf.comm.message import FORGED
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
@@ -61,17 +60,17 @@ def _forged_entries(rank: int, world_size: int, key: str | None) -> dict:
     until the timeout. The key stops forgeries, not a denial of service.)"""
     if rank == 0:
         forged = auth.Signer(OTHER)
-        ddist._store.set("stopped", "agent 1: forged stop")
-        ddist._store.set("stopped/1", forged.sign_entry("stopped/1", "agent 1: forged stop"))
+        checkin._store.set("stopped", "agent 1: forged stop")
+        checkin._store.set("stopped/1", forged.sign_entry("stopped/1", "agent 1: forged stop"))
         for n in range(1, 4):
-            ddist._store.set(f"checkin/{n}/2", "1")
+            checkin._store.set(f"checkin/{n}/2", "1")
     ex = GlooExchange(build_graph(TopologyConfig(name="ring"), world_size), rank, timeout_s=20)
     ex.configure(CommConfig(secret_file=key, timeout_s=20))  # after the forgeries (a barrier)
     try:
         for n in range(1, 4):
             if rank == 1:  # late, so that the others are waiting when they read the store
                 time.sleep(1.0)
-            ddist.checkin(20, f"meeting {n}")
+            checkin.checkin(20, f"meeting {n}")
     except Exception as e:
         return {"error": str(e)}
     got = ex.exchange(torch.full((4,), float(rank)), 0)

@@ -8,7 +8,7 @@ import pytest
 import quadratic
 from test_wire import ALGO
 
-from ddnerf.comm.exchange import LoopbackHub
+from ddnerf.comm import LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import TopologyConfig, build_graph
 

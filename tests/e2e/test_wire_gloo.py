@@ -7,8 +7,9 @@ import torch
 from gloo import run_group
 from test_wire import LINE, LOSSY, ROUNDS, P, _timed, compressed_agent, message
 
+from ddnerf.comm import HEADER_BYTES, GlooExchange, LoopbackHub
 from ddnerf.comm.codecs import CodecSpec, wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES, GlooExchange, LoopbackHub, link_delay
+from ddnerf.comm.exchange import link_delay
 from ddnerf.comm.schedule import CommConfig
 
 

@@ -7,8 +7,8 @@ import time
 
 import torch.distributed as dist
 
-from ddnerf.comm.dist import agree_attempt
-from ddnerf.comm.exchange import PeerTimeout
+from ddnerf.comm import PeerTimeout
+from ddnerf.comm.rendezvous import agree_attempt
 
 
 def attempt(store, ranks, world: int = 3, timeout_s: float = 20.0, delays=None) -> dict:

@@ -8,8 +8,8 @@ import os
 import pytest
 import torch
 
-from ddnerf.comm import auth
-from ddnerf.comm.exchange import FORGED, HEADER_BYTES, LoopbackHub, PeerRefused
+from ddnerf.comm import HEADER_BYTES, LoopbackHub, PeerRefused, auth
+from ddnerf.comm.message import FORGED
 from ddnerf.comm.schedule import CommConfig
 from ddnerf.comm.topology import TopologyConfig, build_graph
 

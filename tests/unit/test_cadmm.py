@@ -10,7 +10,7 @@ from quadratic import problem
 
 from ddnerf.algorithms import AlgorithmConfig, CADMMConfig
 from ddnerf.algorithms.cadmm import dual_update, penalty_grad, penalty_value
-from ddnerf.comm.exchange import LoopbackHub
+from ddnerf.comm import LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 ALGO = CADMMConfig(

@@ -11,8 +11,8 @@ from quadratic import make_agent, trajectory
 
 from ddnerf import checkpoint
 from ddnerf.algorithms import CADMMConfig, DSGDConfig, DSGTConfig
+from ddnerf.comm import LoopbackHub
 from ddnerf.comm.codecs import CodecSpec
-from ddnerf.comm.exchange import LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import TopologyConfig, build_graph
 from ddnerf.models import NeRFConfig, build_model

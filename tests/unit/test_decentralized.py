@@ -10,7 +10,7 @@ import numpy as np
 from quadratic import make_agent, trajectory
 
 from ddnerf.algorithms import AlgorithmConfig, CADMMConfig, DSGDConfig, DSGTConfig
-from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub
+from ddnerf.comm import HEADER_BYTES, LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import TopologyConfig, build_graph
 

@@ -9,8 +9,8 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from ddnerf.comm.dist import DistInfo, choose_device, use_device
-from ddnerf.comm.exchange import host_empty, to_host
-from ddnerf.config import TrainConfig, check_device, register, to_config
+from ddnerf.comm.gloo import host_empty, to_host
+from ddnerf.config import Resolved, TrainConfig, check_device, register, to_config
 from ddnerf.data.rays import RayBatcher
 from ddnerf.data.views import Views
 from ddnerf.train import CONF_DIR
@@ -104,7 +104,8 @@ def test_same_batches_whatever_the_device_argument():
 def test_default_run_is_the_fast_field_with_its_step_sizes():
     cfg = composed()
     assert cfg.model.name == "fast" and cfg.train.device == "auto"
-    assert (cfg.algorithm.lr, cfg.algorithm.lr_final, cfg.algorithm.rho) == (1e-2, 1e-3, 1e-4)
+    rho = Resolved.of(cfg, cfg.train.rounds).rho
+    assert (cfg.algorithm.lr, cfg.algorithm.lr_final, rho) == (1e-2, 1e-3, 1e-4)
 
 
 @pytest.mark.parametrize(

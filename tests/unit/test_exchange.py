@@ -5,14 +5,10 @@ import socket
 import pytest
 import torch
 
+from ddnerf.comm import HEADER_BYTES, ByteLedger, GlooExchange, LoopbackHub
 from ddnerf.comm import dist as ddist
-from ddnerf.comm.exchange import (
-    HEADER_BYTES,
-    ByteLedger,
-    GlooExchange,
-    LoopbackHub,
-    message_problem,
-)
+from ddnerf.comm.message import message_problem
+from ddnerf.comm.rendezvous import name_agents
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
 ROUNDS = 3
@@ -194,4 +190,4 @@ def test_init_group_rejects_bad_rank(tmp_path):
 
 
 def test_missing_agents_are_named_in_one_phrase():
-    assert ddist._names([2]) == "agent 2" and ddist._names([1, 3]) == "agents 1, 3"
+    assert name_agents([2]) == "agent 2" and name_agents([1, 3]) == "agents 1, 3"

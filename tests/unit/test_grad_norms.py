@@ -9,7 +9,7 @@ import torch
 from ddnerf.algorithms import ALGORITHMS
 from ddnerf.algorithms.base import Algorithm, layer_norms
 from ddnerf.algorithms.config import AlgorithmConfig
-from ddnerf.comm.exchange import LoopbackHub
+from ddnerf.comm import LoopbackHub
 from ddnerf.comm.topology import Graph
 from ddnerf.models import NeRFConfig, build_model, density_layers
 

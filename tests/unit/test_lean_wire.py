@@ -13,6 +13,7 @@ import torch
 import zstandard
 
 from ddnerf.algorithms import CADMMConfig
+from ddnerf.comm import HEADER_BYTES, LoopbackHub
 from ddnerf.comm.codecs import (
     CodecError,
     CodecSpec,
@@ -22,7 +23,6 @@ from ddnerf.comm.codecs import (
     wire_bytes,
 )
 from ddnerf.comm.codecs.trigger import max_change, relative_change
-from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
 from ddnerf.eval.traffic import break_even, break_even_table, format_break_even, paper_scale

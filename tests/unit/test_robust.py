@@ -10,7 +10,7 @@ from quadratic import problem
 
 from ddnerf.algorithms import CADMMConfig
 from ddnerf.algorithms import robust as rb
-from ddnerf.comm.exchange import LoopbackHub
+from ddnerf.comm import LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 from ddnerf.faults import BYZANTINE, FaultConfig, Faults, byzantine_message
 

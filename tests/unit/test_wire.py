@@ -9,8 +9,9 @@ import quadratic
 import torch
 
 from ddnerf.algorithms import CADMMConfig, DSGDConfig
+from ddnerf.comm import HEADER_BYTES, LoopbackHub
 from ddnerf.comm.codecs import CodecSpec, wire_bytes
-from ddnerf.comm.exchange import HEADER_BYTES, LoopbackHub, link_delay
+from ddnerf.comm.exchange import link_delay
 from ddnerf.comm.schedule import CommConfig, CommSchedule
 from ddnerf.comm.topology import Graph, TopologyConfig, build_graph
 
