@@ -1,11 +1,14 @@
 # @package _global_
-# RGB-D mapping of any Replica-layout folder, or of a generated apartment (the default):
+# RGB-D mapping of a generated apartment (the default), any Replica-layout folder, or robots' bags:
 #   python -m ddnerf.train +experiment=apartment                     # a generated apartment
 #   python -m ddnerf.train +experiment=apartment dataset=replica dataset.root=DIR dataset.gt_mesh=MESH
+#   python -m ddnerf.train +experiment=apartment dataset=rosbag dataset.bags=[A,B,C] \
+#       dataset.depth_topic=DEPTH dataset.pose_topic=POSE            # one bag per robot
 # Nothing here is set per scene: the scene box comes from the depth maps, the round budget
 # from the frame count (train.rounds=null: until every robot's last frame has arrived, then
 # as many rounds again on every frame held), and each trajectory holds out its own frames
-# (dataset.trajectories: one per robot). Every frame stays a keyframe and the truncation is
+# (dataset.trajectories: one per robot, which every sequence reader takes: an apartment's
+# robots, a Replica folder's parts, a rosbag team's bags). Every frame stays a keyframe and the truncation is
 # 5 cm: benchmarks/mapping.py undoes each choice on the server over the apartment family.
 defaults:
   - override /dataset: apartment

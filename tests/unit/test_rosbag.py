@@ -85,6 +85,26 @@ def test_three_bags_of_three_storages_equal_the_replica_reader(room, replica, tm
     assert (scene.train.file_bytes > 24 * 18 * 4).all()  # colour + float32 depth messages
 
 
+def test_each_trajectory_holds_out_its_own_frames(room, tmp_path):
+    """dataset.trajectories (the mapping preset's one per robot): each bag, or each of T equal
+    parts of one bag, holds out its own frames 0, k, 2k, ..., as the Replica reader does."""
+    spec = BagSpec("ros1", "rgb8")
+    bags = [write_room_bag(tmp_path / f"r{t}.bag", room, range(8 * t, 8 * t + 8), spec)
+            for t in range(3)]
+    one = write_room_bag(tmp_path / "all.bag", room, range(24), spec)
+    want_train, want_test = load_replica(room, hold_every=3, trajectories=3)
+    per_bag = read_bags(settings(bags, hold_every=3, trajectories=3))
+    for scene in (per_bag, read_bags(settings([one], hold_every=3, trajectories=3))):
+        # 8 frames a trajectory, k = 3: frames 0, 3, 6 of each are test views, 5 train
+        assert (len(scene.train), len(scene.test)) == (15, 9)
+        np.testing.assert_array_equal(scene.train.depths, want_train.depths)
+        np.testing.assert_array_equal(scene.test.depths, want_test.depths)
+    assert per_bag.segments == [(0, 5), (5, 10), (10, 15)]
+    assert len(read_bags(settings(bags, hold_every=3)).test) == 8  # null: 0, 3, ..., 21 of all
+    with pytest.raises(DatasetError, match="8 frame.s. cannot make dataset.trajectories=9"):
+        read_bags(settings([bags[0]], trajectories=9))
+
+
 def test_room_bags_command_writes_one_bag_per_robot(tmp_path, capsys):
     assert main(["room-bags", str(tmp_path / "out"), "--width", "16", "--frames", "4"]) == 0
     bags = sorted((tmp_path / "out" / "bags").iterdir())
@@ -348,6 +368,9 @@ def test_agents_must_equal_the_number_of_bags():
         ({"color_topic": ""}, "dataset.color_topic=''"),
         ({"pose_topic": ""}, "dataset.pose_topic='' must be null or a name"),
         ({"info_topic": "/cam", "depth_topic": "/cam"}, "pose_topic must differ"),
+        ({"bags": ["a", "b"], "trajectories": 3},
+         "dataset.trajectories=3 must be null or 2, the number of bags"),
+        ({"trajectories": 0}, "dataset.trajectories=0 must be null or >= 1"),
     ],
 )
 def test_settings_name_the_bad_field(kw, field):

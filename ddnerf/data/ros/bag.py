@@ -23,7 +23,10 @@ d x d blocks, depth of the pixel nearest each block's centre, intrinsics
 Several bags: bag b's frames follow bag b − 1's. Frames 0, k, 2k, ... of that whole sequence
 (k = ``hold_every``) are the test split, as ``replica`` does for one sequence, and
 ``BagScene.segments[b]`` is bag b's [start, end) range of the training split: agent b reads bag
-b (``bag_parts``). All bags' poses must be in one shared world frame.
+b (``bag_parts``). All bags' poses must be in one shared world frame. With ``trajectories`` set,
+each trajectory holds out its own frames 0, k, 2k, ... instead
+(``partition.hold_out_by_trajectory``): each bag is one, or one bag is T of equal length one
+after another, as ``replica`` splits a sequence.
 """
 
 from __future__ import annotations
@@ -36,8 +39,8 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from ddnerf.data.config import DatasetConfig, HoldOut, NearFar
-from ddnerf.data.partition import hold_out
+from ddnerf.data.config import DatasetConfig, HoldOut, NearFar, is_int
+from ddnerf.data.partition import hold_out, hold_out_by_trajectory, trajectory_labels
 from ddnerf.data.ros.frames import BagFrames, read_bag
 from ddnerf.data.ros.poses import OPTICAL_TO_BLENDER
 from ddnerf.data.ros.topics import BagTopics, is_number
@@ -58,6 +61,10 @@ class RosbagConfig(DatasetConfig, NearFar, HoldOut, BagTopics):
             With several, agent i reads entry i (their number must equal the agents); a single
             bag is split among the agents by ``dataset.partition``.
         gt_mesh: ground-truth mesh (PLY/OBJ) for the mesh metrics of RGB-D mapping.
+        trajectories: null holds out frames 0, k, 2k, ... of all bags' frames in order; T makes
+            each robot's trajectory hold out its own frames, so every robot keeps exactly its
+            trajectory's training frames: with several bags T is their number (each bag one
+            trajectory), one bag is T trajectories of equal length one after another.
     """
 
     NEEDS_ROOT: ClassVar[bool] = False
@@ -67,11 +74,16 @@ class RosbagConfig(DatasetConfig, NearFar, HoldOut, BagTopics):
     far: float = 12.0
     bags: list[str] = field(default_factory=list)
     gt_mesh: str | None = None
+    trajectories: int | None = None
 
     def check(self) -> None:
         if isinstance(self.bags, str) or not self.bags:
             raise ValueError(f"dataset.bags={self.bags!r} must be a non-empty list of bag paths")
         self.bags = [str(b) for b in self.bags]
+        t, count = self.trajectories, len(self.bags)
+        if t is not None and (not is_int(t) or t < 1 or (count > 1 and t != count)):
+            need = f"{count}, the number of bags (one trajectory each)" if count > 1 else ">= 1"
+            raise ValueError(f"dataset.trajectories={t!r} must be null or {need}")
         self.check_topics()
 
 
@@ -129,6 +141,23 @@ def _views(idx: np.ndarray, bags: list[BagFrames], names: list[str], s: RosbagCo
     )
 
 
+def _hold_out(s: RosbagConfig, counts: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """(train, test) indices into all bags' frames: over the whole sequence, or per trajectory
+    (``RosbagConfig.trajectories``)."""
+    if s.trajectories is None:
+        return hold_out(sum(counts), s.hold_every)
+    if len(counts) > 1:
+        labels = np.repeat(np.arange(len(counts)), counts)
+    elif not s.trajectories <= counts[0]:
+        raise DatasetError(
+            f"{s.bags[0]}: {counts[0]} frame(s) cannot make "
+            f"dataset.trajectories={s.trajectories} trajectories"
+        )
+    else:
+        labels = trajectory_labels(counts[0], s.trajectories)
+    return hold_out_by_trajectory(labels, s.hold_every)
+
+
 def read_bags(s: RosbagConfig) -> BagScene:
     """Every bag of ``s.bags`` as (train, test) views with each bag's segment (module doc).
 
@@ -144,7 +173,7 @@ def read_bags(s: RosbagConfig) -> BagScene:
         )
         raise DatasetError(f"dataset.bags: the downscaled images differ in size ({sizes})")
     counts = [len(b.stamps) for b in bags]
-    train, test = hold_out(sum(counts), s.hold_every)
+    train, test = _hold_out(s, counts)
     if len(train) == 0:
         raise DatasetError(
             f"{s.bags[0]}: {sum(counts)} frame(s) leave no training view with "
