@@ -107,6 +107,8 @@ def test_track_exact_nearest_and_duplicate_stamps():
     np.testing.assert_allclose(track.at(5, 5), rigid(45, 0.5), atol=1e-12)
     np.testing.assert_allclose(track.at(13, 3), rigid(90, 1))  # past the end: the nearest
     assert track.at(14, 3) is None and track.at(5, 4) is None
+    empty = Track([], [])  # a pose topic without messages: no pose at any stamp
+    assert len(empty) == 0 and empty.at(0, 10**9) is None
 
 
 def tf_message(parent: str, child: str, t: np.ndarray, stamp: int = 0) -> NS:

@@ -380,6 +380,20 @@ def test_settings_name_the_bad_field(kw, field):
         RosbagConfig(**base)
 
 
+@pytest.mark.parametrize("storage", ["ros1", "mcap"])
+def test_a_pose_topic_without_messages_names_the_bag_and_topic(tmp_path, storage):
+    bag = tmp_path / ("empty.bag" if storage == "ros1" else "empty")
+    w = BagWriter(bag, storage)
+    w.write(INFO, "sensor_msgs/msg/CameraInfo", T0, w.msgs.info(T0, room_camera_16()))
+    w.connect(POSE, "geometry_msgs/msg/PoseStamped")  # the topic is there, with no message
+    image = np.full((12, 16, 3), 128, dtype=np.uint8)
+    w.write(COLOR, "sensor_msgs/msg/Image", T0, w.msgs.image(T0, image, "rgb8"))
+    w.close()
+    with pytest.raises(DatasetError) as err:
+        read_bags(settings([bag], depth_topic=None))
+    assert _one_line(err) == f"{bag}: {POSE}: no pose messages on the topic"
+
+
 def test_zero_quaternion_names_the_topic_and_stamp(tmp_path):
     w = BagWriter(tmp_path / "q.bag", "ros1")
     w.write(INFO, "sensor_msgs/msg/CameraInfo", T0, w.msgs.info(T0, room_camera_16()))

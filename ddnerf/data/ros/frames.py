@@ -112,6 +112,8 @@ def pose_source(msgs: BagMessages, s: BagTopics) -> Callable[[int], np.ndarray |
         world = s.world_frame.lstrip("/")
         _check_frames(msgs, {"world_frame": world, "camera_frame": camera})
         return lambda t: msgs.tf.lookup(world, camera, t, max_dt_ns)
+    if not msgs.poses:
+        raise DatasetError(f"{msgs.path}: {s.pose_topic}: no pose messages on the topic")
     track = Track([t for t, _ in msgs.poses], [m for _, m in msgs.poses])
     if s.pose_frame is not None:
         body = s.pose_frame.lstrip("/")

@@ -73,7 +73,7 @@ class Track:
     def __init__(self, stamps: list[int], matrices: list[np.ndarray]) -> None:
         order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
         t = np.asarray(stamps, dtype=np.int64)[order]
-        keep = np.append(t[1:] != t[:-1], True)
+        keep = np.append(t[1:] != t[:-1], True) if len(t) else np.zeros(0, dtype=bool)
         self.stamps = t[keep]
         self.matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 4, 4)[order][keep]
         self.rotations = Rotation.from_matrix(self.matrices[:, :3, :3]) if len(t) else None
