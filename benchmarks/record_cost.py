@@ -45,7 +45,7 @@ def one_case(width: int, height: int, quality: int, agents: int, frames: int) ->
         run_dir = Path(tmp)
         recorders = []
         for rank in range(agents):
-            rec = build_recorder(RecordSettings("rerun", jpeg_quality=quality))
+            rec = build_recorder(RecordSettings("rerun", record_jpeg_quality=quality))
             rec.open(run_dir, rank, agents)
             recorders.append(rec)
         t0 = time.perf_counter()

@@ -25,7 +25,7 @@ from ddnerf import checkpoint
 from ddnerf.config import to_config
 from ddnerf.data import load_dataset
 from ddnerf.faults import Faults
-from ddnerf.tasks import TASKS
+from ddnerf.tasks import TASKS, Partition
 
 aten = torch.ops.aten
 
@@ -49,12 +49,11 @@ def agent0_step(run_dir: Path):
     results = json.loads((run_dir / "results.json").read_text())
     cfg = to_config(results["config"])
     train, _ = load_dataset(cfg.dataset, run_dir / "data")
-    parts = [[train.names.index(n) for n in a["train_views"]] for a in results["per_agent"]]
     model = checkpoint.load_model(checkpoint.agent_path(run_dir, cfg.train.rounds, 0))
     threads = max(1, torch.get_num_threads() // max(results["agents"], 1))
     gen = torch.Generator().manual_seed(1)
     task = TASKS[cfg.task](cfg, 0)
-    views = task.prepare(train, parts, run_dir / "data")
+    views = task.prepare(train, Partition.of_run(cfg, train, 0), run_dir / "data")
     task.start_round(cfg.train.rounds - 1)  # an online run's last round: every frame held
     return model, task.loss_fn(model, views, gen, Faults(cfg.fault, 0)), threads
 

@@ -29,9 +29,8 @@ from ddnerf.algorithms.base import NonFiniteLoss
 from ddnerf.comm import GlooExchange, PeerError, dist
 from ddnerf.comm.checkin import announce_stop, checkin
 from ddnerf.comm.schedule import build_schedule
-from ddnerf.config import Config
+from ddnerf.config import Config, Resolved
 from ddnerf.data import load_dataset, prepare_scene
-from ddnerf.data.partition import agent_parts
 from ddnerf.eval.metrics import consensus_distance
 from ddnerf.eval.report import MetricsLog
 from ddnerf.eval.traffic import raw_data_cost
@@ -40,7 +39,7 @@ from ddnerf.models import build_model, density_layers
 from ddnerf.models.hashgrid_kernel import flush_denormal_in_pool
 from ddnerf.outputs import write_outputs
 from ddnerf.state import TIMES, AgentRun, Setup
-from ddnerf.tasks import TASKS
+from ddnerf.tasks import TASKS, Partition
 
 log = logging.getLogger("ddnerf")
 
@@ -162,15 +161,17 @@ def _try(fn):
 def _setup(cfg: Config, info: dist.DistInfo, data_dir: Path) -> Setup:
     train, test = load_dataset(cfg.dataset, data_dir)
     n = info.world_size
-    parts = agent_parts(train, n, cfg.dataset.partition)
+    partition = Partition.of_run(cfg, train, info.rank)
+    parts = [partition.views_of(rank) for rank in range(n)]
     names = [[train.names[i] for i in idx] for idx in parts]
     talks = ALGORITHMS[cfg.algorithm.name].communicates
     trajectories = [train.centers[idx] for idx in parts]  # capture order: each robot's path
     schedule = build_schedule(cfg.topology, cfg.comm, n, cfg.seed, trajectories, talks)
     task = TASKS[cfg.task](cfg, info.rank, info.device)
-    task.recorder = record.build_recorder(cfg.train.record_settings())  # a missing extra: exit 2
-    mine = task.prepare(train, parts, data_dir)
-    return Setup(mine, test, schedule, names, raw_data_cost(train), task)
+    task.recorder = record.build_recorder(cfg.train)  # a missing extra: exit 2
+    mine = task.prepare(train, partition, data_dir)
+    resolved = Resolved.of(cfg, task.rounds)
+    return Setup(mine, test, schedule, names, raw_data_cost(train), task, resolved)
 
 
 def _topology_name(cfg: Config, algo: Algorithm) -> str:
@@ -186,8 +187,9 @@ def _build(
     exchange = GlooExchange(setup.schedule.potential, info.rank, timeout_s=cfg.comm.timeout_s)
     exchange.configure(cfg.comm)
     exchange.outgoing = faults.outgoing
-    cls = ALGORITHMS[cfg.algorithm.name]
-    algo = cls(cfg.algorithm, model, loss_fn, exchange, cfg.train.rounds, setup.schedule)
+    cls, resolved = ALGORITHMS[cfg.algorithm.name], setup.resolved
+    options = {} if resolved.rho is None else {"rho": resolved.rho}
+    algo = cls(cfg.algorithm, model, loss_fn, exchange, resolved.rounds, setup.schedule, **options)
     algo.watch(density_layers(model))
     return AgentRun(cfg, info, run_dir, setup, algo, gen, faults, t_start)
 
@@ -271,7 +273,7 @@ def _stop_non_finite(run: AgentRun, err: NonFiniteLoss) -> None:
 def _train(run: AgentRun, start: int) -> None:
     """The round loop, from round ``start`` to the end; checkpoints along the way."""
     cfg, info, algo, setup = run.cfg, run.info, run.algo, run.setup
-    rounds, every = cfg.train.rounds, cfg.train.checkpoint_every
+    rounds, every = setup.resolved.rounds, cfg.train.checkpoint_every
     path = run.run_dir / "metrics.jsonl"
     metrics = MetricsLog(path, keep_through=start if start else None) if info.is_main else None
     bar = tqdm(

@@ -8,7 +8,8 @@ Layout in the run folder::
     stopped.json                            written when an agent stopped on a non-finite loss
 
 A file holds the format version, what it belongs to (agents, algorithm, model and its parameter
-count, the agent's rank), the round, the algorithm's state (Θ, duals or trackers, optimiser
+count, the agent's rank), the config and what the run resolved from it (``config.Resolved``:
+its rounds and ρ), the round, the algorithm's state (Θ, duals or trackers, optimiser
 state, step count), the random-number generators, the byte ledger and the metric
 accumulators: enough to continue bit for bit. Files are written to a temporary name, flushed
 and renamed, so a crash mid-write never leaves a corrupt checkpoint under a real name. They

@@ -1,150 +1,40 @@
 """The top-level run configuration: one schema that Hydra fills from ``conf/``.
 
-Each component's schema lives next to the component. The ``dataset``, ``model`` and
-``algorithm`` groups hold one of several kinds, each with its own schema, found through that
-kind's registry (``data.DATASETS``, ``models.FIELDS``, ``algorithms.ALGORITHMS``) by the key that
-names it (``dataset.name``, ``model.kind``, ``algorithm.name``). Each ``conf/<group>/*.yaml``
-preset starts from its kind's schema (``schema_<kind>`` in Hydra's config store), so a key that
+Each component's schema lives next to the component. The ``dataset``, ``model``, ``algorithm``
+and ``topology`` groups hold one of several kinds, each with its own schema, found through that
+kind's registry (``data.DATASETS``, ``models.FIELDS``, ``algorithms.ALGORITHMS``,
+``comm.topology_config.TOPOLOGY_SCHEMAS``) by the key that names it (``dataset.name``,
+``model.kind``, ``algorithm.name``, ``topology.name``). Each ``conf/<group>/*.yaml`` preset
+starts from its kind's schema (``schema_<kind>`` in Hydra's config store), so a key that
 is not a setting of the chosen kind is refused, with one line naming the key, the kind and its
-settings, before any agent starts; every value is validated too.
+settings, before any agent starts; every value is validated too. The ``train`` keys that only
+RGB-D mapping reads are refused in a run of another task unless left at their defaults.
+
+A validated ``Config`` is read-only (``ddnerf.frozen``); what a run derives from it and its
+data (the round budget, C-ADMM's ρ) is a ``Resolved``, recorded beside it.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
-import torch
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING, DictConfig, OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
 
-from ddnerf.algorithms import ALGORITHMS
+from ddnerf.algorithms import ALGORITHMS, Role
 from ddnerf.algorithms.cadmm import CADMMConfig
 from ddnerf.comm.schedule import CommConfig
-from ddnerf.comm.topology import TopologyConfig
+from ddnerf.comm.topology_config import TOPOLOGY_SCHEMAS, TopologyConfig
 from ddnerf.data import DATASETS, ProceduralConfig
 from ddnerf.faults import FaultConfig
+from ddnerf.frozen import freeze
 from ddnerf.models import FIELDS, NeRFConfig
+from ddnerf.train_config import DEVICES, TrainConfig, check_device
 
-
-@dataclass
-class TrainConfig:
-    """The training loop.
-
-    Attributes:
-        rounds: K, communication rounds. Every agent takes rounds × algorithm.primal_steps
-            optimiser steps. Null (online RGB-D mapping only): as many rounds as the longest
-            trajectory needs for its last frame to arrive (``frames_per_round`` per round),
-            then ``after_arrival`` times as many again.
-        after_arrival: with ``rounds`` null, the rounds that go on training on every frame
-            held after the last one arrived, as a multiple of the rounds they took to arrive
-            (>= 0; e.g. 1 doubles the run).
-        batch_rays: rays per optimiser step per agent.
-        log_every: rounds between lines in metrics.jsonl (loss, consensus distance, bytes, time).
-        eval_every: rounds between test-view evaluations during training (0: only at the end).
-        threads: torch threads per agent; null gives each agent its share of the machine's cores
-            (cores // agents on this machine, at least 1), so agents do not oversubscribe.
-        progress: show a progress bar on rank 0.
-        timeout_s: seconds the group's set-up and final evaluation may wait for a slow agent
-            before the run fails (waits for neighbours during training: ``comm.timeout_s``).
-        checkpoint_every: rounds between checkpoints (0: none but the final one). A run started
-            in a run folder that holds checkpoints resumes from the newest round every agent
-            has (``ddnerf.checkpoint``).
-        mode: ``offline``, every agent holds all of its frames from the start, or ``online``,
-            frames arrive along each trajectory, ``frames_per_round`` per round
-            (``data.stream``; RGB-D mapping with ``model=sdf``).
-        frames_per_round: online: F, frames of each trajectory that arrive per round (paper: 5);
-            with ``round_s``, the newest F frames held are the current window.
-        round_s: online, for frames with stamps (bags): one round stands for this many seconds
-            of recording and frames arrive at the pace they were recorded; null: F per round.
-        keyframe_every: online: every such frame received is a keyframe.
-        current_fraction: online: share of each batch's rays drawn from the newest F frames;
-            the rest come from the keyframes.
-        record: a visual record of the run, a key of ``record.RECORDERS``: ``none``,
-            ``rerun`` (``record.rrd`` in the run folder; extra ``ddnerf[viz]``) or
-            ``tensorboard`` (extra ``ddnerf[tensorboard]``); docs/watching.md.
-        record_jpeg_quality: rerun: JPEG quality of recorded frames and renders (0: raw).
-        record_world_up: the world axis that points up in the recording's 3-D view.
-        device: where each agent's model, rays, samplers and occupancy grid live: ``auto``
-            (``cuda:<local_rank mod GPUs>`` where CUDA is available, else the CPU), ``cpu``, or
-            ``cuda`` (refused, before any agent starts, on a machine without CUDA). Messages
-            always travel through host memory, as gloo sends from there.
-    """
-
-    rounds: int | None = 150
-    after_arrival: float = 0.0
-    batch_rays: int = 1024
-    log_every: int = 10
-    eval_every: int = 0
-    threads: int | None = None
-    progress: bool = True
-    timeout_s: float = 600.0
-    checkpoint_every: int = 50
-    mode: str = "offline"
-    frames_per_round: int = 5
-    round_s: float | None = None
-    keyframe_every: int = 5
-    current_fraction: float = 0.5
-    record: str = "none"
-    record_jpeg_quality: int = 90
-    record_world_up: str = "+z"
-    device: str = "auto"
-
-    def __post_init__(self) -> None:
-        for name in ("rounds", "batch_rays", "log_every"):
-            if name == "rounds" and self.rounds is None:
-                continue
-            if getattr(self, name) < 1:
-                raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
-        if self.eval_every < 0:
-            raise ValueError(f"train.eval_every={self.eval_every} must be >= 0")
-        if isinstance(self.after_arrival, bool) or not 0.0 <= self.after_arrival < math.inf:
-            raise ValueError(f"train.after_arrival={self.after_arrival!r} must be a number >= 0")
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"train.threads={self.threads} must be >= 1 or null")
-        if not 0 < self.timeout_s < 1e9:
-            raise ValueError(f"train.timeout_s={self.timeout_s} must be a finite number > 0")
-        if self.checkpoint_every < 0:
-            raise ValueError(f"train.checkpoint_every={self.checkpoint_every} must be >= 0")
-        if self.mode not in ("offline", "online"):
-            raise ValueError(f"train.mode={self.mode!r} must be offline or online")
-        for name in ("frames_per_round", "keyframe_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"train.{name}={getattr(self, name)} must be >= 1")
-        if self.round_s is not None and not 0.0 < self.round_s < math.inf:
-            raise ValueError(f"train.round_s={self.round_s} must be null or a number > 0")
-        if not 0.0 <= self.current_fraction <= 1.0:
-            raise ValueError(f"train.current_fraction={self.current_fraction} must be in [0, 1]")
-        self.record_settings()  # checks the names (the package is checked at set-up)
-        check_device(self.device, torch.cuda.is_available())
-
-    def record_settings(self):
-        """The recorder's settings (``record.RecordSettings``)."""
-        from ddnerf.record import RecordSettings
-
-        return RecordSettings(self.record, self.record_jpeg_quality, self.record_world_up)
-
-
-DEVICES = ("auto", "cpu", "cuda")
-"""The choices of ``train.device``."""
-
-
-def check_device(device: str, cuda_available: bool) -> None:
-    """Refuses a ``train.device`` that is not one of ``DEVICES``, or ``cuda`` without CUDA.
-
-    Raises:
-        ValueError: one line naming the setting and its value.
-    """
-    if device not in DEVICES:
-        raise ValueError(f"train.device={device!r} must be one of {', '.join(DEVICES)}")
-    if device == "cuda" and not cuda_available:
-        raise ValueError(
-            f"train.device=cuda but CUDA is not available here (torch {torch.__version__}); "
-            "use train.device=auto or train.device=cpu"
-        )
+__all__ = ["DEVICES", "Config", "Resolved", "TrainConfig", "check_device", "register", "to_config"]
 
 
 DEFAULT_AGENTS = 3
@@ -180,8 +70,6 @@ class Config:
             self.agents = DEFAULT_AGENTS
         if self.agents < 1:
             raise ValueError(f"agents={self.agents} must be >= 1")
-        if getattr(self.algorithm, "rho", 0.0) is None:  # C-ADMM's ρ of the field's kind
-            self.algorithm.rho = type(self.model).RHO
         if self.fault.any and self.fault.rank >= self.num_agents:
             raise ValueError(
                 f"fault.rank={self.fault.rank} is not an agent of this run "
@@ -192,22 +80,35 @@ class Config:
                 "comm.overlap=true needs an algorithm that can use one-round-old weights "
                 "(cadmm or dsgd); DSGT's gradient tracking needs this round's values"
             )
-        if self.train.mode == "online" and self.task != "mapping":
-            raise ValueError(
-                "train.mode=online streams RGB-D frames for RGB-D mapping (model=sdf); "
-                f"model={self.model.name} trains offline"
-            )
+        self._refuse_settings_of_other_tasks()
         views = self.dataset.num_views
         if views is not None and views < self.num_agents:
             raise ValueError(
                 f"dataset.num_views={views} is fewer than the {self.num_agents} agents: "
                 "every agent needs at least one view"
             )
+        freeze(self)  # validated: read-only from here on (derived values: ``Resolved``)
+
+    def _refuse_settings_of_other_tasks(self) -> None:
+        """A ``train`` key that only another task reads (``train_config.MAPPING``) is refused
+        unless it is at its default, so it never passes unread."""
+        for f in dataclasses.fields(TrainConfig):
+            task, value = f.metadata.get("task"), getattr(self.train, f.name)
+            if task not in (None, self.task) and value != f.default:
+                raise ValueError(
+                    f"train.{f.name}={value} is read by RGB-D {task} only (model=sdf); "
+                    f"model={self.model.name} trains a {self.task} field"
+                )
+
+    @property
+    def role(self) -> Role:
+        """What the algorithm makes of the team (``algorithms.Role``)."""
+        return ALGORITHMS[self.algorithm.name].role
 
     @property
     def num_agents(self) -> int:
-        """Agents that actually run: one for centralized training."""
-        return 1 if self.algorithm.name == "centralized" else self.agents
+        """Agents that actually run: one, the server, for centralized training."""
+        return 1 if self.role is Role.SERVER else self.agents
 
     @property
     def task(self) -> str:
@@ -215,10 +116,45 @@ class Config:
         return type(self.model).TASK
 
 
+@dataclass(frozen=True)
+class Resolved:
+    """The values a run derives from its validated config and its data, kept beside the config
+    (which never changes once validated) and recorded with it: results.json's and every
+    checkpoint's ``resolved``.
+
+    Attributes:
+        rounds: K, the rounds the run trains: ``train.rounds``, or with it null (online RGB-D
+            mapping) the rounds its frames take to arrive, and ``train.after_arrival`` times as
+            many again (``tasks.MappingTask``).
+        rho: C-ADMM's ρ at the first round: ``algorithm.rho``, or with it null the field kind's
+            (``ModelConfig.RHO``); None for an algorithm without one.
+    """
+
+    rounds: int
+    rho: float | None = None
+
+    @classmethod
+    def of(cls, cfg: Config, rounds: int) -> Resolved:
+        """The resolved values of ``cfg``, with the task's round budget ``rounds``."""
+        rho = getattr(cfg.algorithm, "rho", None)
+        if hasattr(cfg.algorithm, "rho") and rho is None:
+            rho = type(cfg.model).RHO
+        return cls(rounds=rounds, rho=rho)
+
+    def record(self, cfg: Config) -> dict[str, Any]:
+        """``cfg`` as plain dicts with the resolved values in place of the nulls they resolve:
+        the config as the run used it (results.json's and every checkpoint's ``config``)."""
+        out = OmegaConf.to_container(OmegaConf.structured(cfg))
+        out["train"]["rounds"] = self.rounds
+        if self.rho is not None:
+            out["algorithm"]["rho"] = self.rho
+        return out
+
+
 GROUPS = ("dataset", "model", "algorithm", "topology", "comm", "train", "fault")
 """The config groups: each a mapping of settings with its schema."""
 
-KINDED = {"dataset": "name", "model": "kind", "algorithm": "name"}
+KINDED = {"dataset": "name", "model": "kind", "algorithm": "name", "topology": "name"}
 """The groups that hold one of several kinds -> the key that names the kind."""
 
 
@@ -228,6 +164,8 @@ def schemas(group: str) -> dict[str, type]:
         return {name: kind.config for name, kind in DATASETS.items()}
     if group == "model":
         return {name: kind.config for name, kind in FIELDS.items()}
+    if group == "topology":
+        return dict(TOPOLOGY_SCHEMAS)
     return {name: cls.Config for name, cls in ALGORITHMS.items()}
 
 
@@ -313,10 +251,11 @@ def _foreign_key(full_key: str, schema: type | None, parent: Any) -> str:
         return f"{full_key}: not a setting"
     name_key = KINDED.get(group)
     names = ", ".join(sorted(f.name for f in dataclasses.fields(schema) if f.name != name_key))
+    names = f"its settings: {names}" if names else "it has no settings"
     what = group or "the run"
     if name_key is not None:
         known = isinstance(parent, DictConfig)
         what = (parent.get(name_key) if known else None) or schema.__name__
         if group == "model" and known and parent.get("name") not in (None, what):
             what = f"{what} (model={parent.get('name')})"
-    return f"{full_key}: not a setting of {what} (its settings: {names})"
+    return f"{full_key}: not a setting of {what} ({names})"

@@ -3,6 +3,7 @@ printed tables, from every agent's final scores."""
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from typing import Any
 
 from ddnerf.eval.evaluate import save_images
@@ -36,20 +37,22 @@ def write_outputs(run: AgentRun, per_agent: list[dict[str, Any]]) -> None:
 def results(run: AgentRun, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
     """results.json's keys every task shares (DESIGN §4's contract)."""
     cfg, info, setup, algo = run.cfg, run.info, run.setup, run.algo
+    rounds = setup.resolved.rounds
     return {
         "config": run.config,
+        "resolved": asdict(setup.resolved),
         "algorithm": cfg.algorithm.name,
         "agents": info.world_size,
         "topology": {
             "name": cfg.topology.name if algo.communicates else "none",
-            "edges": setup.schedule.edges_used(cfg.train.rounds),
+            "edges": setup.schedule.edges_used(rounds),
             "dynamic": setup.schedule.robots is not None,
         },
         "per_agent": per_agent,
         "mean": {key: mean_of([a[key] for a in per_agent]) for key in ("psnr", "ssim", "lpips")},
         "consensus_distance": run.progress.consensus,
-        "iterations": cfg.train.rounds * cfg.algorithm.primal_steps,
-        "rounds": cfg.train.rounds,
+        "iterations": rounds * cfg.algorithm.primal_steps,
+        "rounds": rounds,
         "model_bytes": algo.flat.nbytes,
         # start of the agent to the end of training (final eval excluded), over every attempt
         "wall_s": run.progress.train_s,
@@ -57,7 +60,7 @@ def results(run: AgentRun, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
         "test_views": setup.test.names,
         "communication": communication_summary(
             setup.schedule,
-            cfg.train.rounds,
+            rounds,
             algo.message_bytes,
             [a["bytes_received"] for a in per_agent],
             setup.raw,

@@ -15,14 +15,13 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from omegaconf import OmegaConf
 
 from ddnerf import checkpoint
 from ddnerf.algorithms import Algorithm
 from ddnerf.algorithms.base import clone_state
 from ddnerf.comm import dist
 from ddnerf.comm.schedule import CommSchedule
-from ddnerf.config import Config
+from ddnerf.config import Config, Resolved
 from ddnerf.data import Views
 from ddnerf.faults import Faults
 from ddnerf.tasks import Task
@@ -37,7 +36,8 @@ log = logging.getLogger("ddnerf")
 class Setup:
     """What an agent holds before its first round: its training views, the test views (the
     same for every agent), the communication schedule, every agent's training view names, the
-    raw data's size (for the traffic table) and its task, prepared."""
+    raw data's size (for the traffic table), its task, prepared, and the values the run
+    derives from its config and data."""
 
     train: Views
     test: Views
@@ -45,6 +45,7 @@ class Setup:
     partition: list[list[str]]
     raw: dict[str, Any]
     task: Task
+    resolved: Resolved
 
 
 @dataclass
@@ -100,8 +101,9 @@ class AgentRun:
 
     @cached_property
     def config(self) -> dict[str, Any]:
-        """The resolved config as plain dicts (stored with every checkpoint)."""
-        return config_dict(self.cfg)
+        """The config as the run uses it, as plain dicts (``Resolved.record``; stored with
+        every checkpoint)."""
+        return self.setup.resolved.record(self.cfg)
 
     @cached_property
     def identity(self) -> dict[str, Any]:
@@ -127,6 +129,7 @@ class AgentRun:
             "format": checkpoint.FORMAT,
             "identity": self.identity,
             "config": self.config,
+            "resolved": asdict(self.setup.resolved),
             "round": k,
             # the tensors of the previous round's snapshot are reused: it is saved or dropped
             # before the next one is taken
@@ -156,7 +159,3 @@ class AgentRun:
         self.progress = Progress(**state["progress"])
         self.progress.resumed_from.append(int(state["round"]))
         self.t_start = time.perf_counter()
-
-
-def config_dict(cfg: Config) -> dict[str, Any]:
-    return OmegaConf.to_container(OmegaConf.structured(cfg))

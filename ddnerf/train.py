@@ -22,6 +22,7 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
+from ddnerf.algorithms import Role, role_of
 from ddnerf.comm import dist
 from ddnerf.comm.rendezvous import agree_under_torchrun
 from ddnerf.config import DEFAULT_AGENTS, one_line, register, to_config
@@ -44,9 +45,9 @@ def fail(message: str, is_main: bool = True) -> None:
 
 def team_size(algorithm: str, torchrun: bool, world_size: str | None) -> int:
     """The team size when ``agents`` is not given: torchrun's WORLD_SIZE under torchrun (a
-    centralised run's one process trains for the default team, whose trajectories it holds),
-    else ``DEFAULT_AGENTS``."""
-    if torchrun and algorithm != "centralized" and world_size:
+    server's one process, ``Role.SERVER``, trains for the default team, whose trajectories it
+    holds), else ``DEFAULT_AGENTS``."""
+    if torchrun and role_of(algorithm) is not Role.SERVER and world_size:
         return int(world_size)
     return DEFAULT_AGENTS
 
@@ -67,11 +68,9 @@ def _hydra_main(raw: DictConfig) -> None:
     if torchrun:
         info = dist.init_from_env(timeout_s=cfg.train.timeout_s)
         if info.world_size != cfg.num_agents:
-            what = (
-                "algorithm=centralized runs 1 agent"
-                if cfg.algorithm.name == "centralized"
-                else (f"agents={cfg.agents}")
-            )
+            what = f"agents={cfg.agents}"
+            if cfg.role is Role.SERVER:
+                what = f"algorithm={cfg.algorithm.name} runs 1 agent"
             fail(
                 f"{what} but torchrun started {info.world_size} processes (WORLD_SIZE); "
                 f"make them agree, e.g. --nproc_per_node {cfg.num_agents}",

@@ -1,1 +1,4 @@
+defaults:
+  - schema_complete
+  - _self_
 name: complete

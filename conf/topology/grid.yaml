@@ -1,1 +1,4 @@
+defaults:
+  - schema_grid
+  - _self_
 name: grid

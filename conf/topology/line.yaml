@@ -1,1 +1,4 @@
+defaults:
+  - schema_line
+  - _self_
 name: line

@@ -1,1 +1,4 @@
+defaults:
+  - schema_ring
+  - _self_
 name: ring

@@ -1,1 +1,4 @@
+defaults:
+  - schema_star
+  - _self_
 name: star

@@ -1,19 +1,26 @@
 """Decentralised optimisers. One file each; ``ALGORITHMS`` maps config names to classes."""
 
-from ddnerf.algorithms.base import OPTIMIZERS, Algorithm, RoundStats
+from ddnerf.algorithms.base import Algorithm, Role, RoundStats
 from ddnerf.algorithms.cadmm import CADMM, CADMMConfig
-from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.algorithms.config import OPTIMIZERS, AlgorithmConfig
 from ddnerf.algorithms.dsgd import DSGD, DSGDConfig
 from ddnerf.algorithms.dsgt import DSGT, DSGTConfig
-from ddnerf.algorithms.local import LocalTraining
+from ddnerf.algorithms.local import Centralized, Independent, LocalTraining
 
 ALGORITHMS: dict[str, type[Algorithm]] = {
     "cadmm": CADMM,
     "dsgd": DSGD,
     "dsgt": DSGT,
-    "centralized": LocalTraining,
-    "independent": LocalTraining,
+    "centralized": Centralized,
+    "independent": Independent,
 }
+
+
+def role_of(name: str) -> Role | None:
+    """The role of the algorithm called ``name`` in ``ALGORITHMS`` (None for an unknown name)."""
+    cls = ALGORITHMS.get(name)
+    return None if cls is None else cls.role
+
 
 __all__ = [
     "ALGORITHMS",
@@ -22,10 +29,14 @@ __all__ = [
     "AlgorithmConfig",
     "CADMM",
     "CADMMConfig",
+    "Centralized",
     "DSGD",
     "DSGDConfig",
     "DSGT",
     "DSGTConfig",
+    "Independent",
     "LocalTraining",
+    "Role",
     "RoundStats",
+    "role_of",
 ]

@@ -14,20 +14,32 @@ direction), ``extra_objective`` and ``end_round``, plus one entry in ``ALGORITHM
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
 
-from ddnerf.algorithms.config import AlgorithmConfig
+from ddnerf.algorithms.config import OPTIMIZERS, AlgorithmConfig
 from ddnerf.algorithms.flat import FlatParameters
 from ddnerf.comm.codecs import wire_bytes
 from ddnerf.comm.exchange import Exchange, Pending, Received
 from ddnerf.comm.schedule import CommSchedule
+
+
+class Role(enum.Enum):
+    """What an algorithm makes of the team (``Algorithm.role``)."""
+
+    TEAM = "team"
+    """Agents that each hold their own views and exchange with their neighbours."""
+    SERVER = "server"
+    """One process, the team's server, holding every robot's views; it exchanges nothing."""
+    ALONE = "alone"
+    """Agents that each hold their own views and exchange nothing."""
 
 
 class NonFiniteLoss(ArithmeticError):
@@ -77,12 +89,6 @@ def to_device(value: Any, device: torch.device | str) -> Any:
 
 LossFn = Callable[[], torch.Tensor]
 """Samples a fresh batch and returns the (differentiable) data loss L_i on it."""
-
-OPTIMIZERS: dict[str, type[torch.optim.Optimizer]] = {
-    "adam": torch.optim.Adam,
-    "sgd": torch.optim.SGD,
-}
-
 
 def log_linear_lr(lr: float, lr_final: float, step: int, total_steps: int) -> float:
     """``lr_t = lr · (lr_final / lr)^(t / T)``: straight on a log scale from lr to lr_final."""
@@ -141,8 +147,10 @@ class Algorithm:
 
     Config: type[AlgorithmConfig] = AlgorithmConfig
     """The schema of this algorithm's settings (the ``algorithm`` config group)."""
+    role: ClassVar[Role] = Role.TEAM
+    """What the algorithm makes of the team: which agents run and which views each holds."""
     communicates = True
-    """False for algorithms that never talk (centralized, independent)."""
+    """False for algorithms that never talk (every role but ``Role.TEAM``)."""
     state_fields: tuple[str, ...] = ()
     """The subclass's own attributes that a checkpoint must hold to continue exactly."""
 

@@ -31,7 +31,7 @@ class CADMMConfig(AlgorithmConfig):
             ``||Ĉ(r) − C(r)||²``, so ρ does not depend on the batch size; it does depend on the
             loss scale and the parameter count, so null takes the field kind's own value
             (``ModelConfig.RHO``: 1e-3 for the NeRF MLP, 1e-4 for the hash grid, 1e-2 for the
-            SDF map), resolved when the config is built.
+            SDF map), in the run's ``config.Resolved``.
         rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
         robust: the defence against a neighbour that sends finite but wrong weights
             (``algorithms.robust``), one of ``robust.ROBUST_RULES``: ``none``, ``drop`` (a link
@@ -110,11 +110,14 @@ class CADMM(Algorithm):
     )
     robust_settings = robust.RobustSettings()
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args, rho: float | None = None, **kwargs) -> None:
+        """Takes ``Algorithm``'s arguments, and ``rho``, the ρ of the first round when the
+        settings leave it null (``config.Resolved.rho``)."""
         super().__init__(*args, **kwargs)
-        if self.cfg.rho is None:
-            raise ValueError("algorithm.rho is null: build the config with ddnerf.config")
-        self.rho = self.cfg.rho
+        rho = self.cfg.rho if rho is None else rho
+        if rho is None:
+            raise ValueError("algorithm.rho is null: give CADMM the run's rho (config.Resolved)")
+        self.rho = rho
         self.link_duals: dict[int, torch.Tensor] = {}
         self.link_anchors: dict[int, torch.Tensor] = {}
         self.dual = torch.zeros_like(self.flat.data)

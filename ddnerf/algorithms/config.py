@@ -12,6 +12,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import torch
+
+OPTIMIZERS: dict[str, type[torch.optim.Optimizer]] = {
+    "adam": torch.optim.Adam,
+    "sgd": torch.optim.SGD,
+}
+"""The optimisers of the primal steps (``algorithm.optimizer``)."""
+
 
 @dataclass
 class AlgorithmConfig:
@@ -41,8 +49,6 @@ class AlgorithmConfig:
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
 
     def __post_init__(self) -> None:
-        from ddnerf.algorithms.base import OPTIMIZERS  # the registry lives with the classes
-
         if self.optimizer not in OPTIMIZERS:
             raise ValueError(
                 f"algorithm.optimizer={self.optimizer!r} is unknown; "

@@ -1,7 +1,8 @@
 """Training alone: ``centralized`` (one agent, every view) and ``independent`` (no communication).
 
-Both are plain B-steps-per-round optimisation with no exchange; they differ only in which views
-the agent holds, which the training driver decides. They bracket C-ADMM: centralized is the upper
+Both are plain B-steps-per-round optimisation with no exchange; they differ only in their role
+(``Role.SERVER``: one agent holds every view; ``Role.ALONE``: each agent its own), from which the
+agent decides which views each holds. They bracket C-ADMM: centralized is the upper
 bound it should approach, independent the lower bound it must beat.
 
 Their objective never changes between rounds (no dual, no neighbours), so one Adam persists over
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ddnerf.algorithms.base import Algorithm
+from ddnerf.algorithms.base import Algorithm, Role
 from ddnerf.algorithms.config import AlgorithmConfig
 
 
@@ -29,5 +30,18 @@ class LocalConfig(AlgorithmConfig):
 class LocalTraining(Algorithm):
     """Minimises the agent's own data loss; never calls the exchange."""
 
+    role = Role.ALONE
     Config = LocalConfig
     communicates = False
+
+
+class Centralized(LocalTraining):
+    """The upper bound: one agent, the team's server, trains on every robot's views."""
+
+    role = Role.SERVER
+
+
+class Independent(LocalTraining):
+    """The lower bound: every agent alone on its own views."""
+
+    role = Role.ALONE

@@ -1,9 +1,9 @@
 """Communication graphs between agents and the mixing matrices built from them.
 
 A topology is an undirected, connected graph on the agents ``0..n-1``. Graphs are built from a
-:class:`TopologyConfig` through the ``TOPOLOGIES`` registry and always pass through
-:func:`validate_graph`, so every algorithm sees a clean edge list: pairs ``(i, j)`` with
-``i < j``, sorted, without duplicates or self-loops.
+:class:`TopologyConfig` (one schema per family, ``comm.topology_config``) through the ``TOPOLOGIES``
+registry and always pass through :func:`validate_graph`, so every algorithm sees a clean edge
+list: pairs ``(i, j)`` with ``i < j``, sorted, without duplicates or self-loops.
 
 Duplicate edges (including ``(i, j)`` next to ``(j, i)``) are merged silently: an undirected
 link is either there or not, and a hand-written custom list often names a link from both ends.
@@ -13,66 +13,40 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from functools import cached_property
 
 import numpy as np
 
+from ddnerf.comm.topology_config import (
+    SHARED,
+    TOPOLOGY_SCHEMAS,
+    CustomConfig,
+    DiskConfig,
+    ErdosRenyiConfig,
+    GridConfig,
+    ProximityConfig,
+    TopologyConfig,
+    topology_config,
+)
+
+__all__ = [  # the schemas, with the graphs built from them
+    "TOPOLOGY_SCHEMAS",
+    "CustomConfig",
+    "DiskConfig",
+    "ErdosRenyiConfig",
+    "Graph",
+    "GridConfig",
+    "ProximityConfig",
+    "TopologyConfig",
+    "TopologyError",
+    "build_graph",
+    "topology_config",
+]
+
 
 class TopologyError(ValueError):
     """A communication graph that cannot be used (bad edge, bad size or not connected)."""
-
-
-@dataclass
-class TopologyConfig:
-    """Which communication graph the agents use.
-
-    Attributes:
-        name: Graph family, one of ``TOPOLOGIES``: ring, line, star (centre 0), complete, grid,
-            erdos_renyi, disk or custom; or ``proximity``: robots that move along their own
-            camera trajectories and are linked while they are within ``radius`` of each other
-            (the graph changes every round and may be disconnected; see ``comm.schedule``).
-        p: erdos_renyi edge probability in (0, 1]. 0.5 keeps small graphs connected for most
-            seeds.
-        radius: disk: connection radius in the unit square (> 0); nodes closer than this are
-            linked, 0.6 connects most layouts of a handful of agents. proximity: radio range in
-            scene units (lego's and the procedural scene's cameras are about 4 units from the
-            centre).
-        seed: Seed of the random graph families (erdos_renyi, disk); the same seed always gives
-            the same graph.
-        edges: custom only: the undirected edge list, e.g. ``[[0, 1], [1, 2]]``.
-        rows: grid only: number of rows. Default: the most square exact factorisation
-            ``rows x cols = n`` (so a prime n gives one row, i.e. a line). A ``rows`` that does
-            not divide n gives ``ceil(n / rows)`` columns and a shorter last row.
-        period: proximity only: rounds for a robot to go along its camera trajectory and back.
-    """
-
-    name: str = "ring"
-    p: float = 0.5
-    radius: float = 0.6
-    seed: int = 0
-    edges: list[list[int]] | None = None
-    rows: int | None = None
-    period: int = 50
-
-    def __post_init__(self) -> None:
-        if self.name not in TOPOLOGIES and self.name not in DYNAMIC_TOPOLOGIES:
-            valid = sorted([*TOPOLOGIES, *DYNAMIC_TOPOLOGIES])
-            raise ValueError(f"topology.name={self.name!r} is unknown; valid names: {valid}")
-        if not 0.0 < self.p <= 1.0:
-            raise ValueError(f"topology.p={self.p} must be in (0, 1]")
-        if not self.radius > 0.0:
-            raise ValueError(f"topology.radius={self.radius} must be > 0")
-        if self.period < 1:
-            raise ValueError(f"topology.period={self.period} must be >= 1")
-        if self.rows is not None and self.rows < 1:
-            raise ValueError(f"topology.rows={self.rows} must be >= 1")
-        if self.name == "custom" and self.edges is None:
-            raise ValueError("topology.edges must be given when topology.name='custom'")
-        if self.name != "custom" and self.edges is not None:
-            raise ValueError(
-                f"topology.edges is only read by name='custom', but name={self.name!r}"
-            )
 
 
 @dataclass(frozen=True)
@@ -135,7 +109,7 @@ def complete_edges(n: int, cfg: TopologyConfig) -> Edges:
 
 
 def _grid_rows(n: int, rows: int | None) -> tuple[int, int]:
-    """Rows and columns of the grid layout of n nodes (see ``TopologyConfig.rows``)."""
+    """Rows and columns of the grid layout of n nodes (see ``GridConfig.rows``)."""
     if rows is None:
         rows = max(r for r in range(1, math.isqrt(n) + 1) if n % r == 0)
     cols = math.ceil(n / rows)
@@ -147,7 +121,7 @@ def _grid_rows(n: int, rows: int | None) -> tuple[int, int]:
     return rows, cols
 
 
-def grid_edges(n: int, cfg: TopologyConfig) -> Edges:
+def grid_edges(n: int, cfg: GridConfig) -> Edges:
     """Row-major grid: node k sits at (k // cols, k % cols), linked right and down."""
     _, cols = _grid_rows(n, cfg.rows)
     right = [(k, k + 1) for k in range(n - 1) if (k + 1) % cols != 0]
@@ -155,7 +129,7 @@ def grid_edges(n: int, cfg: TopologyConfig) -> Edges:
     return sorted(right + down)
 
 
-def erdos_renyi_edges(n: int, cfg: TopologyConfig) -> Edges:
+def erdos_renyi_edges(n: int, cfg: ErdosRenyiConfig) -> Edges:
     """Each pair linked independently with probability ``p`` (numpy generator from ``seed``)."""
     rng = np.random.default_rng(cfg.seed)
     draws = rng.random((n, n))
@@ -175,12 +149,12 @@ def within_radius(positions: np.ndarray, radius: float) -> Edges:
     return [(i, j) for i in range(n) for j in range(i + 1, n) if dist[i, j] <= radius]
 
 
-def disk_edges(n: int, cfg: TopologyConfig) -> Edges:
+def disk_edges(n: int, cfg: DiskConfig) -> Edges:
     """Nodes at seeded random positions, linked when ``||x_i - x_j|| <= radius``."""
     return within_radius(disk_positions(n, cfg.seed), cfg.radius)
 
 
-def custom_edges(n: int, cfg: TopologyConfig) -> Edges:
+def custom_edges(n: int, cfg: CustomConfig) -> Edges:
     """The configured edge list; its node count ``max id + 1`` must equal the number of agents."""
     edges = _as_pairs(cfg.edges or [])
     nodes = max((max(e) for e in edges), default=0) + 1
@@ -190,7 +164,7 @@ def custom_edges(n: int, cfg: TopologyConfig) -> Edges:
     return edges
 
 
-TOPOLOGIES: dict[str, Callable[[int, TopologyConfig], Edges]] = {
+TOPOLOGIES: dict[str, Callable[[int, TopologyConfig], Edges]] = {  # the static families
     "ring": ring_edges,
     "line": line_edges,
     "star": star_edges,
@@ -269,12 +243,9 @@ def validate_graph(n: int, edges: Iterable, positions=None) -> Graph:
 
 
 def _describe(cfg: TopologyConfig, n: int) -> str:
-    extra = {
-        "erdos_renyi": f", p={cfg.p}, seed={cfg.seed}",
-        "disk": f", radius={cfg.radius}, seed={cfg.seed}",
-        "grid": f", rows={cfg.rows}",
-    }.get(cfg.name, "")
-    return f"{cfg.name} topology (agents={n}{extra})"
+    """``<name> topology (agents=n, <its settings>)``: the family's own settings but edges."""
+    settings = [f"{f.name}={getattr(cfg, f.name)}" for f in fields(cfg) if f.name not in SHARED]
+    return f"{cfg.name} topology ({', '.join([f'agents={n}', *settings])})"
 
 
 def build_graph(cfg: TopologyConfig, n_agents: int) -> Graph:

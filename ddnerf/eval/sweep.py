@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path, PurePath
 from typing import Any
 
+from ddnerf.algorithms import Role, role_of
+
 DECENTRALISED = ("cadmm", "dsgd", "dsgt")
 CENTRAL_SETTING = "1 agent (all views)"
 _NUM = (int, float)
@@ -80,6 +82,10 @@ class Run:
         return self.results["agents"]
 
     @property
+    def role(self) -> Role:
+        return run_role(self.results)
+
+    @property
     def every(self) -> int:
         return self.results["communication"]["every"]
 
@@ -111,9 +117,15 @@ def scene_of(results: dict[str, Any]) -> str:
     return f"{dataset['name']}:{PurePath(root).name}" if root else dataset["name"]
 
 
+def run_role(results: dict[str, Any]) -> Role:
+    """What the run's algorithm made of the team (``algorithms.Role``), by the name results.json
+    records; a name no longer in ``ALGORITHMS`` counts as a team's."""
+    return role_of(results["algorithm"]) or Role.TEAM
+
+
 def setting_of(results: dict[str, Any]) -> str:
-    """``K agents, <topology>``, or ``1 agent (all views)`` for a centralized run."""
-    if results["algorithm"] == "centralized":
+    """``K agents, <topology>``, or ``1 agent (all views)`` for a server's run (centralized)."""
+    if run_role(results) is Role.SERVER:
         return CENTRAL_SETTING
     n = results["agents"]
     return f"{n} agent{'' if n == 1 else 's'}, {results['topology']['name']}"
@@ -251,7 +263,7 @@ def comparison_groups(runs: Sequence[Run]) -> dict[str, list[Run]]:
     setting of their agent count keep their own setting.
     """
     best = best_by([r for r in runs if r.nominal], lambda r: (r.setting, r.algorithm))
-    indep = best_by([r for r in best.values() if r.algorithm == "independent"], lambda r: r.agents)
+    indep = best_by([r for r in best.values() if r.role is Role.ALONE], lambda r: r.agents)
     decentral = sorted((r for r in best.values() if r.algorithm in DECENTRALISED), key=order)
     groups: dict[str, list[Run]] = {}
     for run in decentral:
@@ -262,6 +274,7 @@ def comparison_groups(runs: Sequence[Run]) -> dict[str, list[Run]]:
     for run in sorted(indep.values(), key=order):
         if run.agents not in compared:
             groups[run.setting] = [run]
-    if (CENTRAL_SETTING, "centralized") in best:
-        groups[CENTRAL_SETTING] = [best[(CENTRAL_SETTING, "centralized")]]
+    servers = [r for r in best.values() if r.role is Role.SERVER]
+    if servers:
+        groups[CENTRAL_SETTING] = servers[:1]
     return groups

@@ -9,12 +9,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from ddnerf.algorithms import Role
 from ddnerf.eval.report import mean_of
 from ddnerf.eval.sweep import CENTRAL_SETTING, Run, comparison_groups
 from ddnerf.eval.sweep_tables import condition_groups, display_name
 from ddnerf.io import write_figure
-
-SILENT = ("centralized", "independent")  # no weights received: one marker each
 
 
 def psnr_curve(rows: Sequence[dict[str, Any]]) -> list[tuple[int, float | None, float | None]]:
@@ -73,9 +72,10 @@ def _draw_psnr(ax_round: Any, ax_mb: Any, run: Run, label: str, **style: Any) ->
     psnr = [_nan(p) for _, p, _ in curve]
     ax_round.plot(rounds, psnr, label=label, **style)
     final = [p for p in psnr if not math.isnan(p)]
-    if run.algorithm in SILENT:
-        mb = run.comm("raw_float32_bytes") / 1e6 if run.algorithm == "centralized" else 0.0
-        where = "all images" if run.algorithm == "centralized" else "nothing"
+    if run.role is not Role.TEAM:  # no weights received: one marker each
+        server = run.role is Role.SERVER
+        mb = run.comm("raw_float32_bytes") / 1e6 if server else 0.0
+        where = "all images" if server else "nothing"
         if final:
             ax_mb.plot([mb], final[-1:], marker="*", linestyle="none", label=f"{label} ({where})")
     else:
@@ -98,7 +98,7 @@ def plot_setting(runs: Sequence[Run], central: Run | None, title: str, out_path:
         style = {"linestyle": "--", "color": "black"} if run is central else {}
         _draw_psnr(ax_round, ax_mb, run, display_name(run), **style)
         cd = consensus_curve(run.rows)
-        if run.algorithm != "centralized" and cd:
+        if run.role is not Role.SERVER and cd:
             ax_cd.plot([k for k, _ in cd], [v for _, v in cd], label=display_name(run))
             positive = positive and min(v for _, v in cd) > 0
     ax_round.set(xlabel="round", ylabel="mean test PSNR (dB)", title=title)

@@ -12,6 +12,8 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from ddnerf.models.hashgrid import KERNELS
+
 
 @dataclass
 class ModelConfig:
@@ -106,8 +108,6 @@ class HashGridSettings:
     kernel: str = "fused"
 
     def check_grid(self) -> None:
-        from ddnerf.models.hashgrid import KERNELS
-
         if self.kernel not in KERNELS:
             raise ValueError(f"model.kernel must be one of {list(KERNELS)}, got {self.kernel!r}")
         check_min("width", self.width, 1)

@@ -37,33 +37,37 @@ UP_AXES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 @dataclass
 class RecordSettings:
-    """What a run records for watching it (``train.record`` and its options).
+    """What a run records for watching it: the ``train`` group's ``record*`` keys
+    (``TrainConfig`` is built on this schema, so they are written once, here).
 
     Attributes:
-        kind: the recorder, one of ``RECORDERS``: ``none``, ``rerun`` or ``tensorboard``.
-        jpeg_quality: JPEG quality (1-100) of the camera frames and renders stored in a rerun
-            recording; 0 stores raw pixels (exact, about 10x larger). 90 keeps a recording of
-            a few hundred 640x480 frames in the tens of MB.
-        world_up: the world axis that points up, so the viewer's 3-D view starts upright:
-            ``+z`` for the procedural scene and Blender scenes (``+y`` for most SLAM data).
+        record: a visual record of the run, a key of ``RECORDERS``: ``none``, ``rerun``
+            (``record.rrd`` in the run folder; extra ``ddnerf[viz]``) or ``tensorboard`` (extra
+            ``ddnerf[tensorboard]``); docs/watching.md. A missing extra is refused at set-up.
+        record_jpeg_quality: JPEG quality (1-100) of the camera frames and renders stored in a
+            rerun recording; 0 stores raw pixels (exact, about 10x larger). 90 keeps a
+            recording of a few hundred 640x480 frames in the tens of MB.
+        record_world_up: the world axis that points up, so the viewer's 3-D view starts
+            upright: ``+z`` for the procedural scene and Blender scenes (``+y`` for most SLAM
+            data).
     """
 
-    kind: str = "none"
-    jpeg_quality: int = 90
-    world_up: str = "+z"
+    record: str = "none"
+    record_jpeg_quality: int = 90
+    record_world_up: str = "+z"
 
     def __post_init__(self) -> None:
-        if self.kind not in RECORDERS:
+        if self.record not in RECORDERS:
             raise ValueError(
-                f"train.record={self.kind!r} is unknown; valid: {', '.join(sorted(RECORDERS))}"
+                f"train.record={self.record!r} is unknown; valid: {', '.join(sorted(RECORDERS))}"
             )
-        if not 0 <= self.jpeg_quality <= 100 or isinstance(self.jpeg_quality, bool):
+        quality = self.record_jpeg_quality
+        if not 0 <= quality <= 100 or isinstance(quality, bool):
+            raise ValueError(f"train.record_jpeg_quality={quality} must be 0 (raw) or 1..100")
+        if self.record_world_up not in UP_AXES:
             raise ValueError(
-                f"train.record_jpeg_quality={self.jpeg_quality} must be 0 (raw) or 1..100"
-            )
-        if self.world_up not in UP_AXES:
-            raise ValueError(
-                f"train.record_world_up={self.world_up!r} is unknown; valid: {', '.join(UP_AXES)}"
+                f"train.record_world_up={self.record_world_up!r} is unknown; "
+                f"valid: {', '.join(UP_AXES)}"
             )
 
 
@@ -107,8 +111,8 @@ def build_recorder(settings: RecordSettings | str) -> Recorder:
         RecorderUnavailable: the recorder's package is missing (one line naming the extra).
     """
     if isinstance(settings, str):
-        settings = RecordSettings(kind=settings)
-    return RECORDERS[settings.kind](settings)
+        settings = RecordSettings(record=settings)
+    return RECORDERS[settings.record](settings)
 
 
 __all__ = [

@@ -9,7 +9,7 @@ part was there.
 
 Entities (timeline ``round``, and Rerun's own wall-clock ``log_time``):
 
-- ``world``: the 3-D scene (view coordinates from ``world_up``);
+- ``world``: the 3-D scene (view coordinates from ``record_world_up``);
 - ``world/agent_<a>/camera``: the agent's latest frame: pose (``Transform3D``), intrinsics
   (``Pinhole``, OpenGL camera axes: x right, y up, z backwards), ``camera/rgb`` (``Image``,
   or JPEG ``EncodedImage``) and ``camera/depth`` (``DepthImage``, float16 in scene units);
@@ -107,7 +107,7 @@ class RerunRecorder(Recorder):
         self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(self.run_dir))
         self.rec.save(path)
         if rank == 0:
-            self.rec.log("world", UP[self.settings.world_up], static=True)
+            self.rec.log("world", UP[self.settings.record_world_up], static=True)
 
     def _at(self, k: int, agent: int | None = None) -> rr.RecordingStream:
         """The stream at round k (after checking that this process records ``agent``)."""
@@ -119,9 +119,9 @@ class RerunRecorder(Recorder):
         return self.rec
 
     def _image(self, image: np.ndarray, what: str) -> Any:
-        """An ``Image``, or a JPEG ``EncodedImage`` when ``jpeg_quality`` > 0."""
+        """An ``Image``, or a JPEG ``EncodedImage`` when ``record_jpeg_quality`` > 0."""
         pixels = to_uint8(image, what)
-        quality = self.settings.jpeg_quality
+        quality = self.settings.record_jpeg_quality
         if not quality:
             return rr.Image(pixels)
         ok, jpeg = cv2.imencode(

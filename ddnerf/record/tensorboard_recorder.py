@@ -37,7 +37,7 @@ class TensorBoardRecorder(Recorder):
     """Writes this process's share of the run's TensorBoard runs (see the module doc).
 
     Args:
-        settings: ``ddnerf.record.RecordSettings`` (no option applies here but ``kind``).
+        settings: ``ddnerf.record.RecordSettings`` (no option applies here but ``record``).
     """
 
     name = "tensorboard"

@@ -4,7 +4,7 @@
 (``ModelConfig.TASK``), so ``model=sdf`` maps and every radiance field renders.
 """
 
-from ddnerf.tasks.base import Task
+from ddnerf.tasks.base import Partition, Task
 from ddnerf.tasks.mapping import MappingTask
 from ddnerf.tasks.radiance import RadianceTask
 
@@ -13,4 +13,4 @@ TASKS: dict[str, type[Task]] = {
     "mapping": MappingTask,
 }
 
-__all__ = ["TASKS", "MappingTask", "RadianceTask", "Task"]
+__all__ = ["TASKS", "MappingTask", "Partition", "RadianceTask", "Task"]

@@ -4,8 +4,9 @@ The round loop (``ddnerf.agent``) is the same for every task: set up, B steps pe
 algorithm, checkpoints, metrics, a final evaluation gathered to rank 0. A task decides what an
 agent trains on and how it is judged:
 
-- ``prepare``: which of the training views this agent holds (and whatever the task reads once
-  at set-up, e.g. a ground-truth mesh), before the model exists;
+- ``prepare``: the views this agent holds, of the team's ``Partition`` that the agent made
+  (and whatever the task reads once at set-up, e.g. a ground-truth mesh), before the model
+  exists; also ``rounds``, the run's round budget (``config.Resolved``);
 - ``bounds``, ``contract``: the scene box the field is built over, for fields that take one
   from the data, and whether space beyond it is contracted;
 - ``loss_fn``: the data loss L_i on a fresh batch, the closure the algorithm minimises;
@@ -19,7 +20,9 @@ names the task that trains it (``ModelConfig.TASK``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -27,12 +30,67 @@ import numpy as np
 import torch
 from torch import nn
 
+from ddnerf.algorithms import Role
 from ddnerf.config import Config
+from ddnerf.data.partition import agent_parts
 from ddnerf.data.views import Views
 from ddnerf.faults import Faults
 from ddnerf.record import Recorder, record_frames
 
 LossFn = Callable[[], torch.Tensor]
+
+
+@dataclass(frozen=True)
+class Partition:
+    """The training views among the team, made once by the agent and handed to its task.
+
+    Attributes:
+        size: the views of the training split.
+        make_team: makes ``team`` when it is first asked for (the server of a radiance run never
+            asks: it trains on every view whatever the team's size).
+        rank: this agent's rank.
+        server: whether this agent is the team's server (``algorithms.Role.SERVER``): the one
+            agent that runs, holding every robot's views.
+    """
+
+    size: int
+    make_team: Callable[[], Sequence[np.ndarray]]
+    rank: int = 0
+    server: bool = False
+
+    @classmethod
+    def of_run(cls, cfg: Config, train: Views, rank: int) -> Partition:
+        """The partition of the run ``cfg``'s training split ``train``, as agent ``rank`` sees it:
+        ``agents`` robots' parts (``dataset.partition``)."""
+        mode = cfg.dataset.partition
+        team = lambda: agent_parts(train, cfg.agents, mode)  # noqa: E731
+        return cls(len(train), team, rank, server=cfg.role is Role.SERVER)
+
+    @classmethod
+    def of(cls, team: Sequence[np.ndarray], rank: int = 0, server: bool = False) -> Partition:
+        """The partition into the parts ``team`` (which together hold every view once)."""
+        return cls(sum(len(p) for p in team), lambda: team, rank, server)
+
+    @cached_property
+    def team(self) -> Sequence[np.ndarray]:
+        """For each robot of the team (``agents`` of them), its views: ascending indices into
+        the training split, in capture order (``data.partition.agent_parts``)."""
+        return self.make_team()
+
+    @property
+    def held(self) -> list[np.ndarray]:
+        """The robots' parts this agent holds: all of them for the server, else its own."""
+        return list(self.team) if self.server else [self.team[self.rank]]
+
+    def views_of(self, rank: int) -> np.ndarray:
+        """The views agent ``rank`` trains on: its robot's; for the server every view, in the
+        training split's order."""
+        return np.arange(self.size, dtype=np.int64) if self.server else self.team[rank]
+
+    @property
+    def mine(self) -> np.ndarray:
+        """The views this agent trains on (``views_of(rank)``)."""
+        return self.views_of(self.rank)
 
 
 class Task:
@@ -60,16 +118,18 @@ class Task:
         """Where the task's frames, renders and maps are recorded (``train.record``)."""
         self.views: Views | None = None
         """The agent's training views, once prepared."""
+        self.rounds: int | None = cfg.train.rounds
+        """K, the rounds the run trains, once prepared (``config.Resolved.rounds``)."""
 
-    def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
-        """The views this agent trains on, out of the training split ``train`` whose partition
-        among the agents is ``parts``. Raises ValueError (one line) on bad input."""
-        if self.cfg.train.rounds is None:
+    def prepare(self, train: Views, partition: Partition, data_dir: Path) -> Views:
+        """The views this agent trains on, out of the training split ``train`` as ``partition``
+        shares it among the team. Raises ValueError (one line) on bad input."""
+        if self.rounds is None:
             raise ValueError(
                 "train.rounds=null derives the round budget from streaming frames (online RGB-D "
                 f"mapping); give model={self.cfg.model.name} a number of rounds"
             )
-        self.views = train.subset(parts[self.rank])
+        self.views = train.subset(partition.mine)
         return self.views
 
     def loss_fn(

@@ -21,7 +21,6 @@ import torch
 
 from ddnerf import record
 from ddnerf.data import Views, apartment_root, room_root
-from ddnerf.data.partition import agent_parts
 from ddnerf.data.ros.stream import BagStream
 from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.eval import mapping
@@ -29,7 +28,7 @@ from ddnerf.eval.evaluate import save_images
 from ddnerf.eval.report import mean_of
 from ddnerf.faults import Faults
 from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
-from ddnerf.tasks.base import LossFn, Task
+from ddnerf.tasks.base import LossFn, Partition, Task
 
 log = logging.getLogger("ddnerf")
 
@@ -49,15 +48,16 @@ class MappingTask(Task):
     name = "mapping"
     on_device = False  # its batcher and depth-guided sampler draw on the CPU
 
-    def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
+    def prepare(self, train: Views, partition: Partition, data_dir: Path) -> Views:
         cfg = self.cfg
         if train.depths is None:
             raise ValueError(f"model=sdf needs depth images; dataset={cfg.dataset.name} has none")
-        parts = agent_parts(train, cfg.agents, cfg.dataset.partition)
+        parts = partition.team
         owner = np.zeros(len(train), dtype=np.int64)
         for a, idx in enumerate(parts):
             owner[idx] = a
-        mine = parts if cfg.algorithm.name == "centralized" else [parts[self.rank]]
+        self.server = partition.server  # holds every robot's trajectory
+        mine = partition.held
         ends = np.cumsum([len(p) for p in mine])
         self.segments = [(int(e - len(p)), int(e)) for p, e in zip(mine, ends)]
         t = cfg.train
@@ -73,19 +73,19 @@ class MappingTask(Task):
         if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
             pad = 2 * cfg.model.truncation
             self.bounds = torch.from_numpy(mapping.scene_bounds(train, pad))
-        if t.rounds is None:  # every agent computes the same budget, from every trajectory
+        if self.rounds is None:  # every agent computes the same budget, from every trajectory
             if not self.stream.online:
                 raise ValueError("train.rounds=null needs train.mode=online (frames that arrive)")
             ends = np.cumsum([len(p) for p in parts])
             team = [(int(e - len(p)), int(e)) for p, e in zip(parts, ends)]
             arrival = self._stream(train.subset(np.concatenate(parts)), team).rounds_to_receive()
-            t.rounds = arrival + round(t.after_arrival * arrival)
+            self.rounds = arrival + round(t.after_arrival * arrival)
         need = self.stream.rounds_to_receive()
-        if self.rank == 0 and t.rounds < need:
+        if self.rank == 0 and self.rounds < need:
             log.warning(
                 "train.rounds=%d ends before the last frames arrive (round %d at "
                 "train.frames_per_round=%d): the rest are never trained on",
-                t.rounds, need, t.frames_per_round,
+                self.rounds, need, t.frames_per_round,
             )
         self.views = views
         return views
@@ -142,8 +142,8 @@ class MappingTask(Task):
     def start_round(self, k: int) -> None:
         self.stream.start_round(k)
         idx, segment = record.arrivals(self.stream, k)  # the frames that arrive now
-        server = self.cfg.algorithm.name == "centralized"  # holds every robot's trajectory
-        record.record_frames(self.recorder, k, self.views, idx, segment if server else self.rank)
+        owner = segment if self.server else self.rank
+        record.record_frames(self.recorder, k, self.views, idx, owner)
 
     def round_row(self, k: int, model) -> dict[str, Any]:
         return {"frames": self.stream.received(k)}
@@ -159,7 +159,7 @@ class MappingTask(Task):
         depths, images = mapping.render_rgbd(field, cfg.model, test)
         scores = mapping.view_scores(depths, images, test)
         save_images(run_dir / "renders" / f"agent_{rank}", test.names, images)
-        last = cfg.train.rounds - 1
+        last = self.rounds - 1
         for name, image, depth in zip(test.names, images, depths):
             self.recorder.render(last, rank, name, image, depth)
         mesh_dir = run_dir / "meshes"
@@ -188,7 +188,7 @@ class MappingTask(Task):
             "gt_mesh": None if gt_path is None else str(gt_path),
             "mean": {k: mean_of([m[k] if m else None for m in meshes]) for k in MESH_KEYS},
             "depth_l1_cm": mean_of([a["depth_l1_cm"] for a in per_agent]),
-            "segments": self.segments if cfg.algorithm.name == "centralized" else None,
+            "segments": self.segments if self.server else None,
         }
         if gt_path is None:
             summary["mesh_metrics"] = "unavailable: no ground-truth mesh (set dataset.gt_mesh=PATH)"

@@ -24,7 +24,7 @@ from ddnerf.eval.evaluate import evaluate
 from ddnerf.faults import Faults
 from ddnerf.models import FastFieldConfig, NeRF
 from ddnerf.rendering import render_image, render_rays
-from ddnerf.tasks.base import LossFn, Task
+from ddnerf.tasks.base import LossFn, Partition, Task
 
 log = logging.getLogger(__name__)
 
@@ -34,11 +34,11 @@ class RadianceTask(Task):
 
     name = "radiance"
 
-    def prepare(self, train: Views, parts: list[np.ndarray], data_dir: Path) -> Views:
+    def prepare(self, train: Views, partition: Partition, data_dir: Path) -> Views:
         """This agent's views; for the fast field also the scene box from every training camera
         unless ``model.bound`` sets it, and whether to contract space beyond it unless
         ``model.contract`` says (``data.scene_box``: the same on every agent)."""
-        views = super().prepare(train, parts, data_dir)
+        views = super().prepare(train, partition, data_dir)
         m = self.cfg.model
         if not isinstance(m, FastFieldConfig):
             return views
@@ -125,7 +125,7 @@ class RadianceTask(Task):
         with eval_mode(model):
             res = evaluate(self.renderer(model, test), test, save_dir=save_dir)
         for name, image in zip(test.names, res.images):
-            self.recorder.render(self.cfg.train.rounds - 1, self.rank, name, image)
+            self.recorder.render(self.rounds - 1, self.rank, name, image)
         scores = {"psnr": res.psnr, "ssim": res.ssim, "lpips": res.lpips}
         return scores | {"per_view_psnr": res.per_view_psnr}
 

@@ -70,6 +70,8 @@ def test_results_follow_the_output_contract(two_agent_runs) -> None:
     assert res["agents"] == 2 and res["algorithm"] == "cadmm"
     assert res["topology"]["edges"] == [[0, 1]]
     assert res["iterations"] == 40 * res["config"]["algorithm"]["primal_steps"]
+    assert res["resolved"] == {"rounds": 40, "rho": 0.05}  # what the run derived: given here
+    assert res["config"]["train"]["rounds"] == 40 and res["config"]["algorithm"]["rho"] == 0.05
     views = [a["train_views"] for a in res["per_agent"]]
     assert len(views[0]) + len(views[1]) == 8 and not set(views[0]) & set(views[1])
     for a in res["per_agent"]:

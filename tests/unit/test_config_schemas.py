@@ -15,7 +15,8 @@ import pytest
 from hydra import compose, initialize_config_dir
 
 from ddnerf.algorithms import ALGORITHMS
-from ddnerf.config import KINDED, one_line, register, schemas, to_config
+from ddnerf.comm.topology import TOPOLOGY_SCHEMAS
+from ddnerf.config import KINDED, Resolved, one_line, register, schemas, to_config
 from ddnerf.data import DATASETS
 from ddnerf.models import FIELDS
 from ddnerf.tasks import TASKS
@@ -63,6 +64,12 @@ def test_a_foreign_key_on_the_command_line_is_refused_naming_the_kind_and_its_se
         ({"dataset": {"name": "blender", "root": "x", "frames": 3}}, "dataset.frames: not a"),
         ({"model": {"kind": "grid"}}, "model.kind='grid' is unknown; valid: hashgrid, nerf, sdf"),
         ({"algorithm": {"name": "adm"}}, "algorithm.name='adm' is unknown; valid: cadmm,"),
+        ({"topology": {"p": 0.3}}, "topology.p: not a setting of ring (it has no settings)"),
+        ({"topology": {"name": "disk", "period": 5}}, "topology.period: not a setting of disk"),
+        ({"topology": {"name": "grid", "radius": 1}}, "topology.radius: not a setting of grid"),
+        ({"train": {"frames_per_round": 3}}, "train.frames_per_round=3 is read by RGB-D mapping"),
+        ({"train": {"mode": "online"}}, "train.mode=online is read by RGB-D mapping only"),
+        ({"train": {"round_s": 0.5}}, "train.round_s=0.5 is read by RGB-D mapping only"),
     ],
 )
 def test_a_foreign_key_in_a_settings_dict_is_refused_in_one_line(settings, line):
@@ -74,9 +81,27 @@ def test_a_foreign_key_in_a_settings_dict_is_refused_in_one_line(settings, line)
 def test_a_kind_changed_under_its_preset_is_refused():
     line = refusal("+experiment=fast", "model.kind=sdf")
     assert line.startswith("model.kind='sdf' does not match the preset's schema")
+    line = refusal("topology=ring", "topology.name=disk")
+    assert line.startswith("topology.name='disk' does not match the preset's schema")
+
+
+def test_each_topology_preset_takes_only_its_familys_settings():
+    assert refusal("topology.radius=2").startswith("topology.radius: not a setting of ring")
+    assert refusal("topology=disk", "topology.period=9").startswith(
+        "topology.period: not a setting of disk (its settings: radius, seed)"
+    )
+    moving = composed("topology=proximity", "topology.radius=3")
+    assert (moving.topology.radius, moving.topology.period) == (3.0, 50)
+
+
+def test_the_mapping_keys_pass_in_a_mapping_run_and_at_their_defaults_elsewhere():
+    room = composed("+experiment=room", "train.frames_per_round=3", "train.round_s=0.5")
+    assert (room.train.frames_per_round, room.train.round_s) == (3, 0.5)
+    assert composed("train.frames_per_round=5").train.frames_per_round == 5  # the default
 
 
 def test_the_kinds_come_from_the_registries():
+    assert set(schemas("topology")) == set(TOPOLOGY_SCHEMAS)
     assert set(schemas("dataset")) == set(DATASETS)
     assert set(schemas("model")) == set(FIELDS)
     assert set(schemas("algorithm")) == set(ALGORITHMS)
@@ -91,6 +116,8 @@ def test_every_preset_composes_to_its_kinds_schema():
             extra = [] if group != "dataset" else ["dataset.root=x"]
             if preset.stem == "rosbag":  # a bag and where its poses come from
                 extra = ["dataset.bags=[robot0.bag]", "dataset.pose_topic=/pose"]
+            if preset.stem == "custom" and group == "topology":  # its edges: no default
+                extra = ["topology.edges=[[0,1],[1,2],[0,2]]"]
             cfg = composed(f"{group}={preset.stem}", *extra)
             node = getattr(cfg, group)
             assert isinstance(node, schemas(group)[getattr(node, key[group])])
@@ -99,13 +126,13 @@ def test_every_preset_composes_to_its_kinds_schema():
 def test_presets_keep_their_values():
     fast = composed("+experiment=fast")
     assert (fast.model.width, fast.model.n_coarse, fast.model.hash_log2_table) == (64, 128, 14)
-    assert (fast.algorithm.lr, fast.algorithm.rho) == (0.01, 1e-4)
+    assert (fast.algorithm.lr, rho(fast)) == (0.01, 1e-4)
     room = composed("+experiment=room")
     assert (room.model.hash_levels, room.model.chunk, room.algorithm.primal_steps) == (8, 4096, 20)
-    assert room.algorithm.rho == 1e-2 and room.dataset.frames == 80
+    assert rho(room) == 1e-2 and room.dataset.frames == 80
     small = composed("model=small")
     assert (small.model.depth, small.model.width, small.model.n_fine) == (4, 64, 32)
-    assert small.algorithm.rho == 1e-3 and not small.model.fine
+    assert rho(small) == 1e-3 and not small.model.fine
     assert composed("algorithm=dsgd").algorithm.reset_optimizer is False
     assert composed("model=fast").model.n_coarse_ndc == 32
     assert composed("model=fast").algorithm.betas == fast.algorithm.betas == [0.9, 0.99]
@@ -121,11 +148,18 @@ def test_only_cadmm_rebuilds_its_optimiser_each_round():
     assert reset.reset_optimizer is True
 
 
+def rho(cfg) -> float | None:
+    """The run's ρ (``config.Resolved``)."""
+    return Resolved.of(cfg, rounds=1).rho
+
+
 def test_rho_is_the_field_kinds_unless_given():
-    assert composed("model=tiny").algorithm.rho == FIELDS["nerf"].config.RHO
-    assert composed("model=fast").algorithm.rho == FIELDS["hashgrid"].config.RHO
-    assert composed("model=fast", "algorithm.rho=0.3").algorithm.rho == 0.3
+    assert composed("model=tiny").algorithm.rho is None  # the config keeps what was given
+    assert rho(composed("model=tiny")) == FIELDS["nerf"].config.RHO
+    assert rho(composed("model=fast")) == FIELDS["hashgrid"].config.RHO
+    assert rho(composed("model=fast", "algorithm.rho=0.3")) == 0.3
     assert not hasattr(composed("algorithm=dsgd").algorithm, "rho")
+    assert rho(composed("algorithm=dsgd")) is None
 
 
 def test_every_schema_field_has_a_docstring_entry():
@@ -146,7 +180,7 @@ def test_team_size_is_torchruns_world_size_unless_given():
 def test_the_apartment_preset_derives_its_budget_and_hold_out_from_the_data():
     cfg = composed("+experiment=apartment")  # as the README gives it: no team size
     assert (cfg.dataset.name, cfg.dataset.trajectories, cfg.train.rounds) == ("apartment", 3, None)
-    assert cfg.algorithm.rho == FIELDS["sdf"].config.RHO and cfg.task == "mapping"
+    assert rho(cfg) == FIELDS["sdf"].config.RHO and cfg.task == "mapping"
     other = composed("+experiment=apartment", "agents=2", "dataset=replica", "dataset.root=x")
     assert other.dataset.trajectories == 2  # any Replica folder: one trajectory per robot
     server = composed("+experiment=apartment", "algorithm=centralized")

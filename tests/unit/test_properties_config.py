@@ -91,6 +91,10 @@ IDENTIFIERS = st.from_regex(r"[A-Za-z_][A-Za-z0-9_]{0,11}", fullmatch=True)
 KIND = {
     "dataset.hold_every": {"name": "room"},  # not a setting of the default procedural scene
     "algorithm.mixing": {"name": "dsgd"},  # not a setting of the default C-ADMM
+    "topology.period": {"name": "proximity"},  # each graph family has its own settings
+    "topology.rows": {"name": "grid"},
+    "topology.p": {"name": "erdos_renyi"},
+    "topology.radius": {"name": "disk"},
 }
 """Fields of a kind other than the default one: the kind their tests choose beside them."""
 
@@ -268,7 +272,7 @@ def valid_overrides(draw: st.DrawFn) -> dict[str, object]:
     for dotted in draw(st.sets(st.sampled_from(ints), max_size=6)):
         low = INT_MINIMUM[dotted]
         flat[dotted] = draw(st.integers(low, low + 1000))
-    for dotted in draw(st.sets(st.sampled_from(sorted(FLOAT_RANGE)), max_size=6)):
+    for dotted in draw(st.sets(st.sampled_from(sorted(set(FLOAT_RANGE) - set(KIND))), max_size=6)):
         low, high, low_in, high_in = FLOAT_RANGE[dotted]
         inside = st.floats(low, high if high < INF else 1e6, allow_nan=False)
         flat[dotted] = draw(inside.filter(lambda x, r=FLOAT_RANGE[dotted]: in_range(x, *r)))

@@ -63,7 +63,7 @@ def record_run(kind: str, run_dir, start: int = 0, jpeg_quality: int = 0, offset
     """Runs the synthetic sequence through one recorder per rank; returns rank 0's."""
     recorders = []
     for rank in range(AGENTS):
-        rec = build_recorder(RecordSettings(kind, jpeg_quality=jpeg_quality))
+        rec = build_recorder(RecordSettings(kind, record_jpeg_quality=jpeg_quality))
         rec.open(run_dir, rank, AGENTS, start=start)
         recorders.append(rec)
     for k in range(start, ROUNDS):
@@ -282,9 +282,9 @@ def test_settings_refuse_bad_values_naming_them():
     with pytest.raises(ValueError, match=r"train.record='rrun' is unknown; valid: none, rerun, "):
         RecordSettings("rrun")
     with pytest.raises(ValueError, match="jpeg_quality=101"):
-        RecordSettings("none", jpeg_quality=101)
+        RecordSettings("none", record_jpeg_quality=101)
     with pytest.raises(ValueError, match="world_up='up'"):
-        RecordSettings("none", world_up="up")
+        RecordSettings("none", record_world_up="up")
 
 
 def test_none_records_nothing(tmp_path):
@@ -396,7 +396,7 @@ def test_merge_command_merges_parts_and_refuses_a_bad_one(tmp_path, capsys):
     assert main(["merge", str(tmp_path)]) == 2
     assert "no agent_*.rrd to merge" in capsys.readouterr().err
     for rank in range(AGENTS):  # a run that stopped before merging
-        rec = build_recorder(RecordSettings("rerun", jpeg_quality=0))
+        rec = build_recorder(RecordSettings("rerun", record_jpeg_quality=0))
         rec.open(tmp_path, rank, AGENTS)
         rec.scalars(0, rank, {"loss": 1.0 + rank})
         rec.close()

@@ -170,6 +170,7 @@ def test_every_agent_derives_the_same_box_from_every_training_camera():
     """Each agent holds a third of the views (agent 0 the near cameras, the others cameras
     twice as far) but builds its field over the box of all of them; with ``model.bound`` set,
     over that box instead."""
+    from ddnerf.tasks import Partition
     from ddnerf.tasks.radiance import RadianceTask
 
     poses = spiral_poses(30, seed=2)
@@ -180,7 +181,7 @@ def test_every_agent_derives_the_same_box_from_every_training_camera():
     boxes = []
     for rank in range(3):
         task = RadianceTask(cfg, rank)
-        task.prepare(train, parts, Path("."))
+        task.prepare(train, Partition.of(parts, rank), Path("."))
         boxes.append(task.bounds)
     torch.testing.assert_close(boxes[1], boxes[0])
     torch.testing.assert_close(boxes[2], boxes[0])
@@ -188,7 +189,7 @@ def test_every_agent_derives_the_same_box_from_every_training_camera():
     own = torch.from_numpy(scene_box(train.subset(parts[0]))[0])
     assert not torch.allclose(own, boxes[0])
     fixed = RadianceTask(to_config({"model": {"kind": "hashgrid", "bound": 1.5}}), 0)
-    fixed.prepare(train, parts, Path("."))
+    fixed.prepare(train, Partition.of(parts), Path("."))
     assert fixed.bounds is None  # the field's own [-1.5, 1.5]^3
 
 
@@ -246,6 +247,7 @@ def test_the_far_plane_decides_whether_space_beyond_the_box_is_contracted():
 
 
 def test_the_task_decides_contraction_unless_model_contract_says():
+    from ddnerf.tasks import Partition
     from ddnerf.tasks.radiance import RadianceTask
 
     train = views_of(spiral_poses(30, seed=0), 0.1, 100.0)
@@ -254,7 +256,7 @@ def test_the_task_decides_contraction_unless_model_contract_says():
     for setting in (None, False, True):
         model = {"kind": "hashgrid", "name": "fast", "contract": setting}
         task = RadianceTask(to_config({"model": model}), 0)
-        task.prepare(train, parts, Path("."))
+        task.prepare(train, Partition.of(parts), Path("."))
         decided[setting] = task.contract
     assert decided == {None: True, False: False, True: True}
 

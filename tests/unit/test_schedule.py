@@ -13,6 +13,7 @@ from ddnerf.comm.schedule import (
     trajectory_position,
 )
 from ddnerf.comm.topology import (
+    ProximityConfig,
     TopologyConfig,
     build_graph,
     metropolis_weights,
@@ -110,6 +111,6 @@ def test_bad_comm_config_names_the_field(kw, message) -> None:
 
 def test_proximity_radius_and_period_validated() -> None:
     with pytest.raises(ValueError, match="topology.radius=0.0 must be > 0"):
-        TopologyConfig(name="proximity", radius=0.0)
+        ProximityConfig(radius=0.0)
     with pytest.raises(ValueError, match="topology.period=0 must be >= 1"):
-        TopologyConfig(name="proximity", period=0)
+        ProximityConfig(period=0)

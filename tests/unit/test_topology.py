@@ -6,19 +6,21 @@ import pytest
 from ddnerf.comm.topology import (
     MIXING_WEIGHTS,
     TOPOLOGIES,
+    TOPOLOGY_SCHEMAS,
     Graph,
     TopologyConfig,
     TopologyError,
     build_graph,
     components,
     metropolis_weights,
+    topology_config,
     uniform_weights,
     validate_graph,
 )
 
 
 def edges(name: str, n: int, **kw) -> list[tuple[int, int]]:
-    return list(build_graph(TopologyConfig(name=name, **kw), n).edges)
+    return list(build_graph(topology_config(name, **kw), n).edges)
 
 
 @pytest.mark.parametrize(
@@ -46,7 +48,7 @@ def test_edge_sets_by_hand(name, n, kw, expected):
 
 
 def test_graph_neighbors_and_degree():
-    g = build_graph(TopologyConfig(name="star"), 4)
+    g = build_graph(topology_config("star"), 4)
     assert g.neighbors(0) == [1, 2, 3] and g.neighbors(2) == [0]
     assert [g.degree(i) for i in range(4)] == [3, 1, 1, 1]
     assert g.edge_list() == [[0, 1], [0, 2], [0, 3]]
@@ -64,14 +66,14 @@ def test_random_families_are_deterministic_per_seed(name, kw):
 
 def _connected(name, n, seed, kw) -> bool:
     try:
-        build_graph(TopologyConfig(name=name, seed=seed, **kw), n)
+        build_graph(topology_config(name, seed=seed, **kw), n)
         return True
     except TopologyError:
         return False
 
 
 def test_disk_edges_match_positions():
-    cfg = TopologyConfig(name="disk", radius=0.8, seed=1)
+    cfg = topology_config("disk", radius=0.8, seed=1)
     g = build_graph(cfg, 5)
     pos = np.array(g.positions)
     assert pos.shape == (5, 2) and ((pos >= 0) & (pos <= 1)).all()
@@ -84,10 +86,10 @@ def test_disk_edges_match_positions():
 def _all_graphs():
     for n in range(2, 7):
         for name in ["ring", "line", "star", "complete", "grid"]:
-            yield f"{name}-{n}", build_graph(TopologyConfig(name=name), n)
+            yield f"{name}-{n}", build_graph(topology_config(name), n)
         for name, kw in [("erdos_renyi", {"p": 0.7}), ("disk", {"radius": 0.8})]:
             seed = next(s for s in range(50) if _connected(name, n, s, kw))
-            yield f"{name}-{n}", build_graph(TopologyConfig(name=name, seed=seed, **kw), n)
+            yield f"{name}-{n}", build_graph(topology_config(name, seed=seed, **kw), n)
 
 
 @pytest.mark.parametrize("weights", [metropolis_weights, uniform_weights])
@@ -108,7 +110,7 @@ def test_mixing_matrices_symmetric_doubly_stochastic(weights):
 
 def test_metropolis_weights_star_by_hand():
     # star on 4: deg = [3, 1, 1, 1]; W_0j = 1 / (1 + 3) = 1/4, W_00 = 1 - 3/4, W_jj = 3/4
-    w = metropolis_weights(build_graph(TopologyConfig(name="star"), 4))
+    w = metropolis_weights(build_graph(topology_config("star"), 4))
     expected = np.array(
         [[0.25, 0.25, 0.25, 0.25], [0.25, 0.75, 0, 0], [0.25, 0, 0.75, 0], [0.25, 0, 0, 0.75]]
     )
@@ -117,19 +119,19 @@ def test_metropolis_weights_star_by_hand():
 
 def test_metropolis_and_uniform_line_by_hand():
     # line 0-1-2: deg = [1, 2, 1]; metropolis W_01 = W_12 = 1/3; uniform uses d_max = 2 -> 1/3
-    g = build_graph(TopologyConfig(name="line"), 3)
+    g = build_graph(topology_config("line"), 3)
     third = 1.0 / 3.0
     expected = np.array([[2 * third, third, 0], [third, third, third], [0, third, 2 * third]])
     np.testing.assert_allclose(metropolis_weights(g), expected)
     np.testing.assert_allclose(uniform_weights(g), expected)
     # line 0-1-2-3: deg = [1, 2, 2, 1]; uniform W_ij = 1/3 everywhere on edges, W_00 = 2/3
-    w = uniform_weights(build_graph(TopologyConfig(name="line"), 4))
+    w = uniform_weights(build_graph(topology_config("line"), 4))
     np.testing.assert_allclose(np.diag(w), [2 * third, third, third, 2 * third])
     assert set(MIXING_WEIGHTS) == {"metropolis", "uniform"}
 
 
 def test_single_agent_weights():
-    g = build_graph(TopologyConfig(name="ring"), 1)
+    g = build_graph(topology_config("ring"), 1)
     assert g.edges == () and g.neighbors(0) == []
     np.testing.assert_array_equal(metropolis_weights(g), [[1.0]])
     np.testing.assert_array_equal(uniform_weights(g), [[1.0]])
@@ -161,45 +163,62 @@ def test_validate_graph_merges_duplicates():
 
 def test_custom_size_mismatch():
     with pytest.raises(TopologyError, match="custom topology has 4 nodes but agents=3"):
-        build_graph(TopologyConfig(name="custom", edges=[[0, 1], [1, 2], [2, 3]]), 3)
+        build_graph(topology_config("custom", edges=[[0, 1], [1, 2], [2, 3]]), 3)
     with pytest.raises(TopologyError, match="custom topology has 2 nodes but agents=3"):
-        build_graph(TopologyConfig(name="custom", edges=[[0, 1]]), 3)
+        build_graph(topology_config("custom", edges=[[0, 1]]), 3)
 
 
 def test_random_disconnected_names_parameters():
     seed = next(s for s in range(50) if not _connected("erdos_renyi", 5, s, {"p": 0.3}))
     with pytest.raises(TopologyError) as err:
-        build_graph(TopologyConfig(name="erdos_renyi", p=0.3, seed=seed), 5)
+        build_graph(topology_config("erdos_renyi", p=0.3, seed=seed), 5)
     assert f"p=0.3, seed={seed}" in str(err.value) and "disconnected" in str(err.value)
     with pytest.raises(TopologyError, match=r"radius=0\.01.*disconnected"):
-        build_graph(TopologyConfig(name="disk", radius=0.01), 3)
+        build_graph(topology_config("disk", radius=0.01), 3)
 
 
 def test_grid_rows_that_leave_an_empty_row():
     with pytest.raises(TopologyError, match=r"rows=4 .* \[1, 2, 3, 5\]"):
-        build_graph(TopologyConfig(name="grid", rows=4), 5)
+        build_graph(topology_config("grid", rows=4), 5)
 
 
 @pytest.mark.parametrize(
-    "kw, field",
+    "name, kw, field",
     [
-        ({"name": "rnig"}, "name='rnig'"),
-        ({"p": 0.0}, "p=0.0"),
-        ({"p": 1.5}, "p=1.5"),
-        ({"radius": -1.0}, "radius=-1.0"),
-        ({"rows": 0}, "rows=0"),
-        ({"name": "custom"}, "edges"),
-        ({"name": "ring", "edges": [[0, 1]]}, "edges"),
+        ("rnig", {}, "name='rnig'"),
+        ("erdos_renyi", {"p": 0.0}, "p=0.0"),
+        ("erdos_renyi", {"p": 1.5}, "p=1.5"),
+        ("disk", {"radius": -1.0}, "radius=-1.0"),
+        ("proximity", {"radius": 0.0}, "radius=0.0"),
+        ("grid", {"rows": 0}, "rows=0"),
+        ("custom", {}, "edges"),
     ],
 )
-def test_config_validation_names_field(kw, field):
+def test_config_validation_names_field(name, kw, field):
     with pytest.raises(ValueError, match=field):
-        TopologyConfig(**kw)
+        topology_config(name, **kw)
+
+
+@pytest.mark.parametrize(
+    "name, foreign",
+    [("ring", {"edges": [[0, 1]]}), ("ring", {"p": 0.5}), ("disk", {"period": 5}),
+     ("proximity", {"seed": 1}), ("erdos_renyi", {"rows": 2}), ("grid", {"radius": 0.5})],
+)
+def test_each_family_refuses_the_settings_of_the_others(name, foreign):
+    with pytest.raises(TypeError, match=next(iter(foreign))):
+        topology_config(name, **foreign)
+
+
+def test_a_family_with_settings_needs_its_own_schema():
+    for name, schema in TOPOLOGY_SCHEMAS.items():
+        assert schema.__dataclass_fields__["name"].default == name or schema is TopologyConfig
+    with pytest.raises(ValueError, match=r"topology.name='disk' takes the settings of DiskConfig"):
+        TopologyConfig(name="disk")
 
 
 def test_unknown_name_lists_valid_names():
     with pytest.raises(ValueError) as err:
-        TopologyConfig(name="rnig")
+        topology_config("rnig")
     for name in TOPOLOGIES:
         assert name in str(err.value)
 
