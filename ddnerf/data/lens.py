@@ -98,10 +98,10 @@ def to_pinhole(
 
     The intrinsics are scaled from ``calib_size`` to the image, f_x, c_x by W / width and f_y,
     c_y by H / height; the image is undistorted into the pinhole camera of those intrinsics
-    (``undistort``), composited, shrunk (``blender.area_downscale``) and the intrinsics scaled
+    (``undistort``), composited, shrunk (``files.area_downscale``) and the intrinsics scaled
     per axis by new size / old size (1 / downscale when it divides). The image is resampled
     premultiplied, ``(a rgb, a)``, and composited as ``a rgb + (1 − a) b``
-    (``blender.composite``), so pixels that undistortion fills from outside the source become
+    (``files.composite``), so pixels that undistortion fills from outside the source become
     background (black, or white with ``white_background``).
 
     Args:

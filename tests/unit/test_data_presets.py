@@ -4,26 +4,9 @@ with Hydra's compose API from the real ``conf/`` tree and validated as a run val
 
 from __future__ import annotations
 
-import pytest
-from hydra import compose, initialize_config_dir
-
-from ddnerf.config import one_line, register, to_config
-from ddnerf.train import CONF_DIR
-
-register()
+from test_config_schemas import composed, refusal
 
 PRESET = "+experiment=apartment"
-
-
-def composed(*overrides: str):
-    with initialize_config_dir(CONF_DIR, version_base="1.3"):
-        return to_config(compose("config", overrides=list(overrides)))
-
-
-def refusal(*overrides: str) -> str:
-    with pytest.raises(Exception) as info:
-        composed(*overrides)
-    return one_line(info.value)
 
 
 def test_with_the_generated_apartment_it_keeps_its_values():

@@ -102,3 +102,23 @@ def test_a_reader_cannot_override_post_init_and_skip_the_shared_checks():
         class Careless(DatasetConfig):
             def __post_init__(self) -> None:
                 pass
+
+
+def test_generated_scenes_keep_their_cache_folder_names(tmp_path):
+    """The folder names hash every generator setting; these are the names the settings had
+    before the schemas became the generators' settings, so a cache stays valid."""
+    from ddnerf.data import (
+        ApartmentConfig,
+        ProceduralConfig,
+        RoomConfig,
+        apartment_root,
+        procedural_root,
+        room_root,
+    )
+
+    procedural = ProceduralConfig(resolution=16, train_views=6, test_views=2)
+    assert procedural_root(procedural, tmp_path).name == "procedural_s0_abe8db9e80"
+    assert room_root(RoomConfig(resolution=16, frames=4), tmp_path).name == "room_s0_fe112bdbda"
+    apartment = ApartmentConfig(scene_seed=1, resolution=16, frames=3)
+    assert apartment_root(apartment, tmp_path).name == "apartment_s1_40eff102d4"
+    assert apartment_root(ApartmentConfig(root="here"), tmp_path) == Path("here")

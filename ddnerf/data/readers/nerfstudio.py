@@ -76,7 +76,7 @@ LENS_KEYS = {"opencv": ("k1", "k2", "p1", "p2", "k3"), "fisheye": ("k1", "k2", "
 
 
 def read_transforms(path: Path) -> dict:
-    """Parse ``transforms.json`` and check its frames (``blender.check_frames``)."""
+    """Parse ``transforms.json`` and check its frames (``files.check_frames``)."""
     meta = read_json(path, "transforms")
     check_frames(meta, path)
     return meta

@@ -6,11 +6,11 @@
 From each bag: colour images (``color_topic``), optionally aligned depth images
 (``depth_topic``, the colour camera's pixels), the first CameraInfo of ``info_topic``, and
 poses from ``pose_topic`` or from ``/tf`` + ``/tf_static`` (``T_world_camera``). Message
-decoding is in ``ros_messages``, poses and the axis conventions in ``ros_poses``, the steps
-below for one bag in ``rosbag_frames``.
+decoding is in ``messages``, poses and the axis conventions in ``poses``, the steps
+below for one bag in ``frames``.
 
 Frames: every colour image, in the order of its header stamp (the time the picture was taken;
-the bag's receive time when the stamp is 0), gets the pose at its stamp (``ros_poses.Track``:
+the bag's receive time when the stamp is 0), gets the pose at its stamp (``poses.Track``:
 interpolated between the samples around it, or the nearest, within ``max_dt``) and the depth
 image with the nearest stamp within ``max_dt``. Images without either are counted and skipped
 (a warning names the count and the first stamp; more than ``max_skipped`` of them is an

@@ -1,5 +1,5 @@
 """One bag's frames: each colour image matched with a pose and a depth image, decoded,
-undistorted and downscaled (the steps are described in ``rosbag``'s module doc).
+undistorted and downscaled (the steps are described in ``bag``'s module doc).
 
 # Shapes: N frames, H image height, W image width.
 """
@@ -134,7 +134,7 @@ def pose_source(msgs: BagMessages, s: BagTopics) -> Callable[[int], np.ndarray |
 
 
 class _Pixels:
-    """The second pass's handler (``rosbag_io.read_selected``): decodes, checks, undistorts and
+    """The second pass's handler (``io.read_selected``): decodes, checks, undistorts and
     downscales each selected message into its frames' slots of ``images`` and ``depths``."""
 
     def __init__(self, n: int, calib: Calibration, s: BagTopics, d: int, where: str) -> None:

@@ -1,4 +1,4 @@
-"""Decoding ROS messages into arrays: images, depth and camera calibration (poses: ``ros_poses``).
+"""Decoding ROS messages into arrays: images, depth and camera calibration (poses: ``poses``).
 
 # Shapes: H image height, W image width.
 

@@ -4,7 +4,7 @@
 
 ``stream.FrameStream`` hands each segment F frames per round. ``BagStream`` replays the bags'
 time instead: one round stands for ``round_s`` seconds of recording, and frame n of a segment
-arrives in round ``k_n = ⌊(t_n − t_0) / round_s⌋`` (``rosbag.arrivals``), with t_0 the stamp of
+arrives in round ``k_n = ⌊(t_n − t_0) / round_s⌋`` (``bag.arrivals``), with t_0 the stamp of
 the segment's first frame, so every robot starts at round 0 whatever its bag's clock. A robot
 that recorded fast delivers more frames per round, one that stood still fewer. The current
 window is still the F newest frames held, and every K-th frame held is a keyframe, as in

@@ -34,7 +34,7 @@ from ddnerf.data.readers.replica import load_replica
 from ddnerf.data.scenes import explore
 from ddnerf.data.scenes.floorplan import DOOR_JAMB, HALF_WALL, Plan, make_plan
 from ddnerf.data.scenes.furniture import WALL_HEIGHT, room_furniture, room_shell
-from ddnerf.data.scenes.generated import hashed_folder, publish_generated
+from ddnerf.data.scenes.generated import publish_generated, scene_root
 from ddnerf.data.scenes.primitives import Primitive
 from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
 from ddnerf.data.scenes.room import camera_pose
@@ -353,9 +353,7 @@ def generate_apartment(root: str | Path, cfg: ApartmentConfig) -> Path:
 def apartment_root(cfg: ApartmentConfig, cache_dir: Path) -> Path:
     """Folder of the generated apartment: ``cfg.root`` or ``cache_dir/apartment_s<seed>_<hash>``
     (the hash covers every setting of the generator, ``apartment_params``)."""
-    if cfg.root:
-        return Path(cfg.root)
-    return hashed_folder(Path(cache_dir), "apartment", cfg.scene_seed, apartment_params(cfg))
+    return scene_root(cfg.root, cache_dir, "apartment", cfg.scene_seed, apartment_params(cfg))
 
 
 def generate(cfg: ApartmentConfig, cache_dir: Path) -> Path:

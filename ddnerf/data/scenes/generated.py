@@ -16,9 +16,11 @@ from pathlib import Path
 from ddnerf.data.views import DatasetError
 
 
-def hashed_folder(cache_dir: Path, kind: str, seed: int, params: dict) -> Path:
-    """``cache_dir/<kind>_s<seed>_<first 10 hex digits of the SHA-1 of params>``: different
-    settings never share a folder."""
+def scene_root(root: str | None, cache_dir: Path, kind: str, seed: int, params: dict) -> Path:
+    """Folder of a generated scene: ``root`` when set, else ``cache_dir/<kind>_s<seed>_<first
+    10 hex digits of the SHA-1 of params>``, so that different settings never share a folder."""
+    if root:
+        return Path(root)
     digest = hashlib.sha1(json.dumps(params, sort_keys=True).encode()).hexdigest()[:10]
     return Path(cache_dir) / f"{kind}_s{seed}_{digest}"
 

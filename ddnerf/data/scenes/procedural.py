@@ -35,7 +35,7 @@ import trimesh
 from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
 from ddnerf.data.config import DatasetConfig, NearFar, check_int
 from ddnerf.data.readers.blender import splits
-from ddnerf.data.scenes.generated import hashed_folder, publish_generated
+from ddnerf.data.scenes.generated import publish_generated, scene_root
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
 from ddnerf.data.views import Views
 
@@ -260,12 +260,10 @@ def procedural_root(cfg: ProceduralConfig, cache_dir: Path) -> Path:
 
     The hash covers every scene parameter, so different settings never share a folder.
     """
-    if cfg.root:
-        return Path(cfg.root)
     params = scene_params(
         cfg.scene_seed, cfg.resolution, cfg.train_views, _test_views(cfg), cfg.near, cfg.far
     )
-    return hashed_folder(Path(cache_dir), "procedural", cfg.scene_seed, params)
+    return scene_root(cfg.root, cache_dir, "procedural", cfg.scene_seed, params)
 
 
 def _test_views(cfg: ProceduralConfig) -> int:

@@ -41,7 +41,7 @@ import numpy as np
 
 from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, check_int
 from ddnerf.data.readers.replica import load_replica
-from ddnerf.data.scenes.generated import hashed_folder, publish_generated
+from ddnerf.data.scenes.generated import publish_generated, scene_root
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive
 from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
 from ddnerf.data.scenes.sequence import (
@@ -355,9 +355,7 @@ def generate_room(root: str | Path, cfg: RoomConfig) -> Path:
 def room_root(cfg: RoomConfig, cache_dir: Path) -> Path:
     """Folder of the generated room: ``cfg.root`` or ``cache_dir/room_s<seed>_<hash>`` (the hash
     covers every room parameter, ``room_params``)."""
-    if cfg.root:
-        return Path(cfg.root)
-    return hashed_folder(Path(cache_dir), "room", cfg.scene_seed, room_params(cfg))
+    return scene_root(cfg.root, cache_dir, "room", cfg.scene_seed, room_params(cfg))
 
 
 def generate(cfg: RoomConfig, cache_dir: Path) -> Path:
