@@ -75,10 +75,10 @@ class Config:
                 f"fault.rank={self.fault.rank} is not an agent of this run "
                 f"(agents 0..{self.num_agents - 1})"
             )
-        if self.comm.overlap and self.algorithm.name == "dsgt":
+        if self.comm.overlap and not ALGORITHMS[self.algorithm.name].overlaps:
             raise ValueError(
                 "comm.overlap=true needs an algorithm that can use one-round-old weights "
-                "(cadmm or dsgd); DSGT's gradient tracking needs this round's values"
+                f"(cadmm or dsgd); algorithm={self.algorithm.name} needs this round's values"
             )
         self._refuse_settings_of_other_tasks()
         views = self.dataset.num_views

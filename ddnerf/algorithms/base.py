@@ -151,6 +151,8 @@ class Algorithm:
     """What the algorithm makes of the team: which agents run and which views each holds."""
     communicates = True
     """False for algorithms that never talk (every role but ``Role.TEAM``)."""
+    overlaps = True
+    """Whether it can use its neighbours' one-round-old weights (``comm.overlap``)."""
     state_fields: tuple[str, ...] = ()
     """The subclass's own attributes that a checkpoint must hold to continue exactly."""
 

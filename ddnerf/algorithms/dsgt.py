@@ -38,6 +38,7 @@ class DSGT(DSGD):
 
     Config = DSGTConfig
     state_fields = ("tracker", "last_grad")
+    overlaps = False  # the tracker needs this round's values (no ``comm.overlap``)
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

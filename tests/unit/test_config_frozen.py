@@ -78,6 +78,9 @@ def test_roles_are_properties_of_the_algorithms():
     assert role_of("nonsense") is None
     for cls in ALGORITHMS.values():
         assert cls.communicates == (cls.role is Role.TEAM)
+    assert [name for name, cls in ALGORITHMS.items() if not cls.overlaps] == ["dsgt"]
+    with pytest.raises(ValueError, match="algorithm=dsgt needs this round's values"):
+        to_config({"algorithm": {"name": "dsgt"}, "comm": {"overlap": True}})
     server = to_config({"algorithm": {"name": "centralized"}, "agents": 4})
     assert (server.role, server.num_agents, server.agents) == (Role.SERVER, 1, 4)
     alone = to_config({"algorithm": {"name": "independent"}, "agents": 4})
