@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, partial
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -62,8 +62,7 @@ class Partition:
     def of_run(cls, cfg: Config, train: Views, rank: int) -> Partition:
         """The partition of the run ``cfg``'s training split ``train``, as agent ``rank`` sees it:
         ``agents`` robots' parts (``dataset.partition``)."""
-        mode = cfg.dataset.partition
-        team = lambda: agent_parts(train, cfg.agents, mode)  # noqa: E731
+        team = partial(agent_parts, train, cfg.agents, cfg.dataset.partition)
         return cls(len(train), team, rank, server=cfg.role is Role.SERVER)
 
     @classmethod
