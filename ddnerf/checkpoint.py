@@ -31,8 +31,9 @@ from torch import nn
 
 from ddnerf.io import write_json, write_torch
 
-FORMAT = 1
-"""Version of the checkpoint layout; a file of another version is refused."""
+FORMAT = 2
+"""Version of the checkpoint layout; a file of another version is refused. 2: the run's
+``resolved`` values and every codec setting (``comm.<field>``) in the identity."""
 STOPPED = "stopped.json"
 _ROUND = re.compile(r"round-(\d+)")
 
