@@ -121,7 +121,8 @@ def test_load_model_gives_back_the_trained_field(tmp_path):
     flat = torch.cat([p.detach().reshape(-1) for p in model.parameters()])
     path = tmp_path / "agent-0.pt"
     identity = {"model": asdict(cfg)}
-    checkpoint.save(path, {"format": checkpoint.FORMAT, "identity": identity, "algorithm": {"params": flat}})
+    state = {"format": checkpoint.FORMAT, "identity": identity, "algorithm": {"params": flat}}
+    checkpoint.save(path, state)
     loaded = checkpoint.load_model(path)
     x = torch.rand(5, 3)
     d = torch.nn.functional.normalize(torch.rand(5, 3), dim=-1)
