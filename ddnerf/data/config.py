@@ -7,15 +7,16 @@ Each reader's schema is a ``DatasetConfig`` subclass in the reader's own module
 not a setting of the chosen reader is refused before any agent starts.
 
 A schema is built from ``DatasetConfig`` and the shared bases it needs (``NearFar``,
-``HoldOut``, ``RGBD``). Each class declares its checks once, in a method ``check``;
-``DatasetConfig.__post_init__`` runs every one of them (module ``run_checks``), so a reader
-cannot forget a shared check, and a reader's own ``check`` holds only what is its own.
+``HoldOut``, ``RGBD``, ``PoseNoise``, ``Sensor``). Each class declares its checks once, in a
+method ``check``; ``DatasetConfig.__post_init__`` runs every one of them (module
+``run_checks``), so a reader cannot forget a shared check, and a reader's own ``check`` holds
+only what is its own.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import ClassVar
 
 from ddnerf.data.partition import PARTITIONS
@@ -133,6 +134,88 @@ class RGBD:
     frame_store: str | None = None
 
 
+@dataclass
+class PoseNoise:
+    """Perturbed training cameras (BARF-style noise in se(3)), to test pose refinement on. The
+    training views then carry their exact poses beside the perturbed ones (``Views.true_poses``);
+    test views keep their exact poses. At the defaults nothing changes.
+
+    Attributes:
+        pose_noise_deg: every training camera is turned by this angle, degrees in [0, 180),
+            about a uniformly random axis through its centre.
+        pose_noise_shift: every training camera is moved, in a uniformly random direction, by
+            this fraction (>= 0) of its distance to the scene centre (the origin of Blender and
+            procedural scenes) or, for LLFF, of the nearest depth bound after the reader's
+            rescaling (``1 / llff.BOUND_MARGIN`` = 4/3 scene units).
+        pose_noise_seed: seed of the axes and directions (``pose_noise.perturb_poses``).
+    """
+
+    pose_noise_deg: float = 0.0
+    pose_noise_shift: float = 0.0
+    pose_noise_seed: int = 0
+
+    def check(self) -> None:
+        check_float("pose_noise_deg", self.pose_noise_deg, 0.0, 180.0)
+        check_float("pose_noise_shift", self.pose_noise_shift, 0.0)
+        check_int("pose_noise_seed", self.pose_noise_seed, 0)
+
+
+@dataclass
+class Sensor:
+    """A generated RGB-D sequence as a real robot records it: noisy and partly lost depth, poses
+    from a drifting odometry in a frame of its own. The sequence is rendered from the true poses;
+    ``traj.txt`` holds the poses the robot believes and ``traj_true.txt`` the true ones (read
+    back as ``Views.true_poses``). At the defaults nothing changes (the same scene folder).
+
+    Attributes:
+        depth_noise_a: structured-light depth noise ``σ(z) = a + b (z − z0)²``: a in metres
+            (>= 0; a Kinect-class sensor: 0.0012); each pixel's depth gets ``σ(z) ε``, ε normal.
+        depth_noise_b: b in metres per square metre (>= 0; Kinect-class: 0.0019).
+        depth_noise_z0: z0 in metres (>= 0), the depth of least noise.
+        lost_pixels: fraction in [0, 1) of each frame's pixels whose depth is lost (0), in blobs.
+        lost_blob_px: size of the blobs, pixels (> 0): the standard deviation of the Gaussian
+            that smooths the noise they are cut from (``pose_noise.lost_mask``).
+        drift: odometry translation drift, metres per metre travelled (>= 0; 0.01 is 1 %), along
+            one random direction per trajectory, accumulated frame to frame.
+        drift_yaw: odometry heading drift, degrees per metre travelled (>= 0), about the vertical.
+        frame_offset_m: each trajectory's frame is off by a rigid transform: moved by this many
+            metres (>= 0) in a random direction ...
+        frame_offset_deg: ... and turned by this many degrees in [0, 180) about a random axis
+            through its first camera.
+        sensor_seed: seed of every draw above (per frame and per trajectory).
+    """
+
+    depth_noise_a: float = 0.0
+    depth_noise_b: float = 0.0
+    depth_noise_z0: float = 0.4
+    lost_pixels: float = 0.0
+    lost_blob_px: float = 3.0
+    drift: float = 0.0
+    drift_yaw: float = 0.0
+    frame_offset_m: float = 0.0
+    frame_offset_deg: float = 0.0
+    sensor_seed: int = 0
+
+    def check(self) -> None:
+        for name in ("depth_noise_a", "depth_noise_b", "depth_noise_z0", "drift", "drift_yaw"):
+            check_float(name, getattr(self, name), 0.0)
+        check_float("frame_offset_m", self.frame_offset_m, 0.0)
+        check_float("frame_offset_deg", self.frame_offset_deg, 0.0, 180.0)
+        check_float("lost_pixels", self.lost_pixels, 0.0, 1.0)
+        if not is_number(self.lost_blob_px) or not 0.0 < self.lost_blob_px < math.inf:
+            raise ValueError(f"dataset.lost_blob_px={self.lost_blob_px!r} must be a number > 0")
+        check_int("sensor_seed", self.sensor_seed, 0)
+
+    def sensor_settings(self) -> dict:
+        """Every sensor setting when one of its errors is on, else {} (an exact sensor): what a
+        generated scene's parameters record, so that exact scenes keep their folder names."""
+        amplitudes = ("depth_noise_a", "depth_noise_b", "lost_pixels", "drift", "drift_yaw")
+        amplitudes += ("frame_offset_m", "frame_offset_deg")
+        if not any(getattr(self, name) for name in amplitudes):
+            return {}
+        return {f.name: getattr(self, f.name) for f in fields(Sensor)}
+
+
 def run_checks(cfg: DatasetConfig) -> None:
     """Every ``check`` the schema's classes declare, each once: ``DatasetConfig``'s, then the
     shared bases' in the order the schema lists them (``NearFar``, ``HoldOut``, ...), then the
@@ -154,6 +237,17 @@ def check_int(name: str, value: object, low: int) -> None:
     """Raise ValueError unless ``dataset.<name>`` is an integer (not bool) >= low."""
     if not is_int(value) or value < low:
         raise ValueError(f"dataset.{name}={value!r} must be an integer >= {low}")
+
+
+def check_float(name: str, value: object, low: float, high: float = math.inf) -> None:
+    """Raise ValueError unless ``dataset.<name>`` is a number (not bool) in [low, high)."""
+    if not is_number(value) or not low <= value < high:
+        span = f"in [{low:g}, {high:g})" if high < math.inf else f">= {low:g} and finite"
+        raise ValueError(f"dataset.{name}={value!r} must be a number {span}")
+
+
+def is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def is_int(value: object) -> bool:

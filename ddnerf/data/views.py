@@ -70,6 +70,9 @@ class Views:
             (``partition.agent_parts``).
         stamps: optional float64 [N], seconds of each view since its recording began (bags):
             online mapping can replay frames at the pace they were recorded (``train.round_s``).
+        true_poses: optional float32 [N, 4, 4], the exact camera-to-world poses when ``poses``
+            are what a robot believes or a perturbed guess (``config.PoseNoise``,
+            ``config.Sensor``); None when the given poses are the true ones.
     """
 
     images: np.ndarray
@@ -86,6 +89,7 @@ class Views:
     ndc: bool = False
     source: np.ndarray | None = None
     stamps: np.ndarray | None = None
+    true_poses: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = len(self.names)
@@ -95,6 +99,8 @@ class Views:
             )
         if self.poses.shape != (n, 4, 4):
             raise ValueError(f"poses has shape {self.poses.shape}, expected {(n, 4, 4)}")
+        if self.true_poses is not None and self.true_poses.shape != (n, 4, 4):
+            raise ValueError(f"true_poses has shape {self.true_poses.shape}, expected {(n, 4, 4)}")
         if self.depths is not None and self.depths.shape != (n, self.height, self.width):
             raise ValueError(
                 f"depths has shape {self.depths.shape}, expected {(n, self.height, self.width)}"
@@ -140,6 +146,7 @@ class Views:
             ndc=self.ndc,
             source=None if self.source is None else self.source[idx],
             stamps=None if self.stamps is None else self.stamps[idx],
+            true_poses=None if self.true_poses is None else self.true_poses[idx],
         )
 
 

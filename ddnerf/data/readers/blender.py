@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.config import DatasetConfig, NearFar
+from ddnerf.data.config import DatasetConfig, NearFar, PoseNoise
 from ddnerf.data.readers.files import (
     area_downscale,
     by_note,
@@ -37,6 +37,7 @@ from ddnerf.data.readers.files import (
     read_rgba,
     scene_folder,
 )
+from ddnerf.data.realistic import perturbed_training
 from ddnerf.data.views import DatasetError, Views
 
 
@@ -155,18 +156,21 @@ def load_blender(
 
 
 @dataclass
-class BlenderConfig(DatasetConfig, NearFar):
-    """A NeRF-synthetic (Blender) scene at ``root`` (``dataset=blender``)."""
+class BlenderConfig(DatasetConfig, NearFar, PoseNoise):
+    """A NeRF-synthetic (Blender) scene at ``root`` (``dataset=blender``); ``PoseNoise`` perturbs
+    its training cameras."""
 
     name: str = "blender"
 
 
 def splits(folder: Path, cfg: DatasetConfig) -> tuple[Views, Views]:
     """(train, test) splits of the Blender-layout scene in ``folder``, as ``cfg`` (a schema with
-    ``NearFar``) asks."""
+    ``NearFar`` and ``PoseNoise``) asks: the training cameras perturbed by a fraction of their
+    distance to the origin, the scene's centre (``realistic.perturbed_training``)."""
     kw = {"downscale": cfg.downscale, "white_background": cfg.white_background}
     kw.update(near=cfg.near, far=cfg.far)
-    return load_blender(folder, "train", **kw), load_blender(folder, "test", **kw)
+    train = perturbed_training(load_blender(folder, "train", **kw), cfg)
+    return train, load_blender(folder, "test", **kw)
 
 
 def read(cfg: BlenderConfig, cache_dir: Path) -> tuple[Views, Views]:

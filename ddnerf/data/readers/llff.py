@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddnerf.data.config import DatasetConfig, HoldOut
+from ddnerf.data.config import DatasetConfig, HoldOut, PoseNoise
 from ddnerf.data.partition import hold_out
 from ddnerf.data.readers.files import (
     area_downscale,
@@ -42,6 +42,7 @@ from ddnerf.data.readers.files import (
     read_rgba,
     scene_folder,
 )
+from ddnerf.data.realistic import perturbed_training
 from ddnerf.data.views import DatasetError, Views
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -262,10 +263,11 @@ def normalise_poses(c2w: np.ndarray, bounds: np.ndarray) -> tuple[np.ndarray, np
 
 
 @dataclass
-class LLFFConfig(DatasetConfig, HoldOut):
+class LLFFConfig(DatasetConfig, HoldOut, PoseNoise):
     """A forward-facing LLFF scene (``dataset=llff``); its ray bounds come from
     ``poses_bounds.npy`` (or NDC's 0 and 1), and "downscale" is relative to full resolution and
-    picks ``images_{downscale}/``.
+    picks ``images_{downscale}/``. ``PoseNoise`` perturbs its training cameras, moving them by a
+    fraction of the nearest depth bound (``1 / BOUND_MARGIN`` after rescaling).
 
     Attributes:
         ndc: sample rays in normalised device coordinates (forward-facing scenes).
@@ -277,4 +279,5 @@ class LLFFConfig(DatasetConfig, HoldOut):
 
 def read(cfg: LLFFConfig, cache_dir: Path) -> tuple[Views, Views]:
     """(train, test) of the scene at ``cfg.root``: every ``hold_every``-th image is a test view."""
-    return load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)
+    train, test = load_llff(cfg.root, cfg.downscale, cfg.hold_every, cfg.ndc)
+    return perturbed_training(train, cfg, scale=1.0 / BOUND_MARGIN), test

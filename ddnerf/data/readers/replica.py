@@ -7,6 +7,8 @@ On disk, NICE-SLAM Replica (also what ``room.generate_room`` writes)::
     root/results/frame000000.jpg   colour, 8 bit
     root/results/depth000000.png   uint16 z-depth, metres = value / scale, 0 = no measurement
     root/traj.txt                  per frame one line of 16 numbers: row-major 4x4 camera-to-world
+    root/traj_true.txt             optional, the same for the true poses when traj.txt holds what
+                                   the robot believes (read as ``Views.true_poses``)
 
 NICE-SLAM Apartment (Azure Kinect)::
 
@@ -55,6 +57,7 @@ from ddnerf.data.readers.replica_layout import (
     pair_files,
     read_camera,
     read_trajectory,
+    read_true_trajectory,
 )
 from ddnerf.data.views import DatasetError, Views
 
@@ -220,6 +223,7 @@ def load_replica(
         )
     for c2w, where in poses:
         check_pose(c2w, trajectory, where)
+    truth = read_true_trajectory(root, layout, len(poses))
     camera, source = read_camera(root, layout)
     scale = camera["scale"] if depth_scale is None else float(depth_scale)
     if frame_store is None:
@@ -240,8 +244,10 @@ def load_replica(
             f"hold_every={hold_every}"
         )
     c2w = np.stack([poses[i][0] for i in frames.kept])
+    true_c2w = None if truth is None else np.stack([truth[i] for i in frames.kept])
     names = [pairs[i][0].stem for i in frames.kept]
-    split = [_views(idx, c2w, names, camera, factor, frames, (near, far)) for idx in (train, test)]
+    split = [_views(idx, c2w, names, camera, factor, frames, (near, far), true_c2w)
+             for idx in (train, test)]
     return split[0], split[1]
 
 
@@ -253,12 +259,13 @@ def _views(
     factor: int,
     frames: Frames,
     bounds: tuple[float, float],
+    true_c2w: np.ndarray | None = None,
 ) -> Views:
     """Kept frames ``idx`` as Views (stacked straight from the per-frame arrays, so a split costs
-    one copy): Blender poses from the OpenCV ``c2w`` [N, 4, 4], intrinsics ``(fx, fy, cx + ½,
-    cy + ½) / d``, ``bounds`` = (near, far)."""
-    c2w = c2w[idx]
-    c2w[:, :3, 1:3] *= -1.0  # OpenCV (y down, z forward) -> Blender (y up, z backwards)
+    one copy): Blender poses from the OpenCV ``c2w`` [N, 4, 4] (and true poses from
+    ``true_c2w``, when given), intrinsics ``(fx, fy, cx + ½, cy + ½) / d``, ``bounds`` = (near,
+    far)."""
+    c2w = _blender(c2w[idx])
     k = np.array([camera["fx"], camera["fy"], camera["cx"] + 0.5, camera["cy"] + 0.5]) / factor
     height, width = frames.images[0].shape[:2]
     return Views(
@@ -273,7 +280,15 @@ def _views(
         depths=_stack(frames.depths, idx),
         file_bytes=np.asarray([frames.sizes[i] for i in idx], dtype=np.int64),
         intrinsics=np.tile(k.astype(np.float32), (len(idx), 1)),
+        true_poses=None if true_c2w is None else _blender(true_c2w[idx]).astype(np.float32),
     )
+
+
+def _blender(c2w: np.ndarray) -> np.ndarray:
+    """OpenCV (y down, z forward) camera-to-world [N, 4, 4] -> Blender (y up, z backwards), in
+    place."""
+    c2w[:, :3, 1:3] *= -1.0
+    return c2w
 
 
 def _stack(frames: list[np.ndarray] | EncodedFrames, idx: np.ndarray) -> np.ndarray | EncodedFrames:

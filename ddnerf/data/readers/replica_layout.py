@@ -127,6 +127,27 @@ def read_trajectory(path: Path, layout: Layout) -> list[tuple[np.ndarray, str]]:
     return poses
 
 
+TRUE_TRAJECTORY = "traj_true.txt"
+"""Beside a Replica ``traj.txt`` that holds what the robots believe: the true poses, same format
+(written by the generated scenes' sensor settings, ``config.Sensor``)."""
+
+
+def read_true_trajectory(root: Path, layout: Layout, count: int) -> list[np.ndarray] | None:
+    """OpenCV camera-to-world float64 [4, 4] of each of the ``count`` frames from
+    ``traj_true.txt``, or None when the folder has none (the given poses are the true ones).
+
+    Raises:
+        DatasetError: naming the file (and line), as ``read_trajectory``, or when it holds
+            another number of poses than ``count``.
+    """
+    path = root / TRUE_TRAJECTORY
+    if layout is not REPLICA or not path.is_file():
+        return None
+    poses = read_trajectory(path, layout)
+    if len(poses) != count:
+        raise DatasetError(f"{path}: {len(poses)} poses for {count} frames (traj.txt)")
+    return [c2w for c2w, _ in poses]
+
 
 def read_camera(root: Path, layout: Layout) -> tuple[dict, str]:
     """Camera (w, h, fx, fy, cx, cy, scale) from ``cam_params.json`` in root or its parent,

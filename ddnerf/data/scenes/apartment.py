@@ -29,7 +29,7 @@ from typing import ClassVar, NamedTuple
 
 import numpy as np
 
-from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, check_int
+from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, Sensor, check_int
 from ddnerf.data.readers.replica import load_replica
 from ddnerf.data.scenes import explore
 from ddnerf.data.scenes.floorplan import DOOR_JAMB, HALF_WALL, Plan, make_plan
@@ -58,11 +58,12 @@ SCENE_KEYS = ("params", "plan", "bounds", "zones", "trajectories", "primitives")
 
 
 @dataclass
-class ApartmentConfig(DatasetConfig, NearFar, HoldOut, RGBD):
+class ApartmentConfig(DatasetConfig, NearFar, HoldOut, RGBD, Sensor):
     """A generated apartment (``dataset=apartment``): everything that determines it (same
     settings, same bytes), a seeded floor plan of 2-6 rooms with corridors, doorways and
     furniture, one exploring robot per zone, exact RGB-D and a ground-truth mesh (``gt_mesh``
-    null), in the Replica layout.
+    null), in the Replica layout; the sensor settings (``Sensor``) make its depth and poses a
+    real robot's.
 
     Attributes:
         scene_seed: seed of the plan, furniture, colours and trajectories.
@@ -162,12 +163,14 @@ class ApartmentConfig(DatasetConfig, NearFar, HoldOut, RGBD):
 
 def apartment_params(cfg: ApartmentConfig) -> dict:
     """The JSON-ready parameters that fully determine the apartment (its folder's hash, its
-    ``scene.json``); W x H from ``resolution``."""
+    ``scene.json``); W x H from ``resolution``; "sensor" only when a sensor error is on."""
     own = ("rooms", "outline", "size_x", "size_y", "corridor", "trajectories", "frames")
     params = {"seed": cfg.scene_seed} | {n: getattr(cfg, n) for n in own}
     params |= {"width": cfg.resolution, "height": round(0.75 * cfg.resolution)}
     camera = ("fov", "clearance", "door_width", "camera_height")
-    return params | {n: getattr(cfg, n) for n in camera}
+    params |= {n: getattr(cfg, n) for n in camera}
+    sensor = cfg.sensor_settings()
+    return params | {"sensor": sensor} if sensor else params
 
 
 def apartment_camera(params: dict) -> Camera:
@@ -288,9 +291,10 @@ def write_apartment(folder: Path, params: dict, apt: Apartment) -> None:
     ``folder``; ``scene.json`` last."""
     camera = apartment_camera(params)
     poses = np.concatenate(apt.trajectories)
-    write_frames(folder, apt.prims, poses, camera, DEPTH_SCALE, "apartment")
-    write_camera_and_mesh(folder, apt.prims, camera, DEPTH_SCALE)
     plan, frames = apt.plan, params["frames"]
+    write_frames(folder, apt.prims, poses, camera, DEPTH_SCALE, "apartment", params.get("sensor"),
+                 frames)
+    write_camera_and_mesh(folder, apt.prims, camera, DEPTH_SCALE)
     x, y = plan.size
     scene = {
         "format_version": FORMAT_VERSION,

@@ -33,7 +33,7 @@ import numpy as np
 import trimesh
 
 from ddnerf.data.cameras import CAMERA_RADIUS, ring_poses, spiral_poses
-from ddnerf.data.config import DatasetConfig, NearFar, check_int
+from ddnerf.data.config import DatasetConfig, NearFar, PoseNoise, check_int
 from ddnerf.data.readers.blender import splits
 from ddnerf.data.scenes.generated import publish_generated, scene_root
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive, primitive_mesh, ray_cast
@@ -231,9 +231,10 @@ def generate_procedural(
 
 
 @dataclass
-class ProceduralConfig(DatasetConfig, NearFar):
+class ProceduralConfig(DatasetConfig, NearFar, PoseNoise):
     """The built-in procedural scene (``dataset=procedural``), generated from a seed: the
-    default, so that a first run needs no download.
+    default, so that a first run needs no download. ``PoseNoise`` perturbs its training cameras
+    when read (the scene on disk, and its folder name, stay the same).
 
     Attributes:
         resolution: image side in pixels (>= 8); 64 keeps CPU runs fast.

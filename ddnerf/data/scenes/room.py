@@ -39,7 +39,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, check_int
+from ddnerf.data.config import RGBD, DatasetConfig, HoldOut, NearFar, Sensor, check_int
 from ddnerf.data.readers.replica import load_replica
 from ddnerf.data.scenes.generated import publish_generated, scene_root
 from ddnerf.data.scenes.primitives import PATTERNS, Primitive
@@ -259,7 +259,7 @@ def _write_room(folder: Path, params: dict) -> None:
     frames, count = params["frames"], params["trajectories"]
     camera = room_camera(params["width"])
     poses = room_poses(params["seed"], frames, count)
-    write_frames(folder, prims, poses, camera, DEPTH_SCALE, "room")
+    write_frames(folder, prims, poses, camera, DEPTH_SCALE, "room", params.get("sensor"), frames)
     write_camera_and_mesh(folder, prims, camera, DEPTH_SCALE)
     scene = {
         "format_version": FORMAT_VERSION,
@@ -276,9 +276,10 @@ def _write_room(folder: Path, params: dict) -> None:
 
 
 @dataclass
-class RoomConfig(DatasetConfig, NearFar, HoldOut, RGBD):
+class RoomConfig(DatasetConfig, NearFar, HoldOut, RGBD, Sensor):
     """The built-in three-zone room (``dataset=room``), generated from a seed in the Replica
-    layout, with one trajectory per zone and its own ground-truth mesh (``gt_mesh`` null).
+    layout, with one trajectory per zone and its own ground-truth mesh (``gt_mesh`` null); the
+    sensor settings (``Sensor``) make its depth and poses a real robot's.
 
     Attributes:
         resolution: image width W (>= 16; H = ⌊0.75 W + ½⌋).
@@ -310,13 +311,15 @@ class RoomConfig(DatasetConfig, NearFar, HoldOut, RGBD):
 
 def room_params(cfg: RoomConfig) -> dict:
     """The JSON-ready parameters that fully determine a room (its folder's hash, its
-    ``scene.json``)."""
-    return {
+    ``scene.json``); "sensor" only when a sensor error is on, so exact rooms keep their names."""
+    params = {
         "seed": int(cfg.scene_seed),
         "width": int(cfg.resolution),
         "frames": int(cfg.frames),
         "trajectories": int(cfg.trajectories),
     }
+    sensor = cfg.sensor_settings()
+    return params | {"sensor": sensor} if sensor else params
 
 
 def read_room_scene(root: str | Path) -> dict:

@@ -8,6 +8,8 @@ way and are read back by ``replica.load_replica``::
     results/frame000000.jpg    colour, JPEG quality 95, in trajectory order
     results/depth000000.png    uint16 round(z-depth x scale), 0 = the ray hits nothing
     traj.txt                   per frame 16 numbers (%.9g): camera-to-world, OpenCV convention
+    traj_true.txt              the same of the true poses, when traj.txt holds what the robots
+                               believe (``config.Sensor``: drift, frame offsets)
     cam_params.json            Co-SLAM camera: w, h, fx, fy, cx − ½, cy − ½, scale
     mesh.ply                   ground truth: the primitives' meshes with vertex colours
 
@@ -26,6 +28,7 @@ import numpy as np
 import trimesh
 
 from ddnerf.data.readers.files import as_matrix, read_json
+from ddnerf.data.realistic import believed_poses, sensed_depth
 from ddnerf.data.scenes.primitives import Primitive, primitive_mesh, ray_cast
 from ddnerf.data.scenes.procedural import AMBIENT, LIGHT
 from ddnerf.data.views import DatasetError
@@ -71,26 +74,45 @@ def write_frames(
     camera: Camera,
     depth_scale: float,
     what: str,
+    sensor: dict | None = None,
+    frames: int | None = None,
 ) -> None:
-    """Render every Blender pose [F, 4, 4] into ``folder/results`` and write ``traj.txt``.
+    """Render every true Blender pose [T F, 4, 4] into ``folder/results`` and write ``traj.txt``.
+
+    With ``sensor`` (``Sensor.sensor_settings``; None or {}: exact) the depth is what that sensor
+    returns (``realistic.sensed_depth``) and ``traj.txt`` the poses the robots believe, each
+    trajectory of ``frames`` frames on its own (``realistic.believed_poses``), beside the true
+    ones in ``traj_true.txt`` when they differ.
 
     Raises:
         ValueError: a depth beyond ``65535 / depth_scale`` metres (naming ``what``).
     """
     (folder / "results").mkdir()
-    lines = []
+    sensor = sensor or {}
     for i, c2w in enumerate(poses):
         rgb, depth = render_view(prims, c2w, camera)
+        depth = sensed_depth(depth, sensor, i)
         bgr = np.round(255.0 * np.clip(rgb, 0.0, 1.0)).astype(np.uint8)[..., ::-1]
         units = np.round(depth * depth_scale)
         if units.max() > np.iinfo(np.uint16).max:
             raise ValueError(f"{what}: depth {depth.max():.2f} m does not fit a uint16 PNG")
         _imwrite(folder / "results" / f"frame{i:06d}.jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 95])
         _imwrite(folder / "results" / f"depth{i:06d}.png", units.astype(np.uint16), [])
-        opencv = c2w.copy()
+    given = believed_poses(poses, sensor, frames or len(poses))
+    write_trajectory(folder / "traj.txt", given)
+    if not np.array_equal(given, poses):
+        write_trajectory(folder / "traj_true.txt", poses)
+
+
+def write_trajectory(path: Path, poses: np.ndarray) -> None:
+    """Blender poses [N, 4, 4] as a Replica ``traj.txt``: per pose one line of the 16 numbers
+    (%.9g) of its OpenCV camera-to-world."""
+    lines = []
+    for c2w in poses:
+        opencv = np.array(c2w, dtype=np.float64)
         opencv[:3, 1:3] *= -1.0  # Blender (y up, z backwards) -> OpenCV (y down, z forward)
         lines.append(" ".join(f"{x:.9g}" for x in opencv.reshape(-1)))
-    (folder / "traj.txt").write_text("\n".join(lines) + "\n")
+    path.write_text("\n".join(lines) + "\n")
 
 
 def write_camera_and_mesh(
