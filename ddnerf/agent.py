@@ -34,6 +34,7 @@ from ddnerf.data import load_dataset, prepare_scene
 from ddnerf.eval.metrics import consensus_distance
 from ddnerf.eval.report import MetricsLog
 from ddnerf.eval.traffic import raw_data_cost
+from ddnerf.eval.trajectory import given_pose_errors
 from ddnerf.faults import Faults
 from ddnerf.models import build_model, density_layers
 from ddnerf.models.hashgrid_kernel import flush_denormal_in_pool
@@ -360,6 +361,7 @@ def _finish(run: AgentRun) -> None:
     mine = {
         "rank": info.rank,
         "train_views": setup.partition[info.rank],
+        **given_pose_errors(setup.train.poses, setup.train.true_poses),
         **scores,
         "bytes_sent": algo.exchange.ledger.sent,
         "bytes_received": algo.exchange.ledger.received,

@@ -14,6 +14,8 @@ of the position error ``|c_i − c*_i|`` and of the rotation error ``angle(R_i R
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ddnerf.data.pose_noise import rotation_angle
@@ -69,6 +71,14 @@ def ate(given: np.ndarray, true: np.ndarray) -> dict[str, float]:
 def trajectory_errors(given: np.ndarray, true: np.ndarray) -> dict[str, dict[str, float]]:
     """``{"raw": ate(given, true), "aligned": ate(aligned(given, true), true)}``."""
     return {"raw": ate(given, true), "aligned": ate(aligned(given, true), true)}
+
+
+def given_pose_errors(poses: np.ndarray, true_poses: np.ndarray | None) -> dict[str, Any]:
+    """An agent's ``ate_given`` for results.json: ``trajectory_errors`` of the poses its views
+    were given against their true ones (``Views.true_poses``); {} when those are the same."""
+    if true_poses is None:
+        return {}
+    return {"ate_given": trajectory_errors(poses, true_poses)}
 
 
 def _rms(x: np.ndarray) -> float:

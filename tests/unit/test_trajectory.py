@@ -12,6 +12,7 @@ from ddnerf.data.pose_noise import axis_angle, rigid
 from ddnerf.eval.trajectory import (
     aligned,
     ate,
+    given_pose_errors,
     position_errors,
     rigid_alignment,
     rotation_errors,
@@ -92,3 +93,13 @@ def test_alignment_is_a_rotation_never_a_reflection():
 def test_bad_shapes_are_refused_in_one_line():
     with pytest.raises(ValueError, match=r"need two \[N, 4, 4\] with the same N >= 1"):
         ate(np.zeros((3, 4, 4)), np.zeros((2, 4, 4)))
+
+
+def test_an_agents_given_pose_errors_only_when_its_views_carry_true_poses():
+    true = square_loop()
+    assert given_pose_errors(true, None) == {}
+    shifted = true.copy()
+    shifted[:, 0, 3] += 0.02
+    out = given_pose_errors(shifted, true)
+    assert out["ate_given"]["raw"]["translation_cm"] == pytest.approx(2.0, abs=1e-12)
+    assert set(out["ate_given"]) == {"raw", "aligned"}
