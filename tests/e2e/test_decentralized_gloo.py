@@ -14,6 +14,9 @@ from ddnerf.comm import GlooExchange
 from ddnerf.comm.schedule import CommSchedule, Robots
 from ddnerf.comm.topology import TopologyConfig, build_graph
 
+TWO = ["dsgd", "dsgt"]
+DROP_ROUNDS = 50
+
 
 def gloo_agent(rank: int, world_size: int, cfg, rounds: int, sched: CommSchedule):
     exchange = GlooExchange(sched.potential, rank)
@@ -21,14 +24,30 @@ def gloo_agent(rank: int, world_size: int, cfg, rounds: int, sched: CommSchedule
     return trajectory(algo, rounds), exchange.ledger.sent
 
 
-@pytest.mark.parametrize("name", ["dsgd", "dsgt"])
-def test_gloo_processes_match_loopback(tmp_path, name) -> None:
+def lossy_line() -> CommSchedule:
+    return schedule(3, "line", seed=2, drop_prob=0.3)
+
+
+def team(rank: int, world_size: int) -> dict:
+    """Every run of this module, in turn, over one real 3-process group."""
+    out = {name: gloo_agent(rank, world_size, CASES[name][0], 60, lossy_line()) for name in TWO}
+    out["drop"] = drop_probe(rank, world_size, DROP_ROUNDS)
+    out["robots"] = gloo_agent(rank, world_size, CADMM, 40, proximity_schedule())
+    return out
+
+
+@pytest.fixture(scope="module")
+def over_gloo(tmp_path_factory) -> list[dict]:
+    """What each rank of the group returned (``team``)."""
+    return run_group(team, 3, tmp_path_factory.mktemp("gloo"), timeout_s=180)
+
+
+@pytest.mark.parametrize("name", TWO)
+def test_gloo_processes_match_loopback(over_gloo, name) -> None:
     cfg, _, _ = CASES[name]
-    sched = schedule(3, "line", seed=2, drop_prob=0.3)
-    gloo = run_group(gloo_agent, 3, tmp_path, cfg, 60, sched)
-    loop = loopback_run(3, cfg, 60, sched)
+    loop = loopback_run(3, cfg, 60, lossy_line())
     for rank in range(3):
-        np.testing.assert_array_equal(gloo[rank][0], loop[rank])
+        np.testing.assert_array_equal(over_gloo[rank][name][0], loop[rank])
 
 
 def drop_probe(rank: int, world_size: int, rounds: int) -> list[list[int]]:
@@ -46,9 +65,9 @@ def drop_probe(rank: int, world_size: int, rounds: int) -> list[list[int]]:
     return heard
 
 
-def test_drop_schedule_over_gloo_never_deadlocks_and_both_ends_agree(tmp_path) -> None:
-    rounds = 50
-    heard = run_group(drop_probe, 3, tmp_path, rounds)  # a mismatch would hang, then time out
+def test_drop_schedule_over_gloo_never_deadlocks_and_both_ends_agree(over_gloo) -> None:
+    rounds = DROP_ROUNDS
+    heard = [res["drop"] for res in over_gloo]  # a mismatch would hang, then time out
     for i in range(3):
         for j in range(i + 1, 3):
             i_saw = [j in heard[i][k] for k in range(rounds)]
@@ -64,12 +83,11 @@ def proximity_schedule() -> CommSchedule:
     return CommSchedule(everyone, robots=Robots(trajs, radius=1.5, period=8))
 
 
-def test_moving_robots_survive_disconnected_rounds_and_still_agree(tmp_path) -> None:
+def test_moving_robots_survive_disconnected_rounds_and_still_agree(over_gloo) -> None:
     sched = proximity_schedule()
     assert sum(len(sched.components(k)) > 1 for k in range(8)) == 8  # never connected at once
     _, _, optimum = problem(3)
     loop = loopback_run(3, CADMM, 600, sched)
     assert worst_error([t[-1] for t in loop], optimum) < 1e-3  # connected over time is enough
-    gloo = run_group(gloo_agent, 3, tmp_path, CADMM, 40, sched)
     for rank in range(3):
-        np.testing.assert_array_equal(gloo[rank][0], loop[rank][:40])
+        np.testing.assert_array_equal(over_gloo[rank]["robots"][0], loop[rank][:40])

@@ -55,16 +55,23 @@ def test_gloo_exchange_matches_hand_values_and_loopback(world_size, tmp_path):
         assert res["all_gather"] == [r * r for r in range(world_size)]
 
 
-def _gloo_bad_neighbour(rank: int, world_size: int, kind: str) -> list:
-    ex = GlooExchange(build_graph(TopologyConfig(name="line"), world_size), rank, timeout_s=30)
-    return bad_neighbour_agent(ex, kind)
+def _gloo_bad_neighbour(rank: int, world_size: int) -> dict[str, list]:
+    """Each kind of garbage in turn, each over a fresh exchange of one group."""
+    line = build_graph(TopologyConfig(name="line"), world_size)
+    return {k: bad_neighbour_agent(GlooExchange(line, rank, timeout_s=30), k) for k in REASONS}
+
+
+@pytest.fixture(scope="module")
+def bad_over_gloo(tmp_path_factory) -> dict[str, list]:
+    """{kind of garbage: [agent 0, agent 1]} over one real 2-process group."""
+    ranks = run_group(_gloo_bad_neighbour, 2, tmp_path_factory.mktemp("bad"), timeout_s=90)
+    return {kind: [ranks[0][kind], ranks[1][kind]] for kind in REASONS}
 
 
 @pytest.mark.parametrize("kind", ["nan", "size", "dtype"])
-def test_bad_buffer_is_rejected_and_the_link_counts_as_down(kind, tmp_path):
+def test_bad_buffer_is_rejected_and_the_link_counts_as_down(kind, bad_over_gloo):
     loop = LoopbackHub(build_graph(TopologyConfig(name="line"), 2)).run(bad_neighbour_agent, kind)
-    real = run_group(_gloo_bad_neighbour, 2, tmp_path, kind, timeout_s=90)
-    for res in (loop, real):
+    for res in (loop, bad_over_gloo[kind]):
         (got0, rejected0, received0), (got1, rejected1, _) = res
         # agent 0 hears agent 1 in rounds 0 and 2 only; agent 1 hears agent 0 every round
         assert got0 == [{1: [10.0] * 3}, {}, {1: [12.0] * 3}]

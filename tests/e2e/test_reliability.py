@@ -7,22 +7,21 @@ one agent misbehave at a chosen round) and checks what the others and the run fo
 from __future__ import annotations
 
 import json
-import os
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
 import torch
-from test_train import REPO, TINY, metrics, run
+from test_train import TINY, metrics, run
 
 from ddnerf import checkpoint
 
 pytestmark = pytest.mark.slow
 
 BASE = TINY + ["agents=2", "train.rounds=12", "train.checkpoint_every=5", "train.log_every=3"]
+BASE += ["train.threads=1"]  # one agent per node (multi_node.sh) would take every core: other sums
+"""The run that conftest.py's ``clean`` makes, and that each test here runs with a fault."""
 TORCHRUN_RESTART = [sys.executable, "-m", "torch.distributed.run", "--standalone"]
 TORCHRUN_RESTART += ["--nproc_per_node", "2", "--max-restarts", "1", "-m", "ddnerf.train"]
 KILL = ["fault.kill_round=7", "fault.rank=1"]
@@ -35,15 +34,6 @@ def results(run_dir: Path) -> dict:
 def final_params(run_dir: Path, rank: int) -> torch.Tensor:
     path = checkpoint.agent_path(run_dir, 12, rank)
     return checkpoint.load(path)["algorithm"]["params"]
-
-
-@pytest.fixture(scope="module")
-def clean(tmp_path_factory) -> Path:
-    """The uninterrupted run every faulty run is compared with."""
-    run_dir = tmp_path_factory.mktemp("clean")
-    proc = run(BASE, run_dir)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    return run_dir
 
 
 def assert_same_run(run_dir: Path, clean: Path) -> None:
@@ -131,48 +121,3 @@ def test_non_finite_loss_stops_with_the_last_good_state_and_no_resume(tmp_path):
     again = run(BASE, tmp_path)
     assert again.returncode == 2
     assert "stopped.json: this run was stopped (agent 1: non-finite loss" in again.stderr
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def node_env(run_dir: Path, max_restarts: int = 0) -> dict:
-    """The environment of launch/multi_node.sh for two nodes of a c10d rendezvous on
-    127.0.0.1 (NODE_RANK is added per node)."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo", NNODES="2")
-    env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(run_dir))
-    env.update(MAX_RESTARTS=str(max_restarts), RDZV_ID=f"test-{os.getpid()}-{time.time_ns()}")
-    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
-    return env
-
-
-def start_node(env: dict, node: int, args: list[str]) -> subprocess.Popen:
-    """launch/multi_node.sh as node ``node``."""
-    args = [a for a in args if not a.startswith("agents=")]  # the script sets agents
-    return subprocess.Popen(
-        ["bash", str(REPO / "launch" / "multi_node.sh"), *args],
-        cwd=REPO,
-        env=dict(env, NODE_RANK=str(node)),
-        text=True,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
-
-
-def launch_two_nodes(run_dir: Path, args: list[str], max_restarts: int = 0):
-    """Nodes 0 and 1 launched together; returns the two processes and their (stdout, stderr)."""
-    env = node_env(run_dir, max_restarts)
-    procs = [start_node(env, node, args) for node in (0, 1)]
-    return procs, [p.communicate(timeout=400) for p in procs]
-
-
-def test_two_nodes_on_one_machine(tmp_path):
-    procs, outs = launch_two_nodes(tmp_path, BASE)
-    for p, (_, err) in zip(procs, outs):
-        assert p.returncode == 0, err[-3000:]
-    res = results(tmp_path)
-    assert res["agents"] == 2 and [a["rank"] for a in res["per_agent"]] == [0, 1]
-    assert all(a["bytes_received"] > 0 for a in res["per_agent"])

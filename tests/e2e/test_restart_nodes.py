@@ -1,4 +1,5 @@
-"""Restarts across machines: two launches on localhost stand in for two nodes.
+"""Restarts across machines: two launches of launch/multi_node.sh on localhost stand in for two
+nodes (the one test of that script: the team forms across the nodes, trains and ends).
 
 Node 0's agent is busy (stalled in round 7) when node 1's agent is killed. Node 1's torchrun
 restarts its agent and counts a restart; node 0's torchrun restarts its healthy agent to let
@@ -15,18 +16,49 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import pytest
-from test_reliability import BASE, assert_same_run, node_env, results, start_node
-from test_train import run
+from test_reliability import BASE, assert_same_run, results
+from test_train import REPO
 
 from ddnerf import checkpoint
 
 pytestmark = pytest.mark.slow
-SAME = BASE + ["train.threads=1"]  # one node's agent alone would take every core: other sums
 BUSY = ["fault.stall_round=7", "fault.rank=0", "fault.stall_s=60"]  # node 0, in round 7
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def node_env(run_dir: Path, max_restarts: int = 0) -> dict:
+    """The environment of launch/multi_node.sh for two nodes of a c10d rendezvous on
+    127.0.0.1 (NODE_RANK is added per node)."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", GLOO_SOCKET_IFNAME="lo", NNODES="2")
+    env.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(_free_port()), RUN_DIR=str(run_dir))
+    env.update(MAX_RESTARTS=str(max_restarts), RDZV_ID=f"test-{os.getpid()}-{time.time_ns()}")
+    env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env['PATH']}"  # this torchrun
+    return env
+
+
+def start_node(env: dict, node: int, args: list[str]) -> subprocess.Popen:
+    """launch/multi_node.sh as node ``node``."""
+    args = [a for a in args if not a.startswith("agents=")]  # the script sets agents
+    return subprocess.Popen(
+        ["bash", str(REPO / "launch" / "multi_node.sh"), *args],
+        cwd=REPO,
+        env=dict(env, NODE_RANK=str(node)),
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def logged_round(run_dir) -> int:
@@ -45,14 +77,10 @@ def wait_for(done, timeout_s: float, what: str) -> None:
         time.sleep(0.2)
 
 
-def test_one_node_restarted_and_the_team_resumes_bit_identically(tmp_path):
-    clean = tmp_path / "clean"
-    proc = run(SAME, clean)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-
+def test_one_node_restarted_and_the_team_resumes_bit_identically(tmp_path, clean):
     killed = tmp_path / "killed"
     env = node_env(killed, max_restarts=1)
-    nodes = [start_node(env, node, SAME + BUSY) for node in (0, 1)]
+    nodes = [start_node(env, node, BASE + BUSY) for node in (0, 1)]
     ckpt = [checkpoint.agent_path(killed, 5, r) for r in (0, 1)]
     wait_for(lambda: all(p.exists() for p in ckpt), 300, "checkpoint of round 5")
     wait_for(lambda: logged_round(killed) >= 6, 300, "metrics of round 6")
@@ -65,5 +93,7 @@ def test_one_node_restarted_and_the_team_resumes_bit_identically(tmp_path):
         assert p.returncode == 0, err[-3000:]
     assert "exitcode: -9" in outs[1][1]  # node 1 saw its agent killed ...
     assert "exitcode" not in outs[0][1]  # ... node 0's agent never failed
-    assert results(killed)["resumed_from"] == [5]
+    res = results(killed)
+    assert res["agents"] == 2 and [a["rank"] for a in res["per_agent"]] == [0, 1]
+    assert res["resumed_from"] == [5]
     assert_same_run(killed, clean)

@@ -21,10 +21,10 @@ TOPICS = [
 
 
 def test_three_bags_score_as_the_replica_layout(tmp_path):
-    room = generate_room(tmp_path / "room", RoomConfig(resolution=32, frames=16))
+    room = generate_room(tmp_path / "room", RoomConfig(resolution=16, frames=8))
     bags = write_room_bags(room, tmp_path / "bags")
     assert [b.name for b in bags][0].endswith(".bag") and len(bags) == 3
-    team = [*TINY_SDF, "agents=3", "algorithm=cadmm", "dataset.hold_every=8"]
+    team = [*TINY_SDF, "agents=3", "algorithm=cadmm", "dataset.hold_every=4"]
     mesh = f"dataset.gt_mesh={room / 'mesh.ply'}"
     replica = ["dataset=replica", f"dataset.root={room}", mesh]
     from_bags = ["dataset=rosbag", f"dataset.bags=[{','.join(map(str, bags))}]", mesh, *TOPICS]

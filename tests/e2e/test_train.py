@@ -48,8 +48,9 @@ def metrics(run_dir: Path) -> list[dict]:
 
 
 @pytest.fixture(scope="module")
-def two_agent_runs(tmp_path_factory) -> dict[str, Path]:
-    """One C-ADMM and one independent run of 2 agents with the same seed and budget."""
+def two_agent_runs(tmp_path_factory) -> dict[str, Path | str]:
+    """One C-ADMM and one independent run of 2 agents with the same seed and budget (the
+    launcher spawns the agents); ``"<algo> stderr"`` holds what each printed there."""
     out = {}
     for algo in ("cadmm", "independent"):
         run_dir = tmp_path_factory.mktemp(algo)
@@ -57,7 +58,7 @@ def two_agent_runs(tmp_path_factory) -> dict[str, Path]:
         args += ["algorithm.rho=0.05"] if algo == "cadmm" else []  # ρ is C-ADMM's alone
         proc = run(args, run_dir)
         assert proc.returncode == 0, proc.stderr[-3000:]
-        out[algo] = run_dir
+        out[algo], out[f"{algo} stderr"] = run_dir, proc.stderr
     return out
 
 
@@ -111,23 +112,29 @@ def test_a_finished_run_folder_is_not_overwritten(two_agent_runs) -> None:
     assert {p: p.read_bytes() for p in run_dir.rglob("*") if p.is_file()} == before
 
 
-def test_torchrun_agents_share_one_run_folder(tmp_path) -> None:
-    # no hydra.run.dir: every rank must take rank 0's timestamped folder
-    cmd = TORCHRUN_2 + TINY + ["agents=2", "train.rounds=3"]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+def test_a_self_spawned_run_leaves_no_leaked_resources(two_agent_runs) -> None:
+    for algo in ("cadmm", "independent"):
+        stderr = two_agent_runs[f"{algo} stderr"]
+        assert "leaked" not in stderr and "resource_tracker" not in stderr, stderr[-3000:]
+        assert not list(two_agent_runs[algo].glob(".store-*"))  # the rendezvous store is gone
+
+
+def test_torchrun_sets_the_team_size_and_its_agents_share_one_run_folder(tmp_path) -> None:
+    # no agents=: the team size comes from torchrun; no hydra.run.dir: every rank must take
+    # rank 0's timestamped folder
+    cmd = TORCHRUN_2 + TINY + ["train.rounds=3"]
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(REPO))
     proc = subprocess.run(cmd, cwd=tmp_path, capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
     (folder,) = [p.parent for p in tmp_path.glob("outputs/*/*/results.json")]
     res = json.loads((folder / "results.json").read_text())
+    assert res["agents"] == 2 and res["config"]["agents"] == 2
     assert [a["rank"] for a in res["per_agent"]] == [0, 1]
     assert [p.parent for p in tmp_path.glob("outputs/*/*/metrics.jsonl")] == [folder]
-
-
-def test_torchrun_world_size_must_match_agents(tmp_path) -> None:
-    proc = run(TINY + ["agents=3"], tmp_path / "run", TORCHRUN_2)
-    assert proc.returncode != 0
-    assert proc.stderr.count("ddnerf: error:") == 1, proc.stderr
-    assert "agents=3" in proc.stderr and "2 processes" in proc.stderr
+    refused = run(TINY + ["agents=3"], tmp_path / "run", TORCHRUN_2)
+    assert refused.returncode != 0
+    assert refused.stderr.count("ddnerf: error:") == 1, refused.stderr
+    assert "agents=3 but torchrun started 2 processes" in refused.stderr
     assert not (tmp_path / "run" / "results.json").exists()
 
 
