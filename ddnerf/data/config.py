@@ -175,9 +175,15 @@ class Sensor:
         lost_pixels: fraction in [0, 1) of each frame's pixels whose depth is lost (0), in blobs.
         lost_blob_px: size of the blobs, pixels (> 0): the standard deviation of the Gaussian
             that smooths the noise they are cut from (``pose_noise.lost_mask``).
-        drift: odometry translation drift, metres per metre travelled (>= 0; 0.01 is 1 %), along
-            one random direction per trajectory, accumulated frame to frame.
-        drift_yaw: odometry heading drift, degrees per metre travelled (>= 0), about the vertical.
+        drift: odometry translation noise, metres per metre travelled (>= 0): each step's motion
+            is off by drift x its length in a fresh random direction, accumulated frame to frame
+            (a random walk; 0.01 with drift_yaw 0.5 puts the apartments' robots 0.6-4 cm off on
+            the mean).
+        drift_bias: odometry translation bias, metres per metre travelled (>= 0): each step off by
+            drift_bias x its length along one random direction per trajectory (fixed in the
+            camera frame), so a straight path of length L ends drift_bias x L off.
+        drift_yaw: odometry heading noise, degrees per metre travelled (>= 0), about the
+            vertical, a random walk as ``drift``.
         frame_offset_m: each trajectory's frame is off by a rigid transform: moved by this many
             metres (>= 0) in a random direction ...
         frame_offset_deg: ... and turned by this many degrees in [0, 180) about a random axis
@@ -191,14 +197,16 @@ class Sensor:
     lost_pixels: float = 0.0
     lost_blob_px: float = 3.0
     drift: float = 0.0
+    drift_bias: float = 0.0
     drift_yaw: float = 0.0
     frame_offset_m: float = 0.0
     frame_offset_deg: float = 0.0
     sensor_seed: int = 0
 
     def check(self) -> None:
-        for name in ("depth_noise_a", "depth_noise_b", "depth_noise_z0", "drift", "drift_yaw"):
+        for name in ("depth_noise_a", "depth_noise_b", "depth_noise_z0", "drift", "drift_bias"):
             check_float(name, getattr(self, name), 0.0)
+        check_float("drift_yaw", self.drift_yaw, 0.0)
         check_float("frame_offset_m", self.frame_offset_m, 0.0)
         check_float("frame_offset_deg", self.frame_offset_deg, 0.0, 180.0)
         check_float("lost_pixels", self.lost_pixels, 0.0, 1.0)
@@ -209,8 +217,8 @@ class Sensor:
     def sensor_settings(self) -> dict:
         """Every sensor setting when one of its errors is on, else {} (an exact sensor): what a
         generated scene's parameters record, so that exact scenes keep their folder names."""
-        amplitudes = ("depth_noise_a", "depth_noise_b", "lost_pixels", "drift", "drift_yaw")
-        amplitudes += ("frame_offset_m", "frame_offset_deg")
+        amplitudes = ("depth_noise_a", "depth_noise_b", "lost_pixels", "drift", "drift_bias")
+        amplitudes += ("drift_yaw", "frame_offset_m", "frame_offset_deg")
         if not any(getattr(self, name) for name in amplitudes):
             return {}
         return {f.name: getattr(self, f.name) for f in fields(Sensor)}

@@ -35,9 +35,14 @@ def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
 
 
 def rotation_angle(r: np.ndarray) -> np.ndarray:
-    """Angle in radians of rotation(s) [..., 3, 3]: ``θ = arccos((tr R − 1) / 2)``, clipped."""
-    trace = np.trace(r, axis1=-2, axis2=-1)
-    return np.arccos(np.clip(0.5 * (trace - 1.0), -1.0, 1.0))
+    """Angle in radians of rotation(s) [..., 3, 3]: ``θ = atan2(|v|, tr R − 1)`` with
+    ``v = (R₃₂ − R₂₃, R₁₃ − R₃₁, R₂₁ − R₁₂) = 2 sin θ · axis`` and ``tr R − 1 = 2 cos θ``.
+    Unlike ``arccos((tr R − 1) / 2)`` it stays accurate near 0: float32 poses (orthonormal to
+    ~1e-7) read as ~1e-7 rad off, not ~3e-4."""
+    v = np.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
+    return np.arctan2(np.linalg.norm(v, axis=-1), np.trace(r, axis1=-2, axis2=-1) - 1.0)
 
 
 def rigid(r: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -70,31 +75,42 @@ def perturb_poses(
 
 
 def drift(
-    poses: np.ndarray, rate: float, yaw_deg_per_m: float, rng: np.random.Generator
+    poses: np.ndarray,
+    rate: float,
+    yaw_deg_per_m: float,
+    rng: np.random.Generator,
+    bias: float = 0.0,
 ) -> np.ndarray:
-    """One trajectory as an odometry with a bias integrates it: the true poses T [N, 4, 4] in,
-    the believed poses G out, with ``G_0 = T_0`` and ``G_i = G_{i−1} Δ_i E_i``.
+    """One trajectory as an odometry integrates it: the true poses T [N, 4, 4] in, the believed
+    poses G out, with ``G_0 = T_0`` and ``G_i = G_{i−1} Δ_i E_i``.
 
     ``Δ_i = T_{i−1}⁻¹ T_i`` is the true relative motion and ``d_i = |c_i − c_{i−1}|`` the
-    distance it travels. The error ``E_i`` is expressed in camera i's frame: a translation
-    ``rate d_i b`` along one direction b (uniform on the sphere, fixed in the camera frame, drawn
-    once per trajectory) and a yaw ``σ ω d_i`` about the vertical (``UP`` seen from camera i),
-    with ω = ``yaw_deg_per_m`` in radians and a sign σ = ±1 drawn once (b's 3 draws, then σ's
-    one; none when both rates are 0, the identity). On a straight path of length L without
-    turning the end position is off by exactly ``rate L``; with ``rate`` 0 the end heading by
-    exactly ``ω L``.
+    distance it travels. The error ``E_i``, in camera i's frame, is a translation
+    ``d_i (rate u_i + bias b)`` and a yaw ``σ_i ω d_i`` about the vertical (``UP`` seen from
+    camera i), ω = ``yaw_deg_per_m`` in radians:
+
+    - ``u_i`` is a fresh uniform direction each step and ``σ_i = ±1`` a fresh sign: random
+      walks, so over N steps of length L/N the end is off by ``rate L / √N`` in RMS (and never
+      more than ``rate L``);
+    - ``b`` is one uniform direction for the whole trajectory, fixed in the camera frame: a bias,
+      so on a straight path of length L without turning the end is off by exactly ``bias L``.
+
+    Draws, in order: b (3), every u_i (3 each), every σ_i (1 each); none when every rate is 0
+    (the identity).
     """
     true = np.asarray(poses, dtype=np.float64)
-    if not rate and not yaw_deg_per_m:
+    if not rate and not yaw_deg_per_m and not bias:
         return true.copy()
     b = random_units(rng, 1)[0]
-    sign = 1.0 if rng.uniform() < 0.5 else -1.0
+    u = random_units(rng, max(len(true) - 1, 0))
+    sign = np.where(rng.uniform(size=len(u)) < 0.5, 1.0, -1.0)
+    omega = math.radians(yaw_deg_per_m)
     out = true.copy()
     for i in range(1, len(true)):
         step = np.linalg.inv(true[i - 1]) @ true[i]
         d = float(np.linalg.norm(true[i, :3, 3] - true[i - 1, :3, 3]))
         up = true[i, :3, :3].T @ UP
-        err = rigid(axis_angle(up, sign * math.radians(yaw_deg_per_m) * d), rate * d * b)
+        err = rigid(axis_angle(up, sign[i - 1] * omega * d), d * (rate * u[i - 1] + bias * b))
         out[i] = out[i - 1] @ step @ err
     return out
 

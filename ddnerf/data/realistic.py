@@ -46,13 +46,14 @@ def believed_poses(poses: np.ndarray, sensor: dict, frames: int) -> np.ndarray:
     frame of its own (``pose_noise.frame_offset``), as the settings ``sensor``
     (``Sensor.sensor_settings``) ask; the true poses when they ask for neither."""
     out = np.array(poses, dtype=np.float64)
-    if not any(sensor.get(k) for k in ("drift", "drift_yaw", "frame_offset_m", "frame_offset_deg")):
+    moves = ("drift", "drift_bias", "drift_yaw", "frame_offset_m", "frame_offset_deg")
+    if not any(sensor.get(k) for k in moves):
         return out
     seed = sensor["sensor_seed"]
     for t, first in enumerate(range(0, len(out), frames)):
         part = out[first : first + frames]
         rng = np.random.default_rng([seed, 1, t])
-        part = drift(part, sensor["drift"], sensor["drift_yaw"], rng)
+        part = drift(part, sensor["drift"], sensor["drift_yaw"], rng, sensor["drift_bias"])
         rng = np.random.default_rng([seed, 2, t])
         out[first : first + frames] = frame_offset(
             part, sensor["frame_offset_m"], sensor["frame_offset_deg"], rng

@@ -83,25 +83,36 @@ def test_zero_settings_are_the_identity():
     assert not lost_mask((4, 5), 0.0, 2.0, rng()).any()
 
 
-def test_drift_of_rate_r_on_a_straight_path_ends_off_by_r_times_its_length():
+def test_drift_is_a_random_walk_of_steps_of_exactly_rate_times_their_length():
     poses = line(11, 0.5)  # 10 steps of 0.5 m: L = 5 m
     out = drift(poses, 0.02, 0.0, rng(3))
     assert np.array_equal(out[0], poses[0])  # the odometry starts where the robot is
+    err = out[:, :3, 3] - poses[:, :3, 3]
+    np.testing.assert_allclose(np.linalg.norm(np.diff(err, axis=0), axis=1), 0.02 * 0.5,
+                               rtol=1e-9)
+    assert np.linalg.norm(err[-1]) <= 0.02 * 5.0  # never more than rate L
+    np.testing.assert_allclose(rotation_angle(out[:, :3, :3] @ poses[-1, :3, :3].T), 0, atol=1e-9)
+    # E|e_end|² = rate² Σ d_i² (independent directions): 0.02² × 10 × 0.25 = 1e-3 m²
+    ends = [drift(poses, 0.02, 0.0, rng(s))[-1, :3, 3] - poses[-1, :3, 3] for s in range(400)]
+    assert np.mean(np.sum(np.square(ends), axis=1)) == pytest.approx(1e-3, rel=0.15)
+
+
+def test_a_drift_bias_on_a_straight_path_ends_off_by_exactly_bias_times_its_length():
+    poses = line(11, 0.5)
+    out = drift(poses, 0.0, 0.0, rng(3), bias=0.01)
     err = np.linalg.norm(out[:, :3, 3] - poses[:, :3, 3], axis=1)
-    np.testing.assert_allclose(err, 0.02 * 0.5 * np.arange(11), atol=1e-12)  # r × distance
-    np.testing.assert_allclose(rotation_angle(out[:, :3, :3] @ poses[-1, :3, :3].T), 0, atol=1e-7)
+    np.testing.assert_allclose(err, 0.01 * 0.5 * np.arange(11), atol=1e-12)
 
 
-def test_yaw_drift_turns_the_heading_by_rate_times_distance_about_the_vertical():
-    poses = line(6, 1.0)  # L = 5 m
+def test_yaw_drift_turns_the_heading_by_rate_times_distance_each_step_about_the_vertical():
+    poses = line(6, 1.0)
     out = drift(poses, 0.0, 0.4, rng(5))
-    rel = out[-1, :3, :3] @ poses[-1, :3, :3].T
-    assert math.degrees(rotation_angle(rel)) == pytest.approx(0.4 * 5.0, abs=1e-9)
-    axis = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]])
-    np.testing.assert_allclose(np.abs(axis / np.linalg.norm(axis)), [0, 0, 1], atol=1e-9)
+    heading = out[:, :3, :3] @ np.swapaxes(poses[:, :3, :3], 1, 2)  # the world-frame error
+    steps = heading[1:] @ np.swapaxes(heading[:-1], 1, 2)
+    np.testing.assert_allclose(np.degrees(rotation_angle(steps)), 0.4, atol=1e-9)
+    np.testing.assert_allclose(np.abs(steps[:, 2, 2]), 1.0, atol=1e-12)  # about the vertical
     # the first step is straight ahead of the true first pose, so only later positions drift
     np.testing.assert_allclose(out[1, :3, 3], poses[1, :3, 3], atol=1e-12)
-    assert np.linalg.norm(out[-1, :3, 3] - poses[-1, :3, 3]) > 0.0
 
 
 def test_a_frame_offset_moves_the_first_camera_by_the_shift_and_turns_every_one():
