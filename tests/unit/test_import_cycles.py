@@ -6,13 +6,7 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 PACKAGE = Path(__file__).resolve().parents[2] / "ddnerf"
-CHECKED = ("algorithms", "models", "tasks", "eval", "record")
-"""The subpackages whose modules must lie on no cycle (with the top-level modules)."""
-
-
 def module_name(path: Path) -> str:
     parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
@@ -69,11 +63,6 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return found
 
 
-def checked(module: str) -> bool:
-    parts = module.split(".")
-    return len(parts) == 2 or parts[1] in CHECKED
-
-
 def test_cycles_finds_a_late_import_cycle(tmp_path):
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [["a", "b", "c"]]
@@ -81,13 +70,10 @@ def test_cycles_finds_a_late_import_cycle(tmp_path):
 
 
 def test_no_import_cycle():
-    bad = [c for c in cycles(import_graph()) if any(checked(m) for m in c)]
-    assert bad == [], f"import cycles: {bad}"
+    assert cycles(import_graph()) == [], "import cycles"
 
 
-@pytest.mark.parametrize("sub", ["", *CHECKED])
-def test_no_module_over_400_lines(sub):
-    folder = PACKAGE / sub
-    paths = folder.rglob("*.py") if sub else folder.glob("*.py")
+def test_no_module_over_400_lines():
+    paths = PACKAGE.rglob("*.py")
     lines = {str(p.relative_to(PACKAGE)): len(p.read_text().splitlines()) for p in paths}
     assert {name: n for name, n in lines.items() if n > 400} == {}
