@@ -160,6 +160,12 @@ def headline(result: dict) -> str:
     return "-"
 
 
+def short_commit(commit: str) -> str:
+    """The short hash of ``commit`` (a name such as HEAD is resolved now, once)."""
+    return subprocess.run(["git", "rev-parse", "--short", commit], cwd=REPO, check=True,
+                          capture_output=True, text=True).stdout.strip()
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--before", required=True, help="commit before the change")
@@ -168,9 +174,7 @@ def main() -> None:
     parser.add_argument("--cache", help="folder keeping each commit's numbers (COMMIT.json): a "
                         "commit already there is not run again")
     args = parser.parse_args()
-    rev = lambda c: subprocess.run(["git", "rev-parse", "--short", c], cwd=REPO, check=True,  # noqa: E731
-                                   capture_output=True, text=True).stdout.strip()
-    before, after = rev(args.before), rev(args.after)
+    before, after = short_commit(args.before), short_commit(args.after)
     runs = {c: cached_jobs(c, args.cache) for c in (before, after)}
     rows = []
     for name, overrides in JOBS.items():
