@@ -11,8 +11,10 @@ from ddnerf.eval.gradients import plot_gradients
 from ddnerf.eval.metrics import lpips_metric
 from ddnerf.eval.report import format_table, mean_of, plot_curves, read_metrics, render_grid
 from ddnerf.eval.traffic import communication_summary, format_traffic
+from ddnerf.eval.trajectory import plot_trajectories
 from ddnerf.io import write_json
 from ddnerf.state import AgentRun
+from ddnerf.tasks.refine import pose_lines
 
 
 def write_outputs(run: AgentRun, per_agent: list[dict[str, Any]]) -> None:
@@ -27,8 +29,10 @@ def write_outputs(run: AgentRun, per_agent: list[dict[str, Any]]) -> None:
     plot_curves(run_dir / "metrics.jsonl", run_dir / "curves.png")
     rows = read_metrics(run_dir / "metrics.jsonl")
     plot_gradients({f"{cfg.algorithm.name}, agent 0": rows}, run_dir / "gradients.png")
+    if (run_dir / "poses").is_dir():  # the agents refined their poses (model.refine_poses)
+        plot_trajectories(run_dir / "poses", info.world_size, run_dir / "trajectories.png")
     print(format_table(record, lpips_metric()[1]), flush=True)
-    for line in setup.task.report(record):
+    for line in [*setup.task.report(record), *pose_lines(record)]:
         print(line, flush=True)
     print(format_traffic(record["communication"]), flush=True)
     print(f"results: {run_dir / 'results.json'}", flush=True)

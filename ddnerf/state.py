@@ -141,6 +141,7 @@ class AgentRun:
             "ledger": self.algo.exchange.ledger.state_dict(),
             "codecs": self.algo.exchange.codec_state(),
             "progress": {**asdict(self.progress), "train_s": self.elapsed()},
+            "poses": None if self.setup.task.refiner is None else self.setup.task.refiner.state(),
         }
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -156,6 +157,8 @@ class AgentRun:
         torch.set_rng_state(state["rng"]["torch"])
         self.algo.exchange.ledger.load_state_dict(state["ledger"])
         self.algo.exchange.load_codec_state(state.get("codecs", {}))
+        if self.setup.task.refiner is not None:
+            self.setup.task.refiner.load_state(state["poses"])
         self.progress = Progress(**state["progress"])
         self.progress.resumed_from.append(int(state["round"]))
         self.t_start = time.perf_counter()

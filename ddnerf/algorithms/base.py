@@ -19,7 +19,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
 import torch
 from torch import nn
@@ -128,6 +128,14 @@ def layer_norms(grad: torch.Tensor, spans: dict[str, list[tuple[int, int]]]) -> 
     }
 
 
+class LocalVariables(Protocol):
+    """What ``Algorithm.local`` must offer: its own optimiser's two calls."""
+
+    def zero_grad(self) -> None: ...
+
+    def step(self) -> None: ...
+
+
 class Algorithm:
     """B steps of the chosen optimiser per round; subclasses add the communication.
 
@@ -177,6 +185,10 @@ class Algorithm:
         self._pending: Pending | None = None  # messages travelling under comm.overlap
         self._watched: dict[str, list[tuple[int, int]]] = {}
         self._norm_sums: dict[str, dict[str, float]] | None = None
+        self.local: LocalVariables | None = None
+        """Variables of this agent alone, stepped with Θ in every primal step and never sent
+        (the task's pose refinement, ``tasks.refine``); their gradients come from the same
+        loss."""
 
     def watch(self, layers: dict[str, list[nn.Parameter]]) -> None:
         """Layers whose gradient norms ``round(k, grad_norms=True)`` reports."""
@@ -308,6 +320,8 @@ class Algorithm:
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.flat.zero_grad()
+        if self.local is not None:
+            self.local.zero_grad()
         loss = self.loss_fn()
         value = float(loss.detach())
         if not math.isfinite(value):
@@ -321,6 +335,8 @@ class Algorithm:
         self.adjust_grad(self.flat.grad)
         self._add_norms("objective")
         self.optimizer.step()
+        if self.local is not None:
+            self.local.step()
         self.step_count += 1
         return value
 

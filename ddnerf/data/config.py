@@ -184,8 +184,9 @@ class Sensor:
             camera frame), so a straight path of length L ends drift_bias x L off.
         drift_yaw: odometry heading noise, degrees per metre travelled (>= 0), about the
             vertical, a random walk as ``drift``.
-        frame_offset_m: each trajectory's frame is off by a rigid transform: moved by this many
-            metres (>= 0) in a random direction ...
+        frame_offset_m: each trajectory's frame but the first (robot 0's odometry frame is the
+            team's, the ground truth's) is off by a rigid transform: moved by this many metres
+            (>= 0) in a random direction ...
         frame_offset_deg: ... and turned by this many degrees in [0, 180) about a random axis
             through its first camera.
         sensor_seed: seed of every draw above (per frame and per trajectory).

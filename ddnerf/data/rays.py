@@ -112,23 +112,36 @@ def view_rays(views: Views, n: int) -> Rays:
 
 
 class RayBatch(NamedTuple):
-    """A training batch: rays and the colours seen along them, each [B, 3]."""
+    """A training batch: rays and the colours seen along them, each [B, 3], and the view each
+    ray is of, int64 [B] (its index in the batcher's views)."""
 
     origins: Tensor
     dirs: Tensor
     rgb: Tensor
     viewdirs: Tensor
+    frame: Tensor | None = None
 
 
-def views_rays(views: Views) -> tuple[Rays, Tensor]:
-    """All rays of all views, flattened in (view, row, column) order.
+def view_rays_world(views: Views, n: int) -> Rays:
+    """The rays through every pixel of view n in world space, whether or not the views sample
+    in NDC (``view_rays`` of the same views without ``ndc``)."""
+    c2w = torch.from_numpy(np.ascontiguousarray(views.poses[n], dtype=np.float32))
+    origins, dirs = camera_rays(views.height, views.width, views.camera(n), c2w)
+    return Rays(origins, dirs, dirs)
+
+
+def views_rays(views: Views, world: bool = False) -> tuple[Rays, Tensor]:
+    """All rays of all views, flattened in (view, row, column) order; with ``world``, in world
+    space even for NDC views (to be moved, then mapped to NDC per batch: pose refinement).
 
     Returns:
         (rays with each part [M, 3], rgb float32 [M, 3]).
     """
-    parts = [view_rays(views, n) for n in range(len(views))]
+    rays_of = view_rays_world if world else view_rays
+    parts = [rays_of(views, n) for n in range(len(views))]
     origins, dirs = (torch.cat([r[k].reshape(-1, 3) for r in parts]) for k in (0, 1))
-    viewdirs = torch.cat([r.viewdirs.reshape(-1, 3) for r in parts]) if views.ndc else dirs
+    ndc = views.ndc and not world
+    viewdirs = torch.cat([r.viewdirs.reshape(-1, 3) for r in parts]) if ndc else dirs
     rays = Rays(origins, dirs, viewdirs)
     rgb = torch.from_numpy(np.ascontiguousarray(views.images, dtype=np.float32)).reshape(-1, 3)
     return rays, rgb
@@ -137,9 +150,10 @@ def views_rays(views: Views) -> tuple[Rays, Tensor]:
 class RayBatcher:
     """Uniform random batches of rays over all pixels of a set of views.
 
-    All rays are precomputed once (float32, 36 bytes per pixel; 48 for NDC views). Each
-    batch draws B pixel indices uniformly with replacement from the given generator, so
-    the sequence of batches is fixed by the generator's seed.
+    All rays are precomputed once (float32, 36 bytes per pixel; 48 for NDC views; in world
+    space with ``world``, see ``views_rays``). Each batch draws B pixel indices uniformly with
+    replacement from the given generator, so the sequence of batches is fixed by the
+    generator's seed.
 
     Attributes:
         num_rays: M, the number of pixels of all views together.
@@ -151,6 +165,7 @@ class RayBatcher:
         batch_size: int,
         generator: torch.Generator,
         device: torch.device | str | None = None,
+        world: bool = False,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
@@ -159,7 +174,8 @@ class RayBatcher:
             raise ValueError(
                 f"the batcher's generator is on {generator.device}, its rays on {self.device}"
             )
-        rays, rgb = views_rays(views)
+        rays, rgb = views_rays(views, world)
+        self.pixels = views.height * views.width
         same = rays.viewdirs is rays.dirs
         o, d = rays.origins.to(self.device), rays.dirs.to(self.device)
         self.rays = Rays(o, d, d if same else rays.viewdirs.to(self.device))
@@ -175,4 +191,5 @@ class RayBatcher:
         )
         o, d = self.rays.origins[idx], self.rays.dirs[idx]
         same = self.rays.viewdirs is self.rays.dirs
-        return RayBatch(o, d, self.rgb[idx], d if same else self.rays.viewdirs[idx])
+        frame = idx // self.pixels
+        return RayBatch(o, d, self.rgb[idx], d if same else self.rays.viewdirs[idx], frame)

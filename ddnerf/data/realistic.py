@@ -54,10 +54,10 @@ def believed_poses(poses: np.ndarray, sensor: dict, frames: int) -> np.ndarray:
         part = out[first : first + frames]
         rng = np.random.default_rng([seed, 1, t])
         part = drift(part, sensor["drift"], sensor["drift_yaw"], rng, sensor["drift_bias"])
-        rng = np.random.default_rng([seed, 2, t])
-        out[first : first + frames] = frame_offset(
-            part, sensor["frame_offset_m"], sensor["frame_offset_deg"], rng
-        )
+        if t:
+            rng = np.random.default_rng([seed, 2, t])
+            part = frame_offset(part, sensor["frame_offset_m"], sensor["frame_offset_deg"], rng)
+        out[first : first + frames] = part
     return out
 
 

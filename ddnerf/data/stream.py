@@ -26,12 +26,14 @@ from ddnerf.data.views import Views
 
 
 class RGBDBatch(NamedTuple):
-    """Training rays with a depth measurement: origins, dirs, rgb [B, 3], depth [B] (> 0)."""
+    """Training rays with a depth measurement: origins, dirs, rgb [B, 3], depth [B] (> 0), and
+    the frame each ray is of, int64 [B] (its index in the batcher's views)."""
 
     origins: Tensor
     dirs: Tensor
     rgb: Tensor
     depth: Tensor
+    frame: Tensor | None = None
 
 
 class FrameStream:
@@ -106,7 +108,8 @@ class PixelRays:
 
     def take(self, idx: Tensor, frame: Tensor, within: Tensor) -> RGBDBatch:
         """The rays with flat indices ``idx`` (measured pixels of all frames in order)."""
-        return RGBDBatch(self.origins[idx], self.dirs[idx], self.rgb[idx], self.depth[idx])
+        o, d = self.origins[idx], self.dirs[idx]
+        return RGBDBatch(o, d, self.rgb[idx], self.depth[idx], frame)
 
 
 class StoredRays:
@@ -153,7 +156,7 @@ class StoredRays:
         d_cam = torch.stack([u, -v, -torch.ones_like(u)], dim=-1)
         pose = self.poses[frame]
         dirs = (d_cam[:, None, :] @ pose[:, :3, :3].transpose(1, 2))[:, 0]
-        return RGBDBatch(pose[:, :3, 3].contiguous(), dirs, rgb, depth)
+        return RGBDBatch(pose[:, :3, 3].contiguous(), dirs, rgb, depth, frame)
 
 
 class RGBDBatcher:

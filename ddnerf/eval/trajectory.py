@@ -14,11 +14,13 @@ of the position error ``|c_i − c*_i|`` and of the rotation error ``angle(R_i R
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from ddnerf.data.pose_noise import rotation_angle
+from ddnerf.io import write_figure
 
 
 def position_errors(given: np.ndarray, true: np.ndarray) -> np.ndarray:
@@ -79,6 +81,42 @@ def given_pose_errors(poses: np.ndarray, true_poses: np.ndarray | None) -> dict[
     if true_poses is None:
         return {}
     return {"ate_given": trajectory_errors(poses, true_poses)}
+
+
+def plot_trajectories(poses_dir: Path, agents: int, out_path: Path) -> None:
+    """``trajectories.png``: each agent's camera centres seen from above (x, y), true (when
+    known), given and refined, from ``poses_dir/agent_<rank>.npz`` (``tasks.refine``); one
+    panel per agent, in one shared frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = [poses_dir / f"agent_{r}.npz" for r in range(agents)]
+    data = [np.load(f) for f in files if f.exists()]
+    if not data:
+        return
+    fig, axes = plt.subplots(1, len(data), figsize=(4.2 * len(data), 4.2), squeeze=False)
+    styles = {"true": ("k", "-", "true"), "given": ("tab:red", "--", "given"),
+              "refined": ("tab:blue", "-", "refined")}
+    for rank, (ax, d) in enumerate(zip(axes[0], data)):
+        for name, (color, line, label) in styles.items():
+            if name in d:
+                c = d[name][:, :3, 3]
+                ax.plot(c[:, 0], c[:, 1], line, color=color, lw=1.2, label=label)
+        if "true" in d:
+            raw = 100 * _rms(position_errors(d["given"], d["true"]))
+            fixed = 100 * _rms(position_errors(d["refined"], d["true"]))
+            ax.set_title(f"agent {rank}: ATE {raw:.1f} → {fixed:.1f} cm", fontsize=10)
+        else:
+            ax.set_title(f"agent {rank}", fontsize=10)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(out_path, fig, dpi=110)
+    plt.close(fig)
 
 
 def _rms(x: np.ndarray) -> float:

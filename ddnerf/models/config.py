@@ -9,7 +9,7 @@ that is not a setting of the chosen kind is refused before any agent starts.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from ddnerf.models.hashgrid import KERNELS
@@ -112,8 +112,11 @@ class HashGridSettings:
             raise ValueError(f"model.kernel must be one of {list(KERNELS)}, got {self.kernel!r}")
         check_min("width", self.width, 1)
         for name, low in (
-            ("hash_levels", 1), ("hash_features", 1), ("hash_log2_table", 4),
-            ("hash_base_res", 1), ("geo_features", 1),
+            ("hash_levels", 1),
+            ("hash_features", 1),
+            ("hash_log2_table", 4),
+            ("hash_base_res", 1),
+            ("geo_features", 1),
         ):
             check_min(name, getattr(self, name), low)
         if self.hash_log2_table > 30:
@@ -122,6 +125,67 @@ class HashGridSettings:
             raise ValueError(
                 f"model.hash_max_res must be an integer >= hash_base_res={self.hash_base_res}, "
                 f"got {self.hash_max_res!r}"
+            )
+
+
+REFINE_MODES = ("none", "frames", "frames+frame")
+"""``model.refine_poses``: keep the given poses, refine each frame's, or each frame's and each
+robot's frame in the team's (``tasks.refine``)."""
+
+
+@dataclass
+class PoseSettings:
+    """Refining the given camera poses jointly with the field, each agent its own (the
+    corrections never leave the agent: ``tasks.refine``).
+
+    Attributes:
+        refine_poses: one of ``REFINE_MODES`` (the kind may allow fewer: ``REFINE``).
+        pose_lr: Adam's step size of the pose corrections, radians and scene units per step
+            (decays tenfold over the run, log-linearly, as the field's).
+    """
+
+    refine_poses: str = "none"
+    pose_lr: float = 1e-3
+
+    REFINE: ClassVar[tuple[str, ...]] = REFINE_MODES
+    """The modes this kind can refine."""
+
+    def check_poses(self) -> None:
+        if self.refine_poses not in self.REFINE:
+            raise ValueError(
+                f"model.refine_poses={self.refine_poses!r} is unknown for model.kind="
+                f"{getattr(self, 'kind', '')}; valid: {list(self.REFINE)}"
+            )
+        check_positive("pose_lr", self.pose_lr)
+
+
+@dataclass
+class PoseWindow:
+    """BARF's coarse-to-fine window on a radiance field's position encoding while poses are
+    refined: the encoding's levels (hash-grid levels, or octaves) fade in over the run's
+    progress, so that poses settle on the coarse image before fine detail locks them in.
+
+    Attributes:
+        coarse_to_fine: [start, end] fractions of the run, 0 <= start < end <= 1: no level but
+            the input before ``start``, every level from ``end`` on (BARF: [0.1, 0.5]); null:
+            every level from the start. Only with ``refine_poses`` other than none.
+    """
+
+    coarse_to_fine: list[float] | None = field(default_factory=lambda: [0.1, 0.5])
+
+    def check_window(self) -> None:
+        w = self.coarse_to_fine
+        if w is None:
+            return
+        ok = (
+            isinstance(w, (list, tuple))
+            and len(w) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in w)
+        )
+        if not ok or not 0.0 <= w[0] < w[1] <= 1.0:
+            raise ValueError(
+                f"model.coarse_to_fine must be null or [start, end] with 0 <= start < end <= 1, "
+                f"got {w!r}"
             )
 
 

@@ -32,6 +32,9 @@ class PositionalEncoding(nn.Module):
         self.include_input = include_input
         # Not persistent: a constant of the architecture, not state to save or exchange.
         self.register_buffer("freqs", 2.0 ** torch.arange(num_freqs), persistent=False)
+        self.window: Tensor | None = None
+        """Weights [E] of the octaves (BARF's coarse-to-fine window while poses are refined,
+        ``models.poses.coarse_to_fine_weights``); None: every octave at weight 1."""
 
     def out_dim(self, in_dim: int = 3) -> int:
         """Width of γ(x) for inputs with `in_dim` coordinates: D (if included) + 2 E D."""
@@ -41,6 +44,8 @@ class PositionalEncoding(nn.Module):
         """Encode `x` [..., D] into [..., out_dim(D)]."""
         scaled = x[..., None, :] * self.freqs.to(x.dtype)[:, None]  # [..., E, D]
         sincos = torch.stack((torch.sin(scaled), torch.cos(scaled)), dim=-2)  # [..., E, 2, D]
+        if self.window is not None:
+            sincos = sincos * self.window.to(sincos)[:, None, None]
         parts = [sincos.flatten(-3)]
         if self.include_input:
             parts.insert(0, x)

@@ -19,7 +19,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ddnerf.models.config import HashGridSettings, ModelConfig, RaySettings, check_min
+from ddnerf.models.config import (
+    HashGridSettings,
+    ModelConfig,
+    PoseSettings,
+    PoseWindow,
+    RaySettings,
+    check_min,
+)
 from ddnerf.models.encoding import PositionalEncoding
 from ddnerf.models.hashgrid import HashGrid
 from ddnerf.models.occupancy import OccupancyGrid
@@ -28,7 +35,7 @@ MAX_LOG_DENSITY = 15.0  # σ = exp(h) is clipped at e^15: beyond that a sample i
 
 
 @dataclass
-class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
+class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings, PoseSettings, PoseWindow):
     """The fast field (``model.kind=hashgrid``, preset ``fast``): one pass of ``n_coarse``
     samples per ray, of which the occupancy grid skips those in empty space.
 
@@ -64,6 +71,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
             sample. Each dropped sample changes a pixel by less than this.
     """
 
+    REFINE: ClassVar[tuple[str, ...]] = ("none", "frames")  # photos: no robot frames
     KIND: ClassVar[str] = "hashgrid"
     TASK: ClassVar[str] = "radiance"
     RHO: ClassVar[float] = 1e-4
@@ -83,6 +91,8 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings):
         super().__post_init__()
         self.check_rays()
         self.check_grid()
+        self.check_poses()
+        self.check_window()
         check_min("dir_freqs", self.dir_freqs, 0)
         for name, low in (("n_coarse_ndc", 1), ("occ_resolution", 1), ("occ_every", 1)):
             check_min(name, getattr(self, name), low)

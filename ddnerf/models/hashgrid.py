@@ -169,6 +169,9 @@ class HashGrid(nn.Module):
         self.table = nn.Parameter(torch.empty(sum(self.table_sizes), features))
         self.reset_parameters()
         self.kernel = resolve_kernel(kernel)
+        self.window: Tensor | None = None
+        """Weights [L] of the levels (BARF's coarse-to-fine window while poses are refined,
+        ``models.poses.coarse_to_fine_weights``); None: every level at weight 1."""
 
     def reset_parameters(self) -> None:
         """θ ~ U(−init_scale, init_scale), from torch's global generator like nn.Linear."""
@@ -191,8 +194,13 @@ class HashGrid(nn.Module):
         """Encode points x [N, 3] (clamped to [0, 1]^3) into [N, L · F], level-major."""
         x = self._points(x)
         if self.kernel == "fused" and fused_applies(x, self.table):
-            return fused_encode(x, self.table, self.layout)
-        return reference_encode(x, self.table, self.layout, mults=self.mults)
+            out = fused_encode(x, self.table, self.layout)
+        else:
+            out = reference_encode(x, self.table, self.layout, mults=self.mults)
+        if self.window is None:
+            return out
+        w = self.window.to(out)
+        return (out.view(len(out), self.levels, self.features) * w[:, None]).view_as(out)
 
     def _points(self, x: Tensor) -> Tensor:
         if x.ndim != 2 or x.shape[1] != 3:

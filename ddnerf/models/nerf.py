@@ -12,12 +12,19 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from ddnerf.models.config import ModelConfig, RaySettings, check_min, is_int
+from ddnerf.models.config import (
+    ModelConfig,
+    PoseSettings,
+    PoseWindow,
+    RaySettings,
+    check_min,
+    is_int,
+)
 from ddnerf.models.encoding import PositionalEncoding
 
 
 @dataclass
-class NeRFConfig(ModelConfig, RaySettings):
+class NeRFConfig(ModelConfig, RaySettings, PoseSettings, PoseWindow):
     """The NeRF MLP on γ(x) (``model.kind=nerf``: presets ``tiny``, ``small``, ``nerf``).
 
     Attributes:
@@ -35,6 +42,7 @@ class NeRFConfig(ModelConfig, RaySettings):
             interior coarse samples).
     """
 
+    REFINE: ClassVar[tuple[str, ...]] = ("none", "frames")  # photos: no robot frames
     KIND: ClassVar[str] = "nerf"
     TASK: ClassVar[str] = "radiance"
 
@@ -50,6 +58,8 @@ class NeRFConfig(ModelConfig, RaySettings):
     def __post_init__(self) -> None:
         super().__post_init__()
         self.check_rays()
+        self.check_poses()
+        self.check_window()
         check_min("depth", self.depth, 1)
         check_min("width", self.width, 1)
         for skip in self.skips:

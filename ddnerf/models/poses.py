@@ -30,6 +30,9 @@ SMALL_SINE = 1e-2
 """sin θ below which ``so3_log`` uses the series of arcsin(s)/s to s⁶: truncation < 1e-17."""
 
 FRAME_KINDS = ("se3", "gravity-aligned")
+ANCHORS = ("first", "mean", "none")
+"""How ``FrameCorrections`` fixes the gauge (see there)."""
+
 """``RobotFrame`` kinds: full SE(3) (6 parameters) or yaw about the up axis + translation (4)."""
 
 
@@ -129,49 +132,101 @@ def rigid_inverse(t: Tensor) -> Tensor:
 
 class FrameCorrections(nn.Module):
     """One learnable se(3) correction ξ_k per frame of an agent, zeros at the start (the
-    identity): corrected camera-to-world poses ``T'_k = exp(ξ_k) · T_k``.
+    identity): corrected camera-to-world poses ``T'_k = P_k exp(ξ_k) P_k⁻¹ · T_k``, with P_k the
+    translation to the frame's pivot p_k (the world origin by default).
 
     Left-multiplied, in the world frame: the loss's gradient arrives in world coordinates (the
     ray origins, directions and sample points the field sees), and a left twist moves them by
-    ``ω × x + v`` whatever the camera's orientation, so every frame's ξ is scaled alike and
-    Adam's per-coordinate steps mean the same motion for all of them; it also composes with
+    ``ω × (x − p) + v`` whatever the camera's orientation, so every frame's ξ is scaled alike
+    and Adam's per-coordinate steps mean the same motion for all of them; it also composes with
     ``RobotFrame``, which acts on the same side (``F · exp(ξ_k) · T_k``), and a drift is an
-    error of the trajectory in the world. Its rotation turns about the world's origin, so a
-    camera at c turned in place needs ``v ≈ −ω × c``: the scene box keeps |c| of order 1.
+    error of the trajectory in the world. With each frame's own camera centre as its pivot the
+    rotation turns the camera in place and v moves it: the two are not coupled by the camera's
+    distance to the origin.
+
+    The gauge (``anchor``): a field and every pose moved by one rigid transform render the same
+    images, so something must hold the frames in place. ``"first"`` fixes ξ_k = 0 at the frames
+    of ``firsts`` (a trajectory's first frame: odometry starts where the robot is, in its own
+    frame); ``"mean"`` uses ``ξ_k − mean_k ξ`` (photos with zero-mean pose errors); ``"none"``
+    leaves every ξ_k free.
 
     Args:
         n_frames: K, frames of the agent (>= 1).
         fixed: no correction: ξ is a zero buffer (no parameters) and the poses pass unchanged.
+        pivots: p [K, 3], each frame's pivot; None: the origin.
+        anchor: one of ``ANCHORS``.
+        firsts: the frames ``anchor="first"`` holds fixed (default: frame 0).
     """
 
-    def __init__(self, n_frames: int, fixed: bool = False) -> None:
+    def __init__(
+        self,
+        n_frames: int,
+        fixed: bool = False,
+        pivots: Tensor | np.ndarray | None = None,
+        anchor: str = "none",
+        firsts: Sequence[int] = (0,),
+    ) -> None:
         super().__init__()
         if isinstance(n_frames, bool) or not isinstance(n_frames, int) or n_frames < 1:
             raise ValueError(f"n_frames must be an int >= 1, got {n_frames!r}")
-        self.fixed = bool(fixed)
+        if anchor not in ANCHORS:
+            raise ValueError(f"anchor must be one of {ANCHORS}, got {anchor!r}")
+        self.fixed, self.anchor = bool(fixed), anchor
         _variable(self, (n_frames, 6), self.fixed)
+        p = torch.zeros(n_frames, 3) if pivots is None else torch.as_tensor(pivots).float()
+        _check_shape(p, "pivots", (3,))
+        if len(p) != n_frames:
+            raise ValueError(f"pivots has {len(p)} rows for {n_frames} frames")
+        self.register_buffer("pivots", p.to(torch.get_default_dtype()))
+        free = torch.ones(n_frames)
+        if anchor == "first":
+            free[torch.as_tensor(list(firsts), dtype=torch.int64)] = 0.0
+        self.register_buffer("free", free)
+
+    def twists(self) -> Tensor:
+        """ξ [K, 6] as the gauge leaves it (see ``anchor``)."""
+        if self.anchor == "mean":
+            return self.xi - self.xi.mean(0, keepdim=True)
+        return self.xi * self.free[:, None] if self.anchor == "first" else self.xi
+
+    def transforms(self, index: Tensor) -> Tensor:
+        """``P_k exp(ξ_k) P_k⁻¹`` [B, 4, 4] of the frames ``index`` [B]."""
+        if index.ndim != 1 or index.dtype not in (torch.int32, torch.int64):
+            raise ValueError(f"index must be integer [B], got {index.dtype} {tuple(index.shape)}")
+        return about(se3_exp(self.twists()[index]), self.pivots[index])
 
     def forward(self, poses: Tensor, index: Tensor) -> Tensor:
-        """``exp(ξ_{index_b}) · poses_b`` [B, 4, 4] of poses [B, 4, 4] and frame indices [B]."""
+        """``T'_b`` [B, 4, 4] of poses [B, 4, 4] and frame indices [B]."""
         _check_shape(poses, "poses", (4, 4))
         if index.shape != poses.shape[:1] or index.dtype not in (torch.int32, torch.int64):
             got = f"{index.dtype} {tuple(index.shape)} for poses {tuple(poses.shape)}"
             raise ValueError(f"index must be integer [B] for poses [B, 4, 4], got {got}")
-        return poses if self.fixed else se3_exp(self.xi[index].to(poses.dtype)) @ poses
+        return poses if self.fixed else self.transforms(index).to(poses.dtype) @ poses
+
+
+def about(step: Tensor, pivots: Tensor) -> Tensor:
+    """``P step P⁻¹`` [N, 4, 4] with P the translation to each pivot [N, 3]: the rigid motion
+    ``step`` [N, 4, 4] as seen from the pivot (its rotation turns about the pivot)."""
+    r, t = step[:, :3, :3], step[:, :3, 3]
+    p = pivots.to(step.dtype)
+    return rigid(r, t + p - (r @ p[:, :, None])[:, :, 0])
 
 
 class RobotFrame(nn.Module):
     """One rigid transform F for a robot's whole trajectory, the robot's frame in the team's:
     ``F = exp(ξ) · F₀`` (``se3``, ξ [6]) or ``F = [Rot(u, ψ)  t; 0 1] · F₀``
     (``gravity-aligned``: yaw ψ about the world's up axis u, translation t; 4 parameters, whose
-    rotation keeps u, so no roll or pitch is learned), F₀ the starting guess. Zeros at the
-    start: F = F₀. ``forward(poses) = F · poses``, on the same side as ``FrameCorrections``.
+    rotation keeps u, so no roll or pitch is learned), F₀ the starting guess, the step seen
+    from a pivot p (``about``: its rotation turns about p; the origin by default, a robot's
+    first camera centre in training). Zeros at the start: F = F₀. ``forward(poses) = F ·
+    poses``, on the same side as ``FrameCorrections``.
 
     Args:
         start: F₀, a rigid 4x4 (array or tensor); None: the identity.
         kind: one of ``FRAME_KINDS``.
         fixed: the gauge (one robot fixes the team's frame): F stays F₀, no parameters.
         up: the world's up axis u (the generated scenes: z), normalised here.
+        pivot: p [3], where the step's rotation turns; None: the origin.
     """
 
     def __init__(
@@ -180,6 +235,7 @@ class RobotFrame(nn.Module):
         kind: str = "se3",
         fixed: bool = False,
         up: Sequence[float] = (0.0, 0.0, 1.0),
+        pivot: Sequence[float] | Tensor | None = None,
     ) -> None:
         super().__init__()
         if kind not in FRAME_KINDS:
@@ -191,6 +247,10 @@ class RobotFrame(nn.Module):
             raise ValueError(f"up must be a finite nonzero 3-vector, got {up!r}")
         self.register_buffer("up", (u / u.norm()).to(torch.get_default_dtype()))
         _variable(self, (6 if kind == "se3" else 4,), self.fixed)
+        p = torch.zeros(3) if pivot is None else torch.as_tensor(pivot, dtype=torch.float64)
+        if p.shape != (3,) or not bool(torch.isfinite(p).all()):
+            raise ValueError(f"pivot must be a finite 3-vector, got {pivot!r}")
+        self.register_buffer("pivot", p.to(torch.get_default_dtype()))
 
     def transform(self) -> Tensor:
         """F [4, 4]."""
@@ -199,7 +259,7 @@ class RobotFrame(nn.Module):
             step = se3_exp(xi[None])[0]
         else:
             step = rigid(so3_exp(xi[None, :1] * self.up.to(xi.dtype)), xi[None, 1:])[0]
-        return step @ self.start
+        return about(step[None], self.pivot[None])[0] @ self.start
 
     def forward(self, poses: Tensor) -> Tensor:
         """``F · poses`` [B, 4, 4] of poses [B, 4, 4]."""

@@ -18,12 +18,19 @@ from typing import ClassVar
 import torch
 from torch import Tensor, nn
 
-from ddnerf.models.config import HashGridSettings, ModelConfig, check_min, check_positive
+from ddnerf.models.config import (
+    HashGridSettings,
+    ModelConfig,
+    PoseSettings,
+    check_min,
+    check_positive,
+)
 from ddnerf.models.hashgrid import HashGrid
+from ddnerf.models.poses import FRAME_KINDS
 
 
 @dataclass
-class SDFConfig(ModelConfig, HashGridSettings):
+class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
     """The signed-distance + colour field of RGB-D mapping (``model.kind=sdf``, preset ``sdf``).
 
     Attributes:
@@ -48,6 +55,15 @@ class SDFConfig(ModelConfig, HashGridSettings):
             its depth) or "nice-slam" (faces in some camera's frustum, no occlusion test), so
             that scores can be set beside NICE-SLAM's and Co-SLAM's tables
             (docs/mapping-evaluation.md).
+        pose_prior: weight per metre of the odometry prior on refined poses (``models.poses.
+            odometry_prior``: 1/σ² for an odometry off by σ over a metre); 0: none.
+        robot_frame: what ``refine_poses=frames+frame`` learns of each robot's frame, a
+            ``models.poses.FRAME_KINDS``: ``se3`` or ``gravity-aligned`` (yaw and translation:
+            ground robots whose odometry knows the vertical).
+        frame_start: the starting guess of each robot's frame in the team's, one
+            [x, y, z, yaw_deg] per robot (robot 0's is the team's frame and stays put); null:
+            the identity (the robots' odometry frames roughly agree).
+        Pose refinement: ``PoseSettings`` (``refine_poses``, ``pose_lr``).
     """
 
     KIND: ClassVar[str] = "sdf"
@@ -71,12 +87,17 @@ class SDFConfig(ModelConfig, HashGridSettings):
     w_free: float = 10.0
     mesh_voxel: float = 0.03
     culling: str = "ddnerf"
+    pose_prior: float = 1000.0
+    robot_frame: str = "se3"
+    frame_start: list[list[float]] | None = None
 
     def __post_init__(self) -> None:
         from ddnerf.eval.mesh_metrics import CULLING
 
         super().__post_init__()
         self.check_grid()
+        self.check_poses()
+        self.check_robot_frames()
         if self.culling not in CULLING:
             raise ValueError(f"model.culling={self.culling!r} is unknown; valid: {list(CULLING)}")
         for name, low in (("n_coarse", 2), ("blob_bins", 1), ("n_surface", 0)):
@@ -96,6 +117,33 @@ class SDFConfig(ModelConfig, HashGridSettings):
                     "model.bounds must be null or [x_min, y_min, z_min, x_max, y_max, z_max] "
                     f"with finite values and each min < max, got {b!r}"
                 )
+
+    def check_robot_frames(self) -> None:
+        prior = self.pose_prior
+        number = isinstance(prior, (int, float)) and not isinstance(prior, bool)
+        if not number or not (math.isfinite(prior) and prior >= 0):
+            raise ValueError(f"model.pose_prior must be a finite number >= 0, got {prior!r}")
+        if self.robot_frame not in FRAME_KINDS:
+            raise ValueError(
+                f"model.robot_frame={self.robot_frame!r} is unknown; valid: {list(FRAME_KINDS)}"
+            )
+        starts = self.frame_start
+        if starts is None:
+            return
+        ok = isinstance(starts, (list, tuple)) and all(
+            isinstance(g, (list, tuple))
+            and len(g) == 4
+            and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                for v in g
+            )
+            for g in starts
+        )
+        if not ok or not starts:
+            raise ValueError(
+                "model.frame_start must be null or one [x, y, z, yaw_deg] of finite numbers per "
+                f"robot, got {starts!r}"
+            )
 
 
 def one_blob(u: Tensor, bins: int) -> Tensor:

@@ -36,6 +36,7 @@ from ddnerf.data.partition import agent_parts
 from ddnerf.data.views import Views
 from ddnerf.faults import Faults
 from ddnerf.record import Recorder, record_frames
+from ddnerf.tasks.refine import PoseRefiner, pose_outputs
 
 LossFn = Callable[[], torch.Tensor]
 
@@ -119,6 +120,9 @@ class Task:
         """The agent's training views, once prepared."""
         self.rounds: int | None = cfg.train.rounds
         """K, the rounds the run trains, once prepared (``config.Resolved.rounds``)."""
+        self.refiner: PoseRefiner | None = None
+        """This agent's pose variables (``model.refine_poses``), once prepared; None: the
+        given poses are used as they are."""
 
     def prepare(self, train: Views, partition: Partition, data_dir: Path) -> Views:
         """The views this agent trains on, out of the training split ``train`` as ``partition``
@@ -163,3 +167,11 @@ class Task:
     def report(self, results: dict[str, Any]) -> list[str]:
         """Rank 0: the task's lines of the final printout."""
         return []
+
+    def pose_results(self, run_dir: Path) -> dict[str, Any]:
+        """This agent's keys of results.json about its refined poses (``refine.pose_outputs``),
+        with the trajectories saved and recorded; {} without pose refinement."""
+        if self.refiner is None or self.views is None:
+            return {}
+        return pose_outputs(self.refiner, self.views, run_dir, self.rank, self.recorder,
+                            self.rounds - 1)

@@ -12,6 +12,7 @@ trains: the centralised server holds them all, each arriving at its robot's pace
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from pathlib import Path
 from typing import Any
@@ -29,8 +30,13 @@ from ddnerf.eval.report import mean_of
 from ddnerf.faults import Faults
 from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
 from ddnerf.tasks.base import LossFn, Partition, Task
+from ddnerf.tasks.refine import robot_refiner, true_posed
 
 log = logging.getLogger("ddnerf")
+
+RESIDUAL_WARNING = 0.5
+"""An agent warns that its poses did not converge when the median depth error of the map seen
+from its own refined frames exceeds this fraction of ``model.truncation``."""
 
 MESH_KEYS = ("accuracy_cm", "completion_cm", "completion_ratio", "chamfer_l1_cm", "fscore")
 
@@ -63,11 +69,13 @@ class MappingTask(Task):
         t = cfg.train
         views = train.subset(np.concatenate(mine))
         self.stream = self._stream(views, self.segments)
-        self.cameras, self.gt_mesh, self.truth = train, self._gt_mesh_path(data_dir), None
+        # the evaluation knows the truth: what the cameras saw, from where they really were
+        self.cameras, self.truth = true_posed(train), None
+        self.gt_mesh = self._gt_mesh_path(data_dir)
         if self.gt_mesh is not None:
             mesh = mapping.load_gt_mesh(self.gt_mesh)
             self.truth = mapping.GroundTruth(
-                mesh, train, owner, mapping.surface_samples(mesh), cfg.seed,
+                mesh, self.cameras, owner, mapping.surface_samples(mesh), cfg.seed,
                 culling=cfg.model.culling,
             )
         if cfg.model.bounds is None:  # identical on every agent: all read the same cameras
@@ -88,6 +96,10 @@ class MappingTask(Task):
                 self.rounds, need, t.frames_per_round,
             )
         self.views = views
+        if cfg.model.refine_poses != "none":
+            trajectories = [i for i, _ in enumerate(parts)]
+            held = trajectories if self.server else [self.rank]
+            self.refiner = robot_refiner(cfg, views, self.segments, held, len(parts), self.rounds)
         return views
 
     def _stream(self, views: Views, segments: list[tuple[int, int]]) -> FrameStream:
@@ -123,6 +135,7 @@ class MappingTask(Task):
         batcher = RGBDBatcher(views, cfg.train.batch_rays, gen)
         m, field = cfg.model, model.coarse
         weights = RGBDLossWeights(m.w_color, m.w_depth, m.w_sdf, m.w_free)
+        refiner = self.refiner
 
         def loss() -> torch.Tensor:
             if stream.online:
@@ -133,9 +146,15 @@ class MappingTask(Task):
             t = depth_guided_samples(
                 batch.depth, views.near, m.truncation, m.n_coarse, m.n_surface, gen
             )
-            s, rgb = field(batch.origins[:, None, :] + t[..., None] * batch.dirs[:, None, :])
+            origins, dirs = batch.origins, batch.dirs
+            if refiner is not None:
+                origins, dirs = refiner.move(origins, dirs, batch.frame)
+            s, rgb = field(origins[:, None, :] + t[..., None] * dirs[:, None, :])
             losses = rgbd_losses(s, rgb, t, batch.rgb, batch.depth, m.truncation)
-            return faults.loss(total_loss(losses, weights))
+            value = total_loss(losses, weights)
+            if refiner is not None:
+                value = value + refiner.prior()
+            return faults.loss(value)
 
         return loss
 
@@ -149,6 +168,7 @@ class MappingTask(Task):
         return {"frames": self.stream.received(k)}
 
     def quick_eval(self, model, test: Views) -> dict[str, float]:
+        test = true_posed(test)  # the map is judged where the held-out frames really were
         depths, images = mapping.render_rgbd(model.coarse, self.cfg.model, test)
         scores = mapping.view_scores(depths, images, test)
         return {"psnr": scores["psnr"], "depth_l1_cm": scores["depth_l1_cm"]}
@@ -156,6 +176,7 @@ class MappingTask(Task):
     def evaluate(self, model, test: Views, run_dir: Path) -> dict[str, Any]:
         """Held-out view scores, the mesh (PLY and picture) and its metrics."""
         cfg, rank, field = self.cfg, self.rank, model.coarse
+        test = true_posed(test)
         depths, images = mapping.render_rgbd(field, cfg.model, test)
         scores = mapping.view_scores(depths, images, test)
         save_images(run_dir / "renders" / f"agent_{rank}", test.names, images)
@@ -173,6 +194,16 @@ class MappingTask(Task):
             scores["mesh"] = self.truth.score(mesh, mapping.surface_samples(mesh), cfg.seed + 1)
             if rank == 0:
                 mapping.save_overview(self.truth.mesh, box, mesh_dir / "gt.png", self.cameras)
+        if self.refiner is not None:
+            scores |= self.pose_results(run_dir)
+            scores["own_depth_residual_cm"] = residual = own_residual(field, cfg.model, self)
+            if residual > 100 * RESIDUAL_WARNING * cfg.model.truncation:
+                log.warning(
+                    "agent %d: its poses did not converge: the map misses its own frames' depth "
+                    "by %.1f cm (median, > %.0f %% of the truncation); its frame may lie outside "
+                    "the basin (docs/rosbag.md): give a closer model.frame_start",
+                    rank, residual, 100 * RESIDUAL_WARNING,
+                )
         return scores
 
     def summarize(self, run_dir: Path, per_agent: list[dict[str, Any]]) -> dict[str, Any]:
@@ -198,3 +229,19 @@ class MappingTask(Task):
     def report(self, results: dict[str, Any]) -> list[str]:
         return [mapping.format_mapping(results)]
 
+
+
+def own_residual(field, cfg, task: MappingTask, frames: int = 8) -> float:
+    """The median depth error (cm) of the map seen from ``frames`` of the agent's own frames
+    at their refined poses, over the pixels both measured and rendered: near the sensor's
+    noise when the poses converged, of the order of a misplacement when they did not."""
+    views, refiner = task.views, task.refiner
+    pick = np.unique(np.linspace(0, len(views) - 1, min(frames, len(views))).round().astype(int))
+    own = dataclasses.replace(views.subset(pick), poses=refiner.refined()[pick].astype(np.float32))
+    with torch.no_grad():
+        depths, _ = mapping.render_rgbd(field, cfg, own)
+    measured = np.asarray(own.depths)
+    both = (measured > 0) & (depths > 0)
+    if not both.any():
+        return float("inf")
+    return float(100 * np.median(np.abs(depths - measured)[both]))

@@ -19,12 +19,14 @@ import torch
 from torch import nn
 
 from ddnerf.data import RayBatcher, Views
+from ddnerf.data.rays import ndc_rays
 from ddnerf.data.scene_box import reaches_beyond, scene_box
 from ddnerf.eval.evaluate import evaluate
 from ddnerf.faults import Faults
 from ddnerf.models import FastFieldConfig, NeRF
 from ddnerf.rendering import render_image, render_rays
 from ddnerf.tasks.base import LossFn, Partition, Task
+from ddnerf.tasks.refine import photo_refiner
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +42,8 @@ class RadianceTask(Task):
         ``model.contract`` says (``data.scene_box``: the same on every agent)."""
         views = super().prepare(train, partition, data_dir)
         m = self.cfg.model
+        if m.refine_poses != "none":
+            self.refiner = photo_refiner(self.cfg, views, self.rounds).to(self.device)
         if not isinstance(m, FastFieldConfig):
             return views
         if m.bound is None:
@@ -81,15 +85,28 @@ class RadianceTask(Task):
         """Each call draws ``train.batch_rays`` rays (from ``gen``) and returns their mean
         squared colour error (coarse + fine pass). Fields with a ``before_step`` hook (the
         occupancy grid) get it first."""
-        batcher = RayBatcher(views, self.cfg.train.batch_rays, gen, device=self.device)
+        refiner = self.refiner
+        world = refiner is not None  # rays are moved in world space, then mapped to NDC
+        batcher = RayBatcher(views, self.cfg.train.batch_rays, gen, device=self.device, world=world)
         rendering = self.rendering(model, views, train=True) | {"generator": gen}
         hooks = [f.before_step for f in (model.coarse, model.fine) if hasattr(f, "before_step")]
+        encodings = position_encodings(model) if refiner is not None else []
+        span = getattr(self.cfg.model, "coarse_to_fine", None)
 
         def loss() -> torch.Tensor:
             for hook in hooks:
                 hook()
+            for enc, levels in encodings:
+                enc.window = refiner.window(levels, span)
             batch = batcher.next()
-            out = render_rays(batch.origins, batch.dirs, viewdirs=batch.viewdirs, **rendering)
+            origins, dirs, viewdirs = batch.origins, batch.dirs, batch.viewdirs
+            if refiner is not None:
+                origins, dirs = refiner.move(origins, dirs, batch.frame)
+                viewdirs = dirs
+                if views.ndc:
+                    fx, fy = views.camera(0)[:2]
+                    origins, dirs = ndc_rays(origins, dirs, views.height, views.width, fx, fy)
+            out = render_rays(origins, dirs, viewdirs=viewdirs, **rendering)
             value = (out["rgb"] - batch.rgb).square().mean()
             if "rgb_coarse" in out:
                 value = value + (out["rgb_coarse"] - batch.rgb).square().mean()
@@ -127,7 +144,20 @@ class RadianceTask(Task):
         for name, image in zip(test.names, res.images):
             self.recorder.render(self.rounds - 1, self.rank, name, image)
         scores = {"psnr": res.psnr, "ssim": res.ssim, "lpips": res.lpips}
-        return scores | {"per_view_psnr": res.per_view_psnr}
+        return scores | self.pose_results(run_dir) | {"per_view_psnr": res.per_view_psnr}
+
+
+def position_encodings(model: NeRF) -> list[tuple[nn.Module, int]]:
+    """The encodings of points (not of directions) in ``model``'s fields, each with its count of
+    levels (hash-grid levels or octaves): where BARF's coarse-to-fine window applies."""
+    out = []
+    for f in dict.fromkeys(x for x in (model.coarse, model.fine) if x is not None):
+        grid, octaves = getattr(f, "grid", None), getattr(f, "pos_enc", None)
+        if grid is not None:
+            out.append((grid, grid.levels))
+        elif octaves is not None and octaves.num_freqs:
+            out.append((octaves, octaves.num_freqs))
+    return out
 
 
 @contextmanager

@@ -56,6 +56,35 @@ def test_online_cadmm_maps_the_room(online):
     assert "unseen comp" in proc.stdout
 
 
+def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(online, tmp_path):
+    """Drifted robots in frames of their own refine their poses and frames; the messages are
+    the same bytes as the exact-pose run's (no pose crosses the wire)."""
+    exact_dir, _ = online
+    run_dir = tmp_path / "refined"
+    drifted = ["dataset.drift=0.03", "dataset.frame_offset_m=0.05", "dataset.frame_offset_deg=2"]
+    refine = ["model.refine_poses=frames+frame"]
+    proc = run([*TINY_ROOM, "algorithm=cadmm", *drifted, *refine], run_dir)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    exact, refined = results(exact_dir), results(run_dir)
+    for key in ("bytes_sent", "bytes_received"):
+        assert [a[key] for a in refined["per_agent"]] == [a[key] for a in exact["per_agent"]]
+    assert refined["communication"] == exact["communication"]
+    robot0, robot1 = refined["per_agent"]
+    for agent in (robot0, robot1):
+        assert agent["ate_given"]["raw"]["translation_cm"] > 0.5  # the drift
+        assert set(agent["ate_refined"]) == {"raw", "aligned"}
+        assert agent["own_depth_residual_cm"] >= 0
+    assert "frame_error" not in robot0  # robot 0's frame is the team's: never learned
+    (frame,) = robot1["frame_error"]
+    saved = np.load(run_dir / "poses" / "agent_1.npz")  # its first training frame's error:
+    start = 100 * np.linalg.norm(saved["given"][0, :3, 3] - saved["true"][0, :3, 3])
+    assert frame["given"]["translation_cm"] == pytest.approx(start) and start > 4  # the offset
+    assert sorted(saved.files) == ["given", "refined", "true"]
+    assert not np.allclose(saved["refined"], saved["given"])  # the poses moved
+    assert (run_dir / "trajectories.png").stat().st_size > 0
+    assert "poses (absolute trajectory error" in proc.stdout
+
+
 def test_online_mode_needs_an_rgbd_field(tmp_path):
     proc = run(["train.mode=online", "model=tiny", "train.progress=false"], tmp_path / "run")
     assert proc.returncode != 0 and proc.stderr.count("ddnerf: error:") == 1, proc.stderr

@@ -53,12 +53,13 @@ def test_ray_batcher_triples_are_consistent_and_seeded():
     views = _views()
     batcher = RayBatcher(views, 64, torch.Generator().manual_seed(0))
     assert batcher.num_rays == 12
-    o, d, rgb, viewdirs = batcher.next()
+    o, d, rgb, viewdirs, frame = batcher.next()
     assert viewdirs is d  # world rays: the field sees the sampling direction
     assert o.shape == d.shape == rgb.shape == (64, 3) and rgb.dtype == torch.float32
     # every colour is unique: its index m = 3 * pixel tells the view and pixel
     m = torch.round(rgb[:, 0] * 36).long() // 3
     view, pix = m // 6, m % 6
+    assert torch.equal(frame, view)  # each ray knows its view (pose refinement moves it)
     torch.testing.assert_close(o[:, 2], torch.where(view == 1, 5.0, 0.0))
     for k in range(64):
         _, dirs = camera_rays(2, 3, 1.5, torch.from_numpy(views.poses[view[k].item()]))

@@ -107,16 +107,16 @@ def test_a_robots_sensor_gives_noisy_depth_and_believed_poses_beside_the_truth(t
     assert errors["raw"]["translation_cm"] > 1.0
 
 
-def test_each_trajectory_starts_off_by_exactly_its_frame_offset(tmp_path):
+def test_each_trajectory_but_the_first_starts_off_by_exactly_its_frame_offset(tmp_path):
     # hold_every = frames: the test split is the first frame of each trajectory
     cfg = RoomConfig(**SMALL_ROOM, hold_every=4, frame_offset_m=0.1, frame_offset_deg=3.0)
     train, firsts = load_dataset(cfg, tmp_path)
     assert firsts.names == ["frame000000", "frame000004", "frame000008"]
-    for views in (train, firsts):
-        angle, _ = angles_and_shifts(views)
-        np.testing.assert_allclose(angle, 3.0, atol=0.01)
-    _, first_shift = angles_and_shifts(firsts)
-    np.testing.assert_allclose(first_shift, 0.1, atol=1e-5)
+    angle, _ = angles_and_shifts(train)  # 3 training frames per trajectory
+    np.testing.assert_allclose(angle, [0.0] * 3 + [3.0] * 6, atol=0.01)
+    angle, first_shift = angles_and_shifts(firsts)
+    np.testing.assert_allclose(angle, [0.0, 3.0, 3.0], atol=0.01)  # robot 0's is the team's
+    np.testing.assert_allclose(first_shift, [0.0, 0.1, 0.1], atol=1e-5)
 
 
 def composed(*overrides: str):
