@@ -140,6 +140,8 @@ def finished(run_dir: Path, overrides: list[str]) -> bool:
     as_run = resolved([*overrides, "train.progress=false"])
     if as_run["train"]["rounds"] is None:  # an online run records the budget it derived
         as_run["train"]["rounds"] = recorded["train"]["rounds"]
+    if as_run["algorithm"].get("rho", 0) is None:  # and C-ADMM the ρ it took from the field
+        as_run["algorithm"]["rho"] = recorded["algorithm"].get("rho")
     return recorded == as_run
 
 

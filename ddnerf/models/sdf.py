@@ -87,7 +87,8 @@ class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
     w_free: float = 10.0
     mesh_voxel: float = 0.03
     culling: str = "ddnerf"
-    pose_prior: float = 1000.0
+    pose_lr: float = 3e-3  # the best of 1e-3 and 3e-3 with 3 % drift (apartment 0)
+    pose_prior: float = 100.0
     robot_frame: str = "se3"
     frame_start: list[list[float]] | None = None
 

@@ -148,12 +148,13 @@ class MappingTask(Task):
             )
             origins, dirs = batch.origins, batch.dirs
             if refiner is not None:
-                origins, dirs = refiner.move(origins, dirs, batch.frame)
+                motions = refiner.motions()
+                origins, dirs = refiner.move(origins, dirs, batch.frame, motions)
             s, rgb = field(origins[:, None, :] + t[..., None] * dirs[:, None, :])
             losses = rgbd_losses(s, rgb, t, batch.rgb, batch.depth, m.truncation)
             value = total_loss(losses, weights)
             if refiner is not None:
-                value = value + refiner.prior()
+                value = value + refiner.prior(motions)
             return faults.loss(value)
 
         return loss

@@ -104,30 +104,33 @@ class PoseRefiner(nn.Module):
         """The fraction of the run's primal steps taken, in [0, 1]."""
         return min(self.steps / self.total_steps, 1.0)
 
-    def motions(self, index: Tensor) -> Tensor:
-        """``G_k = F_s P_k exp(ξ_k) P_k⁻¹`` [B, 4, 4] of the frames ``index`` [B]: what moves
-        a given pose (and its rays) to the corrected one."""
-        frames = torch.stack([f.transform() if not f.fixed else f.start for f in self.frames])
-        return frames[self.owner[index]] @ self.corrections.transforms(index)
+    def motions(self) -> Tensor:
+        """``G_k = F_s P_k exp(ξ_k) P_k⁻¹`` [N, 4, 4] of every frame: what moves a given pose
+        (and its rays) to the corrected one. A step computes them once and passes them to
+        ``move`` and ``prior`` (N small transforms: cheaper than one per ray)."""
+        frames = torch.stack([f.start if f.fixed else f.transform() for f in self.frames])
+        index = torch.arange(len(self.given), device=self.given.device)
+        return frames[self.owner] @ self.corrections.transforms(index)
 
-    def move(self, origins: Tensor, dirs: Tensor, index: Tensor) -> tuple[Tensor, Tensor]:
+    def move(
+        self, origins: Tensor, dirs: Tensor, index: Tensor, motions: Tensor | None = None
+    ) -> tuple[Tensor, Tensor]:
         """Rays [B, 3] of the frames ``index`` [B], moved from the given poses to the
-        corrected ones."""
-        g = self.motions(index).to(origins.dtype)
+        corrected ones (by ``motions``, default: this step's)."""
+        g = (self.motions() if motions is None else motions)[index].to(origins.dtype)
         r, t = g[:, :3, :3], g[:, :3, 3]
         moved = (r @ origins[:, :, None])[:, :, 0] + t
         return moved, (r @ dirs[:, :, None])[:, :, 0]
 
-    def poses(self) -> Tensor:
+    def poses(self, motions: Tensor | None = None) -> Tensor:
         """Every frame's corrected pose T'_k [N, 4, 4] (differentiable)."""
-        index = torch.arange(len(self.given), device=self.given.device)
-        return self.motions(index) @ self.given
+        return (self.motions() if motions is None else motions) @ self.given
 
-    def prior(self) -> Tensor:
+    def prior(self, motions: Tensor | None = None) -> Tensor:
         """The odometry prior over every trajectory (a scalar; 0 without one)."""
         if not self.prior_weight or not any(p.requires_grad for p in self.parameters()):
             return self.given.new_zeros(())
-        corrected = self.poses()
+        corrected = self.poses(motions)
         terms = [
             prior_term(corrected[a:b], self.given[a:b], self.prior_weight)
             for a, b in self.segments
