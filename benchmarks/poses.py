@@ -162,8 +162,8 @@ def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
         "",
         "| condition | poses | robots' F % | unseen comp. % | ATE cm given → refined | "
         "ATE ° given → refined | frame cm / ° given → refined | own-frame depth residual cm "
-        "| job min |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| training min | job min |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     names = [*CONDITIONS, *BASIN]
     exact_f = {s: [r["f"] for r in robots(by_name[f"{s}_exact_none"])]
@@ -194,12 +194,13 @@ def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
                     f"{cell([f['rotation_deg'] for f in fr], '{:.2f}', max)}°"
                 )
             wall = cell([res.get("job_wall_s", 0) / 60 for _, res in runs], worst=max)
+            train = cell([res["wall_s"] / 60 for _, res in runs], "{:.2f}", max)
             lines.append(
                 f"| {c} | {mode} | {cell([r['f'] for r in rows])} | "
                 f"{cell([r['unseen'] for r in rows])} | "
                 f"{given_cm} → {ref_cm if mode == 'refine' else 'n/a'} | "
                 f"{given_deg} → {ref_deg if mode == 'refine' else 'n/a'} | {frame} | "
-                f"{cell([r['residual'] for r in rows], '{:.2f}', max)} | {wall} |"
+                f"{cell([r['residual'] for r in rows], '{:.2f}', max)} | {train} | {wall} |"
             )
     lines += ["", "F-points against the exact-pose run of the same apartment (each robot against "
               "itself; mean / worst):", "", "| condition | none | refine |", "|---|---|---|"]
@@ -207,6 +208,15 @@ def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
         a, b = deltas.get((c, "none")), deltas.get((c, "refine"))
         if a or b:
             lines.append(f"| {c} | {cell(a or [], '{:+.2f}')} | {cell(b or [], '{:+.2f}')} |")
+    lines += ["", "Per apartment: the robots' F % (mean / worst robot):", "",
+              "| condition | poses | " + " | ".join(f"apartment {s[1:]}" for s in seeds) + " |",
+              "|---|---|" + "---|" * len(seeds)]
+    for c in names:
+        for mode in ("none", "refine"):
+            per = [by_name.get(f"{s}_{c}_{mode}") for s in seeds]
+            if any(per):
+                cells = [cell([r["f"] for r in robots(res)]) if res else "n/a" for res in per]
+                lines.append(f"| {c} | {mode} | " + " | ".join(cells) + " |")
     basin = []
     for c in ["offset10", *BASIN]:
         fr = [r for s in seeds if f"{s}_{c}_refine" in by_name

@@ -202,7 +202,7 @@ class MappingTask(Task):
                 log.warning(
                     "agent %d: its poses did not converge: the map misses its own frames' depth "
                     "by %.1f cm (median, > %.0f %% of the truncation); its frame may lie outside "
-                    "the basin (docs/rosbag.md): give a closer model.frame_start",
+                    "the basin (docs/poses.md): give a closer model.frame_start",
                     rank, residual, 100 * RESIDUAL_WARNING,
                 )
         return scores

@@ -212,3 +212,24 @@ def test_a_frame_start_is_a_yaw_and_a_translation():
     np.testing.assert_allclose(f[:3, 3], [1.0, 2.0, 0.5])
     np.testing.assert_allclose(f[:3, :3] @ [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], atol=1e-12)
     assert frame_start(None) is None
+
+
+def test_world_rays_of_ndc_views_map_to_the_ndc_batches():
+    """Refined NDC views draw world rays, move them, then map them to NDC: with no correction
+    that is the batch the NDC batcher draws for the same generator state."""
+    from ddnerf.data.rays import RayBatcher, ndc_rays
+    from ddnerf.data.views import Views
+
+    poses = looking_around(2).astype(np.float32)
+    poses[:, :3, :3] = np.eye(3)  # forward-facing: both look down -z
+    poses[:, :3, 3] = [[0.0, 0.0, 0.0], [0.1, 0.05, 0.0]]
+    images = np.random.default_rng(0).random((2, 4, 5, 3), dtype=np.float32)
+    views = Views(images, poses, 3.0, 4, 5, 0.0, 1.0, ["a", "b"], ndc=True)
+    ndc = RayBatcher(views, 32, torch.Generator().manual_seed(3)).next()
+    world = RayBatcher(views, 32, torch.Generator().manual_seed(3), world=True).next()
+    refiner = PoseRefiner(poses, [(0, 2)], 10, 1e-3, "mean", [False])
+    o, d = refiner.move(world.origins, world.dirs, world.frame)
+    o, d = ndc_rays(o, d, 4, 5, 3.0, 3.0)
+    torch.testing.assert_close(o, ndc.origins)
+    torch.testing.assert_close(d, ndc.dirs)
+    torch.testing.assert_close(world.dirs, ndc.viewdirs)  # the field still sees world directions
