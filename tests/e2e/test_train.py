@@ -202,19 +202,3 @@ def test_missing_image_named_once(tmp_path) -> None:
     assert "r_0" in proc.stderr
     assert not (tmp_path / "run" / "results.json").exists()
 
-
-def test_a_radiance_team_refines_its_perturbed_cameras(tmp_path) -> None:
-    """Every training camera turned 3° and moved: each agent refines its own views' poses
-    under the coarse-to-fine window and reports their error as given and as refined."""
-    noisy = ["dataset.pose_noise_deg=3", "dataset.pose_noise_shift=0.05"]
-    args = TINY + ["agents=2", "algorithm=cadmm", "train.rounds=6", *noisy]
-    proc = run(args + ["model.refine_poses=frames", "model.pose_lr=0.003"], tmp_path / "run")
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    res = json.loads((tmp_path / "run" / "results.json").read_text())
-    for agent in res["per_agent"]:
-        given, refined = agent["ate_given"]["raw"], agent["ate_refined"]["raw"]
-        assert given["rotation_deg"] == pytest.approx(3.0, abs=1e-3)
-        assert refined["rotation_deg"] != given["rotation_deg"]
-        assert "frame_error" not in agent  # photos have no robot frame
-    assert (tmp_path / "run" / "trajectories.png").exists()
-    assert "poses (absolute trajectory error" in proc.stdout

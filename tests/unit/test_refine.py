@@ -233,3 +233,37 @@ def test_world_rays_of_ndc_views_map_to_the_ndc_batches():
     torch.testing.assert_close(o, ndc.origins)
     torch.testing.assert_close(d, ndc.dirs)
     torch.testing.assert_close(world.dirs, ndc.viewdirs)  # the field still sees world directions
+
+
+def test_a_radiance_agent_refines_its_perturbed_views_in_its_loss(tmp_path):
+    """The radiance task's loss moves each ray by its view's correction under the window: one
+    backward reaches the pose variables, and the agent reports its views' errors."""
+    from hydra import compose, initialize_config_dir
+
+    from ddnerf.config import register, to_config
+    from ddnerf.data import load_dataset, prepare_scene
+    from ddnerf.faults import Faults
+    from ddnerf.models import build_model
+    from ddnerf.tasks import TASKS, Partition
+    from ddnerf.train import CONF_DIR
+
+    register()
+    overrides = ["dataset.resolution=16", "dataset.train_views=8", "dataset.test_views=2",
+                 "dataset.pose_noise_deg=3", "dataset.pose_noise_shift=0.05", "train.rounds=4",
+                 "train.batch_rays=64", "model.refine_poses=frames"]
+    with initialize_config_dir(CONF_DIR, version_base="1.3"):
+        cfg = to_config(compose("config", overrides=overrides))
+    prepare_scene(cfg.dataset, tmp_path)
+    train, _ = load_dataset(cfg.dataset, tmp_path)
+    task = TASKS[cfg.task](cfg, 0)
+    views = task.prepare(train, Partition.of([np.arange(len(train))]), tmp_path)
+    model = build_model(cfg.model, task.bounds, task.contract)
+    loss = task.loss_fn(model, views, torch.Generator().manual_seed(0), Faults(cfg.fault, 0))
+    refiner = task.refiner
+    refiner.steps = 3 * refiner.total_steps // 10  # 30 % of the run: half the levels are in
+    loss().backward()
+    assert model.coarse.grid.window.tolist() == [1.0] * 4 + [0.0] * 4
+    assert float(refiner.corrections.xi.grad.abs().sum()) > 0  # the loss reaches the poses
+    out = task.pose_results(tmp_path)
+    assert out["ate_refined"]["raw"]["rotation_deg"] == pytest.approx(3.0, abs=1e-3)  # unmoved
+    assert (tmp_path / "poses" / "agent_0.npz").exists()
