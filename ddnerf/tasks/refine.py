@@ -160,12 +160,6 @@ class PoseRefiner(nn.Module):
         with torch.no_grad():
             return self.poses().double().cpu().numpy()
 
-    def frame_transforms(self) -> list[np.ndarray]:
-        """F_s [4, 4] of every trajectory, float64."""
-        with torch.no_grad():
-            return [(f.start if f.fixed else f.transform()).double().cpu().numpy()
-                    for f in self.frames]
-
     def state(self) -> dict[str, Any]:
         """What a checkpoint keeps to continue exactly: the variables, Adam's state, steps."""
         return {
