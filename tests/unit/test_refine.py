@@ -150,10 +150,10 @@ def test_the_prior_is_zero_for_a_rigidly_moved_trajectory_and_positive_for_a_ben
     refiner = PoseRefiner(given, [(0, 5)], 10, 1e-2, "none", [True], prior=100.0).double()
     with torch.no_grad():
         refiner.frames[0].xi.copy_(torch.tensor([0.1, 0.2, -0.1, 0.3, 0.0, 0.2]))
-    assert float(refiner.prior()) == pytest.approx(0.0, abs=1e-12)
+    assert float(refiner.prior().detach()) == pytest.approx(0.0, abs=1e-12)
     with torch.no_grad():
         refiner.corrections.xi[2] = torch.tensor([0.0, 0.0, 0.0, 0.01, 0.0, 0.0])
-    assert float(refiner.prior()) > 0
+    assert float(refiner.prior().detach()) > 0
 
 
 def test_the_state_round_trips_and_the_step_size_decays():
