@@ -32,6 +32,23 @@ def scenes_of(args) -> list[str]:
     return scenes
 
 
+def seeds_of(text: str) -> list[int]:
+    """The ``--seeds`` list; exits with one line unless it is comma-separated integers."""
+    try:
+        return [int(s) for s in text.split(",")]
+    except ValueError:
+        sys.exit(f"--seeds={text!r} must be comma-separated integers")
+
+
+def names_of(text: str, valid, what: str) -> list[str]:
+    """A comma-separated list of keys of ``valid``; exits with one line naming the unknown."""
+    names = text.split(",")
+    unknown = sorted(set(names) - set(valid))
+    if unknown:
+        sys.exit(f"unknown {what}(s) {unknown}; valid: {list(valid)}")
+    return names
+
+
 def machine() -> dict[str, str]:
     cpu = platform.processor() or "unknown"
     try:

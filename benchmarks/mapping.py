@@ -34,7 +34,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import REPO, finished, machine, machine_block, run_job  # noqa: E402
+from common import (  # noqa: E402
+    REPO,
+    finished,
+    machine,
+    machine_block,
+    names_of,
+    run_job,
+    seeds_of,
+)
 
 RUNS = REPO / "benchmarks" / "runs" / "mapping"
 RESULTS = REPO / "benchmarks" / "results" / "mapping"
@@ -87,14 +95,8 @@ def main() -> None:
     parser.add_argument("--runs", type=Path, default=RUNS)
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
-    methods = args.methods.split(",")
-    unknown = sorted(set(methods) - set(METHODS))
-    if unknown:
-        sys.exit(f"unknown method(s) {unknown}; valid: {list(METHODS)}")
-    try:
-        seeds = [int(s) for s in args.seeds.split(",")]
-    except ValueError:
-        sys.exit(f"--seeds={args.seeds!r} must be comma-separated integers")
+    methods = names_of(args.methods, METHODS, "method")
+    seeds = seeds_of(args.seeds)
     done: dict[tuple[str, int], dict] = {}
     for phase in PHASES:
         for seed in seeds:

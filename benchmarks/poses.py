@@ -38,9 +38,13 @@ from common import (  # noqa: E402
     default_data_root,
     machine,
     machine_block,
+    names_of,
     report_tail,
     run_all,
+    seeds_of,
 )
+
+from ddnerf.io import write_text
 
 RUNS = REPO / "benchmarks" / "runs" / "poses"
 RESULTS = REPO / "benchmarks" / "results" / "poses.md"
@@ -152,8 +156,7 @@ def write_report(done, commands, missing, jobs, invocation, here) -> None:
     if lego:
         lines += radiance_table(lego)
     lines += report_tail(missing, invocation, commands)
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text("\n".join(lines) + "\n")
+    write_text(RESULTS, "\n".join(lines) + "\n")
 
 
 def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
@@ -266,14 +269,8 @@ def main() -> None:
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs")
     parser.add_argument("--report", action="store_true", help="start no job: report what ran")
     args = parser.parse_args()
-    conditions = args.conditions.split(",")
-    unknown = sorted(set(conditions) - set(CONDITIONS))
-    if unknown:
-        sys.exit(f"unknown condition(s) {unknown}; valid: {list(CONDITIONS)}")
-    try:
-        seeds = [int(s) for s in args.seeds.split(",")]
-    except ValueError:
-        sys.exit(f"--seeds={args.seeds!r} must be comma-separated integers")
+    conditions = names_of(args.conditions, CONDITIONS, "condition")
+    seeds = seeds_of(args.seeds)
     jobs = [] if args.no_mapping else mapping_jobs(seeds, conditions, args.basin)
     if args.radiance or args.no_mapping:
         data = args.data or default_data_root()

@@ -30,10 +30,10 @@ SMALL_SINE = 1e-2
 """sin θ below which ``so3_log`` uses the series of arcsin(s)/s to s⁶: truncation < 1e-17."""
 
 FRAME_KINDS = ("se3", "gravity-aligned")
+"""``RobotFrame`` kinds: full SE(3) (6 parameters) or yaw about the up axis + translation (4)."""
+
 ANCHORS = ("first", "mean", "none")
 """How ``FrameCorrections`` fixes the gauge (see there)."""
-
-"""``RobotFrame`` kinds: full SE(3) (6 parameters) or yaw about the up axis + translation (4)."""
 
 
 def skew(w: Tensor) -> Tensor:
@@ -253,7 +253,9 @@ class RobotFrame(nn.Module):
         self.register_buffer("pivot", p.to(torch.get_default_dtype()))
 
     def transform(self) -> Tensor:
-        """F [4, 4]."""
+        """F [4, 4]: F₀ itself when ``fixed``."""
+        if self.fixed:
+            return self.start
         xi = self.xi.to(self.start.dtype)
         if self.kind == "se3":
             step = se3_exp(xi[None])[0]
@@ -264,7 +266,7 @@ class RobotFrame(nn.Module):
     def forward(self, poses: Tensor) -> Tensor:
         """``F · poses`` [B, 4, 4] of poses [B, 4, 4]."""
         _check_shape(poses, "poses", (4, 4))
-        return (self.start if self.fixed else self.transform()).to(poses.dtype) @ poses
+        return self.transform().to(poses.dtype) @ poses
 
 
 def odometry_prior(

@@ -97,8 +97,7 @@ class MappingTask(Task):
             )
         self.views = views
         if cfg.model.refine_poses != "none":
-            trajectories = [i for i, _ in enumerate(parts)]
-            held = trajectories if self.server else [self.rank]
+            held = list(range(len(parts))) if self.server else [self.rank]
             self.refiner = robot_refiner(cfg, views, self.segments, held, len(parts), self.rounds)
         return views
 
@@ -229,7 +228,6 @@ class MappingTask(Task):
 
     def report(self, results: dict[str, Any]) -> list[str]:
         return [mapping.format_mapping(results)]
-
 
 
 def own_residual(field, cfg, task: MappingTask, frames: int = 8) -> float:

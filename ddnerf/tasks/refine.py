@@ -43,6 +43,7 @@ from torch import Tensor, nn
 from ddnerf.algorithms import Role
 from ddnerf.data.views import Views
 from ddnerf.eval.trajectory import ate, trajectory_errors
+from ddnerf.io import write_atomic
 from ddnerf.models.poses import FrameCorrections, RobotFrame, coarse_to_fine_weights
 from ddnerf.models.poses import odometry_prior as prior_term
 
@@ -108,7 +109,7 @@ class PoseRefiner(nn.Module):
         """``G_k = F_s P_k exp(ξ_k) P_k⁻¹`` [N, 4, 4] of every frame: what moves a given pose
         (and its rays) to the corrected one. A step computes them once and passes them to
         ``move`` and ``prior`` (N small transforms: cheaper than one per ray)."""
-        frames = torch.stack([f.start if f.fixed else f.transform() for f in self.frames])
+        frames = torch.stack([f.transform() for f in self.frames])
         index = torch.arange(len(self.given), device=self.given.device)
         return frames[self.owner] @ self.corrections.transforms(index)
 
@@ -242,11 +243,10 @@ def pose_outputs(
     """
     refined = refiner.refined()
     out_dir = run_dir / "poses"
-    out_dir.mkdir(parents=True, exist_ok=True)
     arrays = {"given": views.poses.astype(np.float64), "refined": refined}
     if views.true_poses is not None:
         arrays["true"] = views.true_poses.astype(np.float64)
-    np.savez(out_dir / f"agent_{rank}.npz", **arrays)
+    write_atomic(out_dir / f"agent_{rank}.npz", lambda f: np.savez(f, **arrays))
     for name, poses in arrays.items():
         recorder.geometry(k, rank, f"trajectory_{name}", poses[:, :3, 3])
     if views.true_poses is None:

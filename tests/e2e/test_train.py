@@ -201,4 +201,3 @@ def test_missing_image_named_once(tmp_path) -> None:
     assert proc.stderr.count("ddnerf: error:") == 1, proc.stderr
     assert "r_0" in proc.stderr
     assert not (tmp_path / "run" / "results.json").exists()
-
