@@ -267,3 +267,26 @@ def test_a_radiance_agent_refines_its_perturbed_views_in_its_loss(tmp_path):
     out = task.pose_results(tmp_path)
     assert out["ate_refined"]["raw"]["rotation_deg"] == pytest.approx(3.0, abs=1e-3)  # unmoved
     assert (tmp_path / "poses" / "agent_0.npz").exists()
+
+
+def test_the_commands_of_docs_poses_compose_to_valid_configs():
+    """Every ``python -m ddnerf.train`` line of docs/poses.md, as a user would copy it, is a
+    config that is accepted (the comment after ``#`` dropped)."""
+    import shlex
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from ddnerf.config import register, to_config
+    from ddnerf.train import CONF_DIR
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "poses.md"
+    lines = [x.split("#")[0] for x in doc.read_text().splitlines()
+             if x.startswith("python -m ddnerf.train")]
+    assert len(lines) == 3
+    register()
+    for line in lines:
+        overrides = shlex.split(line)[3:]
+        with initialize_config_dir(CONF_DIR, version_base="1.3"):
+            cfg = to_config(compose("config", overrides=overrides))
+        assert cfg.model.refine_poses in ("frames", "frames+frame")
