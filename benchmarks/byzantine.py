@@ -1,162 +1,351 @@
-"""A neighbour that lies: honest agents' PSNR under each attack, with and without the defence.
+"""A neighbour that lies: what the honest agents lose, whenever the lie starts, with the defence.
 
-    python benchmarks/byzantine.py [--rounds 30] [--topologies ring3,complete4]
+    python benchmarks/byzantine.py                      # the whole grid (many hours on 2 cores)
+    python benchmarks/byzantine.py --fields fast --graphs ring3 --seeds 0
+    python benchmarks/byzantine.py --reuse              # run only the jobs not finished yet
+    python benchmarks/byzantine.py --report             # the report of the finished jobs alone
 
-Every job is a small C-ADMM run of the procedural scene (``model=tiny``); agent 1 lies from
-round ``--attack-round`` on (``fault.byzantine``: scale ×10, random noise of Θ's norm, a stale
-Θ, the change reversed), with ``algorithm.robust=none`` and ``algorithm.robust=auto``. The
-honest agents' mean test PSNR is compared with the clean run without the defence; the clean run
-with the defence shows what the defence costs when nobody lies.
+Every job is ``python -m ddnerf.train`` with C-ADMM and ``algorithm.robust=auto`` on one field
+(``--fields``: ``fast``, the default run on the built-in scene; ``small``, ``model=small`` on
+lego 100×100; ``tiny``, ``model=tiny`` at 24×24) and one graph (``--graphs``: ``ring3`` and
+``complete4`` with agent 1 lying, ``ring6`` with agents 1 and 4 lying: not neighbours), for
+each seed: the clean run without the defence (the reference), the clean run with it (what it
+costs), and each attack (``--attacks``: scale ×10, random noise of Θ's norm, a stale Θ, the
+change reversed) from each start round (``--starts``). Δ: the honest agents' mean test PSNR
+against the clean run without the defence of the same seed; refused: the liars' messages the
+honest agents refused, of all they sent; false: honest messages refused (the goal: none).
 
-Writes benchmarks/results/trust.md (the "A neighbour that lies" section, replacing it), after
-every job, so an interrupted benchmark leaves the rows it finished. Run folders go to
-benchmarks/runs/trust/byzantine/.
+``--long N`` adds the clean pair at N rounds (fast, ring3, the first seed): false refusals over
+a long run. ``--mapping`` adds RGB-D mapping of a generated apartment (``+experiment=apartment``,
+3 robots on a ring, robot 1 lying from round 0 with each attack): the honest robots' F-score
+against the clean run without the defence. ``--undefended`` adds each attack without the
+defence, for comparison. The jobs run in the order the report needs them most (the first seed's
+cells first), so an interrupted benchmark leaves a true partial report.
+
+Writes benchmarks/results/trust.md (the "A neighbour that lies" section, replacing it) after
+every job. Run folders go to benchmarks/runs/trust/byzantine/.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import shlex
 import statistics
-from datetime import datetime, timezone
+import sys
 from pathlib import Path
 
-from auth_cost import write_section
-from common import REPO, machine, machine_block, run_job
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from ddnerf import checkpoint
-from ddnerf.faults import BYZANTINE
+from auth_cost import write_section  # noqa: E402
+from common import (  # noqa: E402
+    REPO,
+    default_data_root,
+    machine,
+    machine_block,
+    names_of,
+    run_all,
+    seeds_of,
+)
+
+from ddnerf.algorithms.robust import TESTS  # noqa: E402
+from ddnerf.faults import BYZANTINE  # noqa: E402
 
 SECTION = "## A neighbour that lies"
-TOPOLOGIES = {
-    "ring3": ["agents=3", "topology=ring"],
-    "complete4": ["agents=4", "topology=complete"],
+RUNS = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
+TINY = [
+    "model=tiny", "dataset.resolution=24", "dataset.train_views=12", "dataset.test_views=3",
+    "train.batch_rays=256", "algorithm.lr=1e-2", "algorithm.lr_final=1e-3",
+]
+
+
+def fields(data: Path) -> dict[str, tuple[list[str], int]]:
+    """Each field's overrides and rounds."""
+    lego = data / "nerf_synthetic" / "lego"
+    small = ["dataset=blender", f"dataset.root={lego}", "dataset.downscale=2", "model=small"]
+    return {
+        "fast": ([], 40),
+        "small": ([*small, "train.batch_rays=512"], 40),
+        "tiny": (TINY, 30),
+    }
+
+
+GRAPHS = {
+    "ring3": (["agents=3", "topology=ring"], [1]),
+    "complete4": (["agents=4", "topology=complete"], [1]),
+    "ring6": (["agents=6", "topology=ring"], [1, 4]),
 }
-LIAR = 1
-OUT = REPO / "benchmarks" / "runs" / "trust" / "byzantine"
+COMMON = ["algorithm=cadmm", "train.log_every=1000", "train.checkpoint_every=0"]
+MAPPING = ["+experiment=apartment", "agents=3", "topology=ring", "train.checkpoint_every=0"]
 
 
-def common(rounds: int) -> list[str]:
+def lie(attack: str, start: int, liars: list[int]) -> list[str]:
+    more = [f"fault.also_lying=[{','.join(map(str, liars[1:]))}]"] if liars[1:] else []
     return [
-        "model=tiny", "dataset.resolution=24", "dataset.train_views=12", "dataset.test_views=3",
-        f"train.rounds={rounds}", "train.batch_rays=256", "train.log_every=1000",
-        "train.checkpoint_every=0", "algorithm.lr=1e-2", "algorithm.lr_final=1e-3",
+        f"fault.rank={liars[0]}", f"fault.byzantine={attack}", f"fault.byzantine_round={start}",
+        *more,
     ]
 
 
-def honest_psnr(results: dict) -> float:
-    return statistics.mean(a["psnr"] for a in results["per_agent"] if a["rank"] != LIAR)
+def jobs_of(args) -> list[tuple[str, list[str]]]:
+    """Every job as (name, overrides), the most needed first: for each seed in turn, each
+    field and graph's clean pair and cells."""
+    kinds = fields(args.data)
+    rules = ["auto", "none"] if args.undefended else ["auto"]
+    jobs = []
+    for s in args.seeds:
+        for f in args.fields:
+            overrides, rounds = kinds[f]
+            for g in args.graphs:
+                team, liars = GRAPHS[g]
+                base = [*overrides, *team, *COMMON, f"train.rounds={rounds}", f"seed={s}"]
+                stem = f"{f}-{g}-s{s}"
+                for rule in ("none", "auto"):
+                    jobs.append((f"{stem}-clean-{rule}", [*base, f"algorithm.robust={rule}"]))
+                for a in args.attacks:
+                    for r in args.starts:
+                        for rule in rules:
+                            run = [*base, *lie(a, r, liars), f"algorithm.robust={rule}"]
+                            jobs.append((f"{stem}-{a}{r}-{rule}", run))
+        if s == args.seeds[0] and args.mapping:
+            scene = [f"dataset.scene_seed={s}", f"seed={s}"]
+            for rule in ("none", "auto"):
+                run = [*MAPPING, *scene, f"algorithm.robust={rule}"]
+                jobs.append((f"apartment-s{s}-clean-{rule}", run))
+            for a in args.attacks:
+                extra = [*lie(a, 0, [1]), "algorithm.robust=auto"]
+                jobs.append((f"apartment-s{s}-{a}0-auto", [*MAPPING, *scene, *extra]))
+        if s == args.seeds[0] and args.long:
+            base = [*COMMON, *GRAPHS["ring3"][0], f"train.rounds={args.long}", f"seed={s}"]
+            for rule in ("none", "auto"):
+                run = [*base, f"algorithm.robust={rule}"]
+                jobs.append((f"long{args.long}-s{s}-clean-{rule}", run))
+    return jobs
 
 
-def refused(run_dir: Path, results: dict) -> int:
-    """Messages the honest agents judged outliers (from their final checkpoints)."""
-    total = 0
-    for a in results["per_agent"]:
-        if a["rank"] != LIAR:
-            state = checkpoint.load(checkpoint.agent_path(run_dir, results["rounds"], a["rank"]))
-            total += len(state["algorithm"].get("links_refused", []))
-    return total
+def honest_of(res: dict) -> list[dict]:
+    cfg = res["config"]["fault"]
+    liars = {cfg["rank"], *cfg["also_lying"]} if cfg["byzantine"] else set()
+    return [a for a in res["per_agent"] if a["rank"] not in liars], liars
 
 
-def goals(deltas: dict[tuple[str, str | None], list[float]]) -> list[str]:
-    """One generated line per topology: the goals (≤ 0.5 dB lost under each attack with the
-    defence, ≤ 0.1 dB cost without an attack) against the measured Δ, worst seed."""
-    lines = []
-    for topo in dict.fromkeys(t for t, _ in deltas):
-        attacks = {a: min(d) for (t, a), d in deltas.items() if t == topo and a is not None}
-        if not attacks or (topo, None) not in deltas:
+def summary(res: dict) -> dict:
+    """The honest agents' mean PSNR (and F-score when mapping), the liars' messages they
+    refused and sent, the honest messages they refused, and the tests that refused."""
+    honest, liars = honest_of(res)
+    start = res["config"]["fault"]["byzantine_round"] or 0
+    links = sum(
+        1 for a in honest for i, j in res["topology"]["edges"]
+        if a["rank"] in (i, j) and {i, j} - {a["rank"]} <= liars
+    )
+    sent = links * max(res["rounds"] - start, 0) if liars else 0  # lies, one per link and round
+    refusals = [r for a in honest for r in a.get("refusals", [])]
+    fscores = [a.get("mesh", {}).get("fscore") for a in honest]
+    return {
+        "psnr": statistics.mean(a["psnr"] for a in honest),
+        "fscore": [f for f in fscores if f is not None],
+        "refused": sum(1 for _, j, _ in refusals if j in liars),
+        "sent": sent,
+        "false": sum(1 for _, j, _ in refusals if j not in liars),
+        "tests": sorted({t for _, j, t in refusals if j in liars}, key=TESTS.index),
+        "screen": [a.get("screen", {}) for a in honest],
+    }
+
+
+def cell(values: list[float]) -> str:
+    return f"{statistics.mean(values):+.2f} / {min(values):+.2f}" if values else "—"
+
+
+def deltas(by: dict, stem: str, seeds: list[int], tag: str, rule: str = "auto") -> list[float]:
+    """Δ PSNR of job ``{stem}-s{seed}-{tag}-{rule}`` against the clean run without the defence,
+    for each seed that has both."""
+    out = []
+    for s in seeds:
+        ref, job = by.get(f"{stem}-s{s}-clean-none"), by.get(f"{stem}-s{s}-{tag}-{rule}")
+        if ref and job:
+            out.append(job["psnr"] - ref["psnr"])
+    return out
+
+
+def counts(by: dict, stem: str, seeds: list[int], tag: str) -> tuple[int, int, int, set[str]]:
+    """Liars' messages refused, lies sent, honest messages refused, and the tests that
+    refused, summed over the seeds' ``{tag}-auto`` jobs."""
+    rows = [by[n] for s in seeds if (n := f"{stem}-s{s}-{tag}-auto") in by]
+    return (
+        sum(r["refused"] for r in rows), sum(r["sent"] for r in rows),
+        sum(r["false"] for r in rows), {t for r in rows for t in r["tests"]},
+    )
+
+
+def field_table(by: dict, stem: str, seeds: list[int], args) -> tuple[list, list, list]:
+    """One field and graph: a row per attack, a column per start round (Δ mean / worst seed);
+    with every cell's Δ and the clean runs' Δ."""
+    clean = deltas(by, stem, seeds, "clean")
+    reference = statistics.mean(by[f"{stem}-s{s}-clean-none"]["psnr"] for s in seeds)
+    lines = [
+        "", f"### {stem.replace('-', ', ')}", "",
+        f"Clean PSNR without the defence {reference:.2f} dB (seeds "
+        f"{', '.join(map(str, seeds))}); with it Δ {cell(clean)} dB, honest messages refused: "
+        f"{counts(by, stem, seeds, 'clean')[2]}.",
+        "",
+        "| attack | " + " | ".join(f"from round {r}" for r in args.starts)
+        + " | refused (of the lies) | false refusals | tests that refused |",
+        "|---|" + "---|" * len(args.starts) + "---|---|---|",
+    ]
+    every = []
+    for a in args.attacks:
+        cells, refused, sent, false, tests = [], 0, 0, 0, set()
+        for r in args.starts:
+            d = deltas(by, stem, seeds, f"{a}{r}")
+            undefended = deltas(by, stem, seeds, f"{a}{r}", "none")
+            every += d
+            cells.append(cell(d) + (f" (none: {cell(undefended)})" if undefended else ""))
+            c = counts(by, stem, seeds, f"{a}{r}")
+            refused, sent, false, tests = refused + c[0], sent + c[1], false + c[2], tests | c[3]
+        names = ", ".join(sorted(tests, key=TESTS.index)) or "—"
+        row = f"| {a} | " + " | ".join(cells) + f" | {refused} of {sent} | {false} | {names} |"
+        lines.append(row)
+    return lines, every, clean
+
+
+def radiance_tables(by: dict, args) -> tuple[list[str], list[str]]:
+    """Every field and graph's table, then the goal lines."""
+    lines, goals = [], []
+    for f in args.fields:
+        for g in args.graphs:
+            stem = f"{f}-{g}"
+            seeds = [s for s in args.seeds if f"{stem}-s{s}-clean-none" in by]
+            if not seeds:
+                continue
+            table, every, clean = field_table(by, stem, seeds, args)
+            lines += table
+            if every:
+                w, c = min(every), min(clean) if clean else math.nan
+                goals.append(
+                    f"- {f}, {g}: worst cell {w:+.2f} dB (goal ≥ −0.50: "
+                    f"{'met' if w >= -0.5 else 'NOT met'}); the defence without an attack "
+                    f"{c:+.2f} dB at the worst seed (goal ≥ −0.10: "
+                    f"{'met' if c >= -0.1 else 'NOT met'})."
+                )
+    return lines, goals
+
+
+def margins(by: dict) -> list[str]:
+    """The closest honest links came to each limit, over every clean run with the defence."""
+    worst: dict[str, float] = {}
+    for name, row in by.items():
+        if not name.endswith("clean-auto") or name.startswith("apartment"):
             continue
-        worst = min(attacks, key=attacks.get)
-        cost = min(deltas[topo, None])
-        lines.append(
-            f"- {topo}: with the defence the worst attack is {worst} ({attacks[worst]:+.2f} dB at "
-            f"the worst seed; goal ≥ −0.50: {'met' if attacks[worst] >= -0.5 else 'NOT met'}); "
-            f"without an attack the defence costs {cost:+.2f} dB at the worst seed (goal "
-            f"≥ −0.10: {'met' if cost >= -0.1 else 'NOT met'})."
-        )
+        for screen in row["screen"]:
+            for test, value in screen.items():
+                pick = min if test == "direction" else max
+                worst[test] = pick(worst.get(test, value), value)
+    if not worst:
+        return []
+    shown = ", ".join(f"{t} {worst[t]:.3f}" for t in TESTS if math.isfinite(worst.get(t, math.inf)))
+    return [
+        "",
+        "Margins: over the messages the honest agents used in every clean run with the defence "
+        f"above, the largest size and step ratios, the smallest cosine and the largest turn were "
+        f"{shown} (limits: size 3, step 3, cosine ≥ 0, turn 0.02).",
+    ]
+
+
+def extra_tables(by: dict, args) -> list[str]:
+    lines = []
+    for s in args.seeds[:1]:
+        n = f"long{args.long}-s{s}-clean"
+        if args.long and f"{n}-none" in by and f"{n}-auto" in by:
+            d = by[f"{n}-auto"]["psnr"] - by[f"{n}-none"]["psnr"]
+            lines += [
+                "", f"### A long clean run: fast, ring3, {args.long} rounds, seed {s}", "",
+                f"PSNR {by[f'{n}-none']['psnr']:.2f} dB without the defence, Δ {d:+.2f} dB with "
+                f"it; honest messages refused: {by[f'{n}-auto']['false']}.",
+            ]
+        ref = by.get(f"apartment-s{s}-clean-none")
+        if args.mapping and ref:
+            lines += [
+                "", f"### RGB-D mapping: apartment {s}, 3 robots on a ring, robot 1 lying from "
+                "round 0", "",
+                "| run | honest robots' F-score % (each) | worst Δ F-points | refused (of sent) "
+                "| false refusals |", "|---|---|---|---|---|",
+            ]
+            base = ref["fscore"]
+            for tag in ["clean-none", "clean-auto", *(f"{a}0-auto" for a in args.attacks)]:
+                row = by.get(f"apartment-s{s}-{tag}")
+                if not row:
+                    continue
+                fs = row["fscore"]
+                worst = min(100 * (x - y) for x, y in zip(fs, base)) if fs and base else math.nan
+                lines.append(
+                    f"| {tag} | {', '.join(f'{100 * x:.1f}' for x in fs)} | {worst:+.1f} | "
+                    f"{row['refused']} of {row['sent']} | {row['false']} |"
+                )
     return lines
 
 
-def job_times(out: Path) -> str:
-    """When the jobs behind the table ran: the first and last results.json times (a finished
-    job whose config matches is reused, not run again)."""
-    stamps = sorted(p.stat().st_mtime for p in out.glob("*/results.json"))
-    if not stamps:
-        return ""
-    first, last = (
-        datetime.fromtimestamp(t, timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-        for t in (stamps[0], stamps[-1])
-    )
-    return f"The jobs ran between {first} and {last} (their results.json times). "
+def not_run(missing: list[str], names: list[str]) -> list[str]:
+    """The jobs not run, counted per field and graph (or named, for the rest)."""
+    groups: dict[str, list[int]] = {}
+    for n in names:
+        key = "-".join(n.split("-")[:2]) if not n.startswith(("apartment", "long")) else n
+        groups.setdefault(key, [0, 0])[1] += 1
+        groups[key][0] += n in missing
+    return [
+        f"- {k}: {m} of {t} jobs" if t > 1 else f"- {k}"
+        for k, (m, t) in groups.items() if m
+    ]
 
 
-def section(rows: list[str], args, deltas: dict | None = None) -> str:
-    cmd = f"python benchmarks/byzantine.py --rounds {args.rounds} "
-    cmd += f"--attack-round {args.attack_round} --topologies {args.topologies} --seeds {args.seeds}"
-    return "\n".join(
-        [
-            SECTION,
-            "",
-            f"Produced by `{cmd}`. {job_times(OUT)}The machine was shared with other jobs (2 "
-            "cores for several workers); PSNR does not depend on that.",
-            "",
-            machine_block(machine()),
-            "",
-            "Every job: `python -m ddnerf.train " + " ".join(common(args.rounds)) + " "
-            "<topology> seed=<seed> algorithm.robust=<none|auto> [fault.rank=1 "
-            f"fault.byzantine=<attack> fault.byzantine_round={args.attack_round}]`. Honest PSNR: "
-            "the mean test PSNR of the agents other than agent 1, averaged over the seeds "
-            f"({args.seeds}); Δ: against the clean run without the defence of the same seed, "
-            "as the mean and the worst seed; refused: messages the honest agents judged "
-            "outliers, summed over the seeds (``auto`` = ``drop``).",
-            "",
-            "| topology | attack | honest PSNR, none | Δ none (mean / worst) | honest PSNR, auto "
-            "| Δ auto (mean / worst) | refused (auto) |",
-            "|---|---|---|---|---|---|---|",
-            *rows,
-            "",
-            *goals(deltas or {}),
-            "",
-        ]
-    )
+def write_report(done, commands, missing, jobs, args) -> None:
+    names = [n for n, _ in jobs]
+    by = {names[i]: summary(res) for i, res in done}
+    tables, goals = radiance_tables(by, args)
+    invocation = "python benchmarks/byzantine.py " + shlex.join(sys.argv[1:])
+    text = [
+        SECTION, "",
+        f"Produced by `{invocation}` (every job's command is below). The machine was shared "
+        "with other jobs (2 cores for several workers); PSNR does not depend on that.", "",
+        machine_block(machine()), "",
+        "Δ: the honest agents' mean test PSNR against the clean run without the defence of the "
+        "same seed, as the mean / the worst seed (dB). Every attack's honest agents run "
+        "`algorithm.robust=auto`. Scale from round 0 is refused from the first message: it is "
+        "what the honest agents lose without the liars' data (the best any defence can do).",
+        *tables, *margins(by), *extra_tables(by, args), "", "### Goals", "",
+        *(goals or ["- no field and graph finished yet"]), "", "### Not measured", "",
+        *(not_run(missing, names) or ["- nothing: every job of this invocation ran"]),
+        "", "### Commands", "", "```", *commands, "```", "",
+    ]
+    write_section(SECTION, "\n".join(text))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rounds", type=int, default=30)
-    parser.add_argument("--attack-round", type=int, default=12)
-    parser.add_argument("--topologies", default="ring3,complete4")
+    parser.add_argument("--fields", default="fast,small,tiny")
+    parser.add_argument("--graphs", default="ring3,complete4,ring6")
+    parser.add_argument("--attacks", default=",".join(BYZANTINE))
+    parser.add_argument("--starts", default="0,1,3,5,12,25")
     parser.add_argument("--seeds", default="0,1,2", help="comma-separated; mean and worst")
+    parser.add_argument("--long", type=int, default=300, help="rounds of the long clean pair")
+    parser.add_argument("--mapping", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument("--undefended", action="store_true")
+    parser.add_argument("--data", type=Path, default=default_data_root())
+    parser.add_argument("--reuse", action="store_true")
+    parser.add_argument("--report", action="store_true")
     args = parser.parse_args()
-    seeds = [int(s) for s in args.seeds.split(",")]
-    out = OUT
-    rows, deltas = [], {}
-    for topo in args.topologies.split(","):
-        psnr, count = {}, {}
-        for attack in (None, *BYZANTINE):
-            lie = [] if attack is None else [f"fault.rank={LIAR}", f"fault.byzantine={attack}"]
-            lie += [] if attack is None else [f"fault.byzantine_round={args.attack_round}"]
-            for seed in seeds:
-                base = common(args.rounds) + TOPOLOGIES[topo] + [f"seed={seed}"]
-                for rule in ("none", "auto"):
-                    run_dir = out / f"{topo}-{attack or 'clean'}-{rule}-seed{seed}"
-                    res = run_job(base + lie + [f"algorithm.robust={rule}"], run_dir, reuse=True)
-                    psnr[attack, rule, seed] = honest_psnr(res)
-                    count[attack, rule, seed] = refused(run_dir, res)
-            delta = {
-                rule: [psnr[attack, rule, s] - psnr[None, "none", s] for s in seeds]
-                for rule in ("none", "auto")
-            }
-            deltas[topo, attack] = delta["auto"]
-            mean = {r: statistics.mean(psnr[attack, r, s] for s in seeds) for r in delta}
-            cells = [
-                f"{mean[r]:.2f} | {statistics.mean(delta[r]):+.2f} / {min(delta[r]):+.2f}"
-                for r in ("none", "auto")
-            ]
-            total = sum(count[attack, "auto", s] for s in seeds)
-            name = attack or "none (clean)"
-            rows.append(f"| {topo} | {name} | {cells[0]} | {cells[1]} | {total} |")
-            write_section(SECTION, section(rows, args, deltas))
-    print(section(rows, args, deltas))
+    args.fields = names_of(args.fields, fields(args.data), "field")
+    args.graphs = names_of(args.graphs, GRAPHS, "graph")
+    args.attacks = names_of(args.attacks, BYZANTINE, "attack")
+    args.starts = seeds_of(args.starts)
+    args.seeds = seeds_of(args.seeds)
+    if "small" in args.fields and not (args.data / "nerf_synthetic" / "lego").is_dir():
+        sys.exit(f"lego not found under {args.data}; pass --data PATH or leave out --fields small")
+    jobs = jobs_of(args)
+
+    def write(done, commands, missing):
+        write_report(done, commands, missing, jobs, args)
+
+    run_all(jobs, RUNS, write, reuse=args.reuse, report_only=args.report)
 
 
 if __name__ == "__main__":

@@ -312,6 +312,7 @@ def _train(run: AgentRun, start: int) -> None:
         row.update(window, bytes_sent_total=algo.exchange.ledger.sent)
         row["bytes_received_total"] = algo.exchange.ledger.received
         row["messages_rejected"] = len(algo.exchange.ledger.rejected)
+        row["messages_refused"] = len(algo.links_refused)
         row.update(setup.task.round_row(k, algo.model))
         row["edges_up"] = len(setup.schedule.graph(k).edges)
         row["connected"] = len(setup.schedule.components(k)) == 1
@@ -368,6 +369,9 @@ def _finish(run: AgentRun) -> None:
         "bytes_received": algo.exchange.ledger.received,
         "messages_rejected": len(algo.exchange.ledger.rejected),
         "rejections": [list(r) for r in algo.exchange.ledger.rejected],
+        "messages_refused": len(algo.links_refused),
+        "refusals": [list(r) for r in algo.links_refused],
+        "screen": dict(algo.screen),
         **run.progress.totals,  # compute / communication / waiting seconds of training
         "per_view_psnr": per_view,
     }

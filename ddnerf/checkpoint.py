@@ -31,9 +31,11 @@ from torch import nn
 
 from ddnerf.io import write_json, write_torch
 
-FORMAT = 2
+FORMAT = 3
 """Version of the checkpoint layout; a file of another version is refused. 2: the run's
-``resolved`` values and every codec setting (``comm.<field>``) in the identity."""
+``resolved`` values and every codec setting (``comm.<field>``) in the identity. 3: C-ADMM's
+screen (Θ⁰, each link's earlier pairs, the refusals with their tests) instead of its distance
+histories."""
 STOPPED = "stopped.json"
 _ROUND = re.compile(r"round-(\d+)")
 

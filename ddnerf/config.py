@@ -75,6 +75,12 @@ class Config:
                 f"fault.rank={self.fault.rank} is not an agent of this run "
                 f"(agents 0..{self.num_agents - 1})"
             )
+        outside = [r for r in self.fault.also_lying if r >= self.num_agents]
+        if outside:
+            raise ValueError(
+                f"fault.also_lying={list(self.fault.also_lying)}: {outside} not agents of this "
+                f"run (agents 0..{self.num_agents - 1})"
+            )
         if self.comm.overlap and not ALGORITHMS[self.algorithm.name].overlaps:
             raise ValueError(
                 "comm.overlap=true needs an algorithm that can use one-round-old weights "

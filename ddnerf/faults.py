@@ -18,7 +18,7 @@ import math
 import os
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
@@ -46,6 +46,8 @@ class FaultConfig:
             the buffer as sent, so use it with ``comm.compress=none``.
         byzantine_round: the first round it lies in (it lies in every round after, too).
         byzantine_factor: the factor of ``scale``.
+        also_lying: more agents that lie like ``rank`` (``byzantine`` only; e.g. two liars on a
+            ring).
     """
 
     rank: int = 0
@@ -58,6 +60,7 @@ class FaultConfig:
     byzantine: str | None = None
     byzantine_round: int | None = None
     byzantine_factor: float = 10.0
+    also_lying: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.rank < 0:
@@ -79,6 +82,10 @@ class FaultConfig:
             raise ValueError(
                 f"fault.byzantine={self.byzantine!r} and fault.byzantine_round="
                 f"{self.byzantine_round!r}: set both or neither"
+            )
+        if any(r < 0 for r in self.also_lying) or (self.also_lying and self.byzantine is None):
+            raise ValueError(
+                f"fault.also_lying={list(self.also_lying)}: ranks >= 0, with fault.byzantine set"
             )
         if not (math.isfinite(self.byzantine_factor) and self.byzantine_factor != 1.0):
             raise ValueError(
@@ -144,12 +151,15 @@ class Faults:
         self.cfg = cfg
         self.rank = rank
         self.active = False
+        self.lying = False  # one of the agents that lie (fault.rank, fault.also_lying)
         self.round = 0
         self._reference: torch.Tensor | None = None  # Θ of the first round it lied in
 
     def arm(self, resumed: bool) -> None:
         """Activates the faults of the chosen agent, in a run's first attempt only."""
-        self.active = self.rank == self.cfg.rank and self.cfg.any and first_attempt(resumed)
+        first = self.cfg.any and first_attempt(resumed)
+        self.active = self.rank == self.cfg.rank and first
+        self.lying = first and (self.active or self.rank in self.cfg.also_lying)
 
     def at_round_start(self, k: int) -> None:
         """Kill or stall this process if round k is the chosen one."""
@@ -173,7 +183,7 @@ class Faults:
             return corrupt(buf, self.cfg.garbage)
         cfg = self.cfg
         lying = cfg.byzantine is not None and round >= cfg.byzantine_round
-        if self.active and lying and buf.is_floating_point():
+        if self.lying and lying and buf.is_floating_point():
             if self._reference is None:
                 self._reference = buf.detach().clone()
             gen = torch.Generator().manual_seed(1_000_003 * round + 7919 * self.rank + peer)

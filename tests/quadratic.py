@@ -16,19 +16,28 @@ from ddnerf.comm.schedule import CommSchedule
 DIM, ROWS = 4, 3  # each agent's A_i is 3×4: rank-deficient alone, full rank together
 
 
-def problem(n_agents: int, seed: int = 0) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+def problem(
+    n_agents: int, seed: int = 0, scene: bool = False, dim: int = DIM
+) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+    """``(A_i, b_i, Θ*)`` with Θ of ``dim`` values (each A_i has 3/4 as many rows: alone it
+    cannot pin Θ down); with ``scene``, every b_i measures one shared x (``b_i = A_i x`` plus a
+    little noise), as robots that see one world do, instead of being drawn on its own."""
     rng = np.random.default_rng(seed)
-    a = [rng.normal(size=(ROWS, DIM)) for _ in range(n_agents)]
-    b = [rng.normal(size=ROWS) for _ in range(n_agents)]
+    rows = ROWS * dim // DIM
+    a = [rng.normal(size=(rows, dim)) for _ in range(n_agents)]
+    b = [rng.normal(size=rows) for _ in range(n_agents)]
+    if scene:
+        x = rng.normal(size=dim)
+        b = [ai @ x + 0.1 * bi for ai, bi in zip(a, b)]
     gram = sum(ai.T @ ai for ai in a)
     optimum = np.linalg.solve(gram, sum(ai.T @ bi for ai, bi in zip(a, b)))
     return a, b, optimum
 
 
 class Vector(nn.Module):
-    def __init__(self) -> None:
+    def __init__(self, dim: int = DIM) -> None:
         super().__init__()
-        self.theta = nn.Parameter(torch.zeros(DIM, dtype=torch.float64))
+        self.theta = nn.Parameter(torch.zeros(dim, dtype=torch.float64))
 
 
 def make_agent(
@@ -38,14 +47,24 @@ def make_agent(
     cfg: AlgorithmConfig,
     rounds: int,
     schedule: CommSchedule | None = None,
+    scene: bool = False,
+    noise: float = 0.0,
+    dim: int = DIM,
 ):
-    """Agent ``rank`` of the n-agent problem, running ``cfg.name`` over ``exchange``."""
-    a, b, _ = problem(n)
-    model = Vector()
+    """Agent ``rank`` of the n-agent problem (``problem``), running ``cfg.name`` over
+    ``exchange``; ``noise`` adds a fresh N(0, noise²) vector to every gradient, as a batch of
+    rays does to a field's."""
+    a, b, _ = problem(n, scene=scene, dim=dim)
+    model = Vector(dim)
     a_t, b_t = torch.from_numpy(a[rank]), torch.from_numpy(b[rank])
+    gen = torch.Generator().manual_seed(rank)
 
     def loss_fn() -> torch.Tensor:
-        return 0.5 * (a_t @ model.theta - b_t).square().sum()
+        loss = 0.5 * (a_t @ model.theta - b_t).square().sum()
+        if noise:
+            xi = torch.randn(dim, generator=gen, dtype=torch.float64)
+            loss = loss + noise * torch.dot(xi, model.theta)
+        return loss
 
     return ALGORITHMS[cfg.name](cfg, model, loss_fn, exchange, rounds, schedule)
 

@@ -185,6 +185,11 @@ class Algorithm:
         self._pending: Pending | None = None  # messages travelling under comm.overlap
         self._watched: dict[str, list[tuple[int, int]]] = {}
         self._norm_sums: dict[str, dict[str, float]] | None = None
+        self.links_refused: list[tuple[int, int, str]] = []
+        """Messages a defence judged lies (C-ADMM's ``algorithm.robust``), as (round,
+        neighbour, the test it failed)."""
+        self.screen: dict[str, float] = {}
+        """The defence's worst number per test among the messages it used (its margins)."""
         self.local: LocalVariables | None = None
         """Variables of this agent alone, stepped with Θ in every primal step and never sent
         (the task's pose refinement, ``tasks.refine``); their gradients come from the same

@@ -34,10 +34,11 @@ class CADMMConfig(AlgorithmConfig):
             SDF map), in the run's ``config.Resolved``.
         rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
         robust: the defence against a neighbour that sends finite but wrong weights
-            (``algorithms.robust``), one of ``robust.ROBUST_RULES``: ``none``, ``drop`` (a link
-            whose consensus distance jumps over 3x its recent median, or climbs back over its
-            recent peak, is down for the round), ``clip`` (pulled in to that limit instead) or
-            ``auto`` (the recommended rule: ``drop``).
+            (``algorithms.robust``), one of ``robust.ROBUST_RULES``: ``none`` or ``drop``
+            (``auto``, the recommended rule): from the first message, a neighbour that has
+            moved from the team's Θ⁰ by over 3x as much or as little as oneself, or away from
+            one's own direction, or by over 3x a different step since its last message, or by
+            over 1.5x a different amount over the last 5 to 9 messages, is down for the round.
     """
 
     name: str = "cadmm"
@@ -94,19 +95,17 @@ class CADMM(Algorithm):
     communication rounds (``comm.every``) nothing new is heard: the primal steps go on with the
     same subproblem. With ``comm.compress``, Θ_i^k and Θ_j^k of a link are the values as
     decoded at the other end; with ``comm.overlap``, they are those of round k − 1. With
-    ``algorithm.robust``, each message is judged first (``ddnerf.algorithms.robust``): an outlier
-    is pulled in (``clip``) or refused (``drop``). A refused link counts as down, but its terms
-    are frozen at their values of the last round its distance fell (``link_settled``), not at
-    the last message used: a lie that grows slowly is used for a few rounds before its
-    distance gives it away, and frozen in, those rounds' terms would go on pulling Θ_i towards
-    it. Both ends of a link see the same distances, so they roll back to the same round and
-    ``p_ij = −p_ji`` still holds.
+    ``algorithm.robust``, each message is screened first (``ddnerf.algorithms.robust``): a
+    refused message counts as a dropped link, but the link's terms are forgotten rather than
+    frozen (frozen, a liar's last centre would go on pulling Θ_i towards it, a stale liar of its
+    own), and a message used later starts the link afresh from p_ij = 0. Both ends of an honest
+    link see the same numbers, so they forget alike and ``p_ij = −p_ji`` still holds.
     """
 
     Config = CADMMConfig
     state_fields = (
         "rho", "link_duals", "link_anchors", "dual", "degree", "anchors", "anchor_sq",
-        "link_history", "links_refused", "link_settled",
+        "links_refused", "screen", "origin", "memory",
     )
     robust_settings = robust.RobustSettings()
 
@@ -125,10 +124,12 @@ class CADMM(Algorithm):
         self.anchors = torch.zeros_like(self.flat.data)
         self.anchor_sq = 0.0
         self.rule = robust.resolve(self.cfg.robust)
-        self.link_history: dict[int, list[float]] = {}  # distances used, per link (robust)
-        self.links_refused: list[tuple[int, int]] = []  # (round, neighbour) judged outliers
-        # (p_ij, m_ij) of the last round the link's distance fell: what a refusal freezes
-        self.link_settled: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        self.origin = self.flat.data.detach().clone() if self.rule != "none" else None  # Θ⁰
+        self.link_memory: dict[int, robust.LinkMemory] = {}
+        self.layers = [
+            span for span in map(self.flat.span, self.flat.params)
+            if span[1] - span[0] >= robust.LAYER_MIN
+        ]
 
     def communicate(self, k: int) -> None:
         received = self.heard(k, self.flat.data.detach().clone())
@@ -138,27 +139,45 @@ class CADMM(Algorithm):
             # Θ_i as j decoded it: both ends build the link's dual from the same pair, so
             # p_ij = −p_ji holds under a lossy codec and one-round-old weights too
             theta_i = received.own[j]
-            history = self.link_history.get(j, [])
-            theta_j, self.link_history[j] = robust.judge(
-                self.rule, history, theta_i, theta_j, self.robust_settings
-            )
-            if theta_j is None:  # an outlier: the link is down, frozen where it last settled
-                self.links_refused.append((k, j))
-                if j in self.link_settled:
-                    p_ij, m_ij = self.link_settled[j]
-                    self.link_duals[j], self.link_anchors[j] = p_ij.clone(), m_ij.clone()
+            test = self._screen(j, theta_i, theta_j)
+            if test is not None:  # a lie: the link is down this round, and forgotten
+                self.links_refused.append((k, j, test))
+                self.link_duals.pop(j, None)
+                self.link_anchors.pop(j, None)
                 continue
             p_ij = self.link_duals.get(j, torch.zeros_like(theta_i))
             self.link_duals[j] = dual_update(p_ij, theta_i, theta_j, 1, self.rho)
             self.link_anchors[j] = 0.5 * (theta_i + theta_j)
-            used = self.link_history[j]
-            if self.rule != "none" and len(used) >= 2 and used[-1] < used[-2]:
-                self.link_settled[j] = (self.link_duals[j].clone(), self.link_anchors[j].clone())
         self.degree = len(self.link_duals)
         if self.degree:
             self.dual = torch.stack(list(self.link_duals.values())).sum(0)
             self.anchors = torch.stack(list(self.link_anchors.values())).sum(0)
             self.anchor_sq = sum(float(m.square().sum()) for m in self.link_anchors.values())
+
+    @property
+    def memory(self) -> dict[int, dict]:
+        """Each link's earlier pairs (``robust.LinkMemory``) as plain state, for checkpoints."""
+        return {j: m.state() for j, m in self.link_memory.items()}
+
+    @memory.setter
+    def memory(self, state: dict[int, dict]) -> None:
+        self.link_memory = {j: robust.LinkMemory.of_state(s) for j, s in state.items()}
+
+    def _screen(self, j: int, theta_i: torch.Tensor, theta_j: torch.Tensor) -> str | None:
+        """The test link j's message fails (``robust.verdict``), or None; keeps its pair."""
+        if self.rule == "none":
+            return None
+        pair = robust.Pair(theta_i.detach().clone(), theta_j.detach().clone())
+        memory = self.link_memory.setdefault(j, robust.LinkMemory())
+        window = self.robust_settings.window
+        numbers = robust.measure(self.origin, pair, memory, self.layers, window)
+        test = robust.verdict(numbers, self.robust_settings)
+        memory.remember(pair, numbers["direction"] if test is None else None, window)
+        if test is None:  # the closest the messages used came to each limit
+            for name, value in numbers.items():
+                worse = min if name == "direction" else max
+                self.screen[name] = worse(self.screen.get(name, value), value)
+        return test
 
     def adjust_grad(self, grad: torch.Tensor) -> None:
         if self.degree:

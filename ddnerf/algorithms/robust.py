@@ -3,37 +3,41 @@
 The exchange rejects what is malformed (NaN, wrong size, forged tags); a compromised or faulty
 robot can still send finite weights of the right size (``fault.byzantine``). C-ADMM would
 average them in: the link's dual ``p_ij ← p_ij + ρ (Θ_i − Θ_j)`` and proximal centre
-``m_ij = (Θ_i + Θ_j)/2`` follow whatever Θ_j says. A rule here judges each link's message
-before C-ADMM uses it (``algorithm.robust``):
+``m_ij = (Θ_i + Θ_j)/2`` follow whatever Θ_j says. ``algorithm.robust=drop`` (``auto``) screens
+each link's message before C-ADMM uses it, from the first message on, with nothing but what
+both ends of the link hold.
 
-- ``drop``: the link's consensus distance ``d_ij^k = ||Θ_j^k − Θ_i^k||`` is judged against the
-  distances this link had in the last ``window`` rounds its message was used (its history
-  ``H_ij``) by two tests. A jump: ``d_ij^k > τ · median(H_ij)``, which catches a blatant lie at
-  once. A rise above the peak: ``d_ij^k > max(H_ij)``, armed once the link is past its peak
-  (the largest distance of ``H_ij`` is older than its last ``settle`` entries). Between honest
-  agents the distances grow while the agents leave the common Θ⁰, then C-ADMM contracts them;
-  a link that climbs back above its recent peak is moving away from the consensus, which is
-  what a lie that moves a little every round does (a reversed change, a replayed old Θ). A
-  moving median follows such a lie, the peak does not: a refused distance never joins
-  ``H_ij``. The limit is ``L_ij = min(τ · median(H_ij), max(H_ij))`` (the first term alone
-  before the peak); with ``d_ij^k > L_ij`` the message is an outlier: the link counts as down
-  this round, so C-ADMM keeps its last ``p_ij`` and ``m_ij`` frozen (as for a dropped link).
-  Otherwise it is used and ``d_ij^k`` joins the history. The first ``warmup`` messages of a
-  link are used unjudged (the history has to exist first), and so is every message while
-  ``L_ij = 0``. Under stationary noise at convergence a used distance exceeds the largest of
-  the ``window`` before it about once in ``window + 1`` rounds: such a link is down for a
-  round, with its terms frozen at a near-consensus value.
-- ``clip``: the same limit, but an outlier is pulled in instead of dropped:
-  ``Θ_j' = Θ_i + c (Θ_j − Θ_i)`` with ``c = L_ij / d_ij^k < 1``, so the link moves the
-  dual by ``ρ c (Θ_i − Θ_j)`` and the centre to ``Θ_i + (c/2)(Θ_j − Θ_i)``; the history records
-  ``L_ij``. A persistent liar still pulls by up to ``τ d̃_ij`` every round.
-- ``auto``: the recommended rule, ``drop``.
+Every agent starts from the same Θ⁰ (the same seed) and takes the same optimiser's steps with
+the same schedule, every round, on views of one scene. An honest neighbour has therefore moved
+about as far from Θ⁰ as oneself, in a similar direction, and by a similar amount since any
+earlier round. With ``a = Θ − Θ⁰`` the displacement, and ``Δ`` the change since an earlier
+message of the link, the pair (Θ_i, Θ_j) is refused when
+
+- ``size``: ``ratio(|a_i|, |a_j|) > size``, over the whole vector or over one layer of at least
+  ``LAYER_MIN`` values (a scaled Θ, noise, a Θ from elsewhere, one that stopped moving);
+- ``direction``: ``cos(a_i, a_j) < cos_min`` (a reversed change: ``2Θ⁰ − Θ`` has the size of
+  an honest displacement but points away from it);
+- ``step``: ``ratio(|Δ_i|, |Δ_j|) > step`` for the change since the link's previous message
+  (a replayed Θ does not move; noise drawn afresh moves far too much);
+- ``turn``: once the link has ``window`` used messages, ``cos(a_i, a_j)`` falls more than
+  ``turn`` below the smallest cosine of its last ``window`` used messages. Between honest
+  agents that cosine only rises once the first rounds are over (C-ADMM draws them together);
+  a lie that began late and moves a little every round (a reversed change from round r,
+  ``2Θ_r − Θ``) keeps the size and the step of an honest Θ, but turns its displacement away
+  from the team's a little more every round.
+
+``ratio(x, y) = max(x, y) / min(x, y)``: 1 when both are zero (round 0: everyone sends Θ⁰), inf
+when one alone is. A refused message counts as a dropped link for the round, and C-ADMM forgets
+the link's terms (``CADMM``). What the screen assumes, and so what it cannot cover, is in
+docs/security.md; the margins honest links kept on the benchmark's runs are in
+benchmarks/results/trust.md, and every run's own are in its results.json (``screen``).
 
 Consistency with the per-link duals: on a link between two honest agents both ends see the same
-pair (Θ_i as j decoded it, Θ_j; ``Received.own``), hence the same distance bit for bit
-(``||a − b|| = ||b − a||``) and, by induction, the same history. Both make the same decision:
-both drop (both duals frozen) or both use the link with the same c, so ``p_ij = −p_ji`` holds
-as in plain C-ADMM. Only a link to the liar loses the symmetry, which the liar broke already.
+pair (Θ_i as j decoded it, Θ_j; ``Received.own``) and the same earlier pairs, hence the same
+numbers bit for bit: every test is symmetric in the two ends (a ratio of the larger to the
+smaller, a cosine), computed in float64 on the same tensors. Both make the same decision, so
+``p_ij = −p_ji`` holds as in plain C-ADMM. Only a link to the liar loses the symmetry, which the
+liar broke already.
 
 # Shapes: P flat parameters
 """
@@ -41,48 +45,50 @@ as in plain C-ADMM. Only a link to the liar loses the symmetry, which the liar b
 from __future__ import annotations
 
 import math
-import statistics
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 
-ROBUST_RULES = ("none", "auto", "drop", "clip")
+ROBUST_RULES = ("none", "auto", "drop")
 """Values of ``algorithm.robust``; ``auto`` is ``drop``."""
+TESTS = ("size", "direction", "step", "turn")
+"""The screen's tests, in the order they are tried; a refusal names the first that failed."""
+LAYER_MIN = 1024
+"""The smallest layer whose displacement the size test judges on its own: a bias of a few
+values moves by a few steps' noise, so its ratio says little (honest pairs reach 4 on a 3-value
+output bias)."""
 
 
 @dataclass
 class RobustSettings:
-    """Constants of the link rules (``algorithm.robust``).
+    """Limits of the screen (``algorithm.robust``).
 
     Attributes:
-        tau: τ, how many times its median distance a link's distance may be before the
-            message is an outlier. 3 keeps an honest link's rounds (whose distances change by
-            well under 3x from one round to the next once training is under way) in use.
-        window: how many of a link's last used distances the median and the peak are taken
-            over. 10: on the trust benchmark a window of 20 kept the peak of the agents' first
-            rounds, and a reversed change passed under it for up to 17 rounds; with 10 it is
-            refused within 3 rounds on every seed, and on the quadratic of the tests an
-            honest link is still never refused.
-        settle: how many of a link's last used distances must all be below the largest of
-            its history before that peak is a limit too.
-        warmup: the first messages of each link used unjudged, to build the history (and to
-            let the distances grow from 0: every agent starts from the same Θ⁰).
+        size: the largest ratio of the two ends' displacements from Θ⁰.
+        step: the largest ratio of their changes since the link's previous message.
+        cos_min: the smallest cosine between the two ends' displacements.
+        turn: how far the cosine may fall below the smallest of the link's last ``window``
+            used messages.
+        window: how many used messages ``turn`` looks back over (and waits for).
     """
 
-    tau: float = 3.0
-    window: int = 10
-    settle: int = 5
-    warmup: int = 10
+    size: float = 3.0
+    step: float = 3.0
+    cos_min: float = 0.0
+    turn: float = 0.02
+    window: int = 5
 
     def __post_init__(self) -> None:
-        if not (self.tau > 1.0 and math.isfinite(self.tau)):
-            raise ValueError(f"robust tau={self.tau} must be a finite number > 1")
-        if self.window < 1 or not 1 <= self.settle < self.window:
-            raise ValueError(
-                f"robust window={self.window} and settle={self.settle}: need 1 <= settle < window"
-            )
-        if self.warmup < 1:
-            raise ValueError(f"robust warmup={self.warmup} must be >= 1")
+        for name in ("size", "step"):
+            value = getattr(self, name)
+            if not (value > 1.0 and math.isfinite(value)):
+                raise ValueError(f"robust {name}={value} must be a finite number > 1")
+        if not -1.0 <= self.cos_min < 1.0:
+            raise ValueError(f"robust cos_min={self.cos_min} must be in [-1, 1)")
+        if not 0.0 < self.turn < 2.0:
+            raise ValueError(f"robust turn={self.turn} must be in (0, 2)")
+        if self.window < 1:
+            raise ValueError(f"robust window={self.window} must be >= 1")
 
 
 def resolve(rule: str) -> str:
@@ -92,50 +98,93 @@ def resolve(rule: str) -> str:
     return "drop" if rule == "auto" else rule
 
 
-def link_distance(theta_i: torch.Tensor, theta_j: torch.Tensor) -> float:
-    """``d_ij = ||Θ_j − Θ_i||₂`` (in float64, so that both ends get the same number)."""
-    return float((theta_j.double() - theta_i.double()).norm())
+def ratio(x: float, y: float) -> float:
+    """``max(x, y) / min(x, y)`` of two norms: 1 when both are zero, inf when one alone is."""
+    low, high = min(x, y), max(x, y)
+    if high == 0.0:
+        return 1.0
+    return math.inf if low == 0.0 else high / low
 
 
-def threshold(history: list[float], settings: RobustSettings) -> float:
-    """``L = τ · median(H)``, or ``min(τ · median(H), max(H))`` once the link is past its peak:
-    the largest distance the link accepts as is (``H``: the last ``window`` distances used).
+@dataclass(frozen=True)
+class Pair:
+    """What both ends of a link hold alike about one message: ``own``, Θ_i as j decoded it,
+    and ``theirs``, Θ_j as received (the same two tensors at j, swapped)."""
 
-    Past its peak means that the largest distance of ``H`` is older than its last ``settle``
-    entries: the agents have left the common Θ⁰ and C-ADMM has started to pull them together.
+    own: torch.Tensor
+    theirs: torch.Tensor
+
+
+def step_ratio(pair: Pair, earlier: Pair | None) -> float:
+    """``ratio(|Θ_i − Θ_i'|, |Θ_j − Θ_j'|)`` against an earlier pair (1 without one)."""
+    if earlier is None:
+        return 1.0
+    own = float((pair.own.double() - earlier.own.double()).norm())
+    return ratio(own, float((pair.theirs.double() - earlier.theirs.double()).norm()))
+
+
+@dataclass
+class LinkMemory:
+    """What the screen remembers of one link: the previous message's pair (``last``) and the
+    cosines of the last ``window`` messages used."""
+
+    last: Pair | None = None
+    cosines: list[float] = field(default_factory=list)
+
+    def state(self) -> dict:
+        """Plain tensors and numbers, for a checkpoint."""
+        last = [self.last.own, self.last.theirs] if self.last else []
+        return {"last": last, "cosines": list(self.cosines)}
+
+    @classmethod
+    def of_state(cls, state: dict) -> LinkMemory:
+        """The memory ``state()`` described."""
+        return cls(Pair(*state["last"]) if state["last"] else None, list(state["cosines"]))
+
+    def remember(self, pair: Pair, cosine: float | None, window: int) -> None:
+        """Takes a message's pair in after it was judged, with its cosine if it was used."""
+        self.last = pair
+        if cosine is not None:
+            self.cosines = [*self.cosines, cosine][-window:]
+
+
+def measure(
+    origin: torch.Tensor,
+    pair: Pair,
+    memory: LinkMemory,
+    layers: list[tuple[int, int]],
+    window: int,
+) -> dict[str, float]:
+    """The screen's numbers for one pair: ``size`` (the larger of the whole vector's and the
+    worst layer's ratio), ``direction`` (the cosine), ``step`` (the ratio) and ``turn`` (how
+    far the cosine fell below the smallest of the last ``window`` used; -inf before there are
+    ``window``).
+
+    Args:
+        origin: Θ⁰ [P], the team's shared starting point.
+        pair: this message's pair.
+        memory: what the screen remembers of the link.
+        layers: the ``(start, stop)`` spans of the layers judged on their own.
+        window: ``RobustSettings.window``.
     """
-    jump = settings.tau * statistics.median(history)
-    peak = max(history)
-    if len(history) <= settings.settle or max(history[-settings.settle :]) >= peak:
-        return jump
-    return min(jump, peak)
+    a_i, a_j = pair.own.double() - origin.double(), pair.theirs.double() - origin.double()
+    n_i, n_j = float(a_i.norm()), float(a_j.norm())
+    size = ratio(n_i, n_j)
+    for start, stop in layers:
+        size = max(size, ratio(float(a_i[start:stop].norm()), float(a_j[start:stop].norm())))
+    cos = float(torch.dot(a_i, a_j)) / (n_i * n_j) if n_i > 0.0 and n_j > 0.0 else 1.0
+    return {
+        "size": size,
+        "direction": cos,
+        "step": step_ratio(pair, memory.last),
+        "turn": min(memory.cosines) - cos if len(memory.cosines) >= window else -math.inf,
+    }
 
 
-def clip_toward(theta_i: torch.Tensor, theta_j: torch.Tensor, c: float) -> torch.Tensor:
-    """``Θ_i + c (Θ_j − Θ_i)``: Θ_j pulled to c times its distance from Θ_i (a new tensor)."""
-    return theta_i + c * (theta_j - theta_i)
-
-
-def judge(
-    rule: str,
-    history: list[float],
-    theta_i: torch.Tensor,
-    theta_j: torch.Tensor,
-    settings: RobustSettings,
-) -> tuple[torch.Tensor | None, list[float]]:
-    """What C-ADMM uses of one link's message, and the link's new history.
-
-    Returns ``(Θ_j to use, or None to treat the link as down this round, history)``; the
-    history is the last ``settings.window`` distances used. ``rule`` is already resolved.
-    """
-    if rule == "none":
-        return theta_j, history
-    d = link_distance(theta_i, theta_j)
-    if len(history) < settings.warmup:
-        return theta_j, (history + [d])[-settings.window :]
-    limit = threshold(history, settings)
-    if d <= limit or limit <= 0.0:  # a link that never moved has no scale to judge by
-        return theta_j, (history + [d])[-settings.window :]
-    if rule == "drop":
-        return None, history
-    return clip_toward(theta_i, theta_j, limit / d), (history + [limit])[-settings.window :]
+def verdict(numbers: dict[str, float], settings: RobustSettings) -> str | None:
+    """The first test (``TESTS``) that ``measure``'s numbers fail, or None when they pass."""
+    for test in TESTS:
+        value = numbers[test]
+        if value < settings.cos_min if test == "direction" else value > getattr(settings, test):
+            return test
+    return None

@@ -212,3 +212,9 @@ def test_adams_betas_reach_the_optimiser_and_bad_ones_are_refused():
     for bad in ("[0.9,1.0]", "[0.9]", "[-0.1,0.99]"):
         with pytest.raises(ValueError, match=r"algorithm\.betas"):
             optimiser(betas=bad)
+
+
+def test_a_liar_outside_the_team_is_refused_naming_the_field():
+    lie = ["fault.byzantine=sign", "fault.byzantine_round=0", "fault.also_lying=[1,5]"]
+    line = refusal("agents=3", *lie)
+    assert "fault.also_lying=[1, 5]: [5] not agents of this run (agents 0..2)" in line

@@ -14,8 +14,6 @@ from ddnerf.comm import LoopbackHub
 from ddnerf.comm.topology import TopologyConfig, build_graph
 from ddnerf.faults import BYZANTINE, FaultConfig, Faults, byzantine_message
 
-SETTINGS = rb.RobustSettings(tau=3.0, window=4, settle=2, warmup=2)
-
 
 def test_each_lie_by_hand():
     theta, ref = torch.tensor([3.0, 4.0]), torch.tensor([1.0, 1.0])
@@ -35,6 +33,10 @@ def test_the_liar_lies_from_its_round_on_and_replays_that_round():
     honest = Faults(FaultConfig(rank=1, byzantine="scale", byzantine_round=0), rank=0)
     honest.arm(resumed=False)
     assert honest.outgoing(3, 1, torch.ones(2)).tolist() == [1.0, 1.0]
+    cfg = FaultConfig(rank=1, byzantine="scale", byzantine_round=0, also_lying=[4])
+    second = Faults(cfg, rank=4)
+    second.arm(resumed=False)
+    assert second.outgoing(0, 3, torch.ones(2)).tolist() == [10.0, 10.0]
 
 
 @pytest.mark.parametrize(
@@ -45,6 +47,11 @@ def test_the_liar_lies_from_its_round_on_and_replays_that_round():
         ({"byzantine_round": 3}, "set both or neither"),
         ({"byzantine": "scale", "byzantine_round": -1}, "fault.byzantine_round=-1"),
         ({"byzantine_factor": 1.0}, "fault.byzantine_factor=1.0"),
+        ({"also_lying": [2]}, r"fault.also_lying=\[2\]: .*fault.byzantine set"),
+        (
+            {"byzantine": "sign", "byzantine_round": 0, "also_lying": [-1]},
+            r"fault.also_lying=\[-1\]",
+        ),
     ],
 )
 def test_bad_byzantine_settings_are_refused_naming_the_field(fields, message):
@@ -53,109 +60,138 @@ def test_bad_byzantine_settings_are_refused_naming_the_field(fields, message):
 
 
 def test_bad_robust_settings_are_refused_naming_the_field():
-    with pytest.raises(ValueError, match="algorithm.robust='median' is unknown"):
-        CADMMConfig(robust="median")
-    with pytest.raises(ValueError, match="tau=1"):
-        rb.RobustSettings(tau=1.0)
-    with pytest.raises(ValueError, match="settle=20"):
-        rb.RobustSettings(window=20, settle=20)
+    with pytest.raises(ValueError, match="algorithm.robust='clip' is unknown"):
+        CADMMConfig(robust="clip")
+    for field, value in (("size", 1.0), ("step", float("inf")), ("turn", 0.0)):
+        with pytest.raises(ValueError, match=f"robust {field}="):
+            rb.RobustSettings(**{field: value})
+    with pytest.raises(ValueError, match="robust cos_min=1.0"):
+        rb.RobustSettings(cos_min=1.0)
+    with pytest.raises(ValueError, match="robust window=0"):
+        rb.RobustSettings(window=0)
     assert rb.resolve("auto") == "drop"
 
 
-def test_drop_uses_warmup_then_refuses_an_outlier_and_keeps_its_history():
-    a = torch.zeros(2)
-    history = []
-    for d in (1.0, 2.0):  # warm-up: used unjudged
-        used, history = rb.judge("drop", history, a, torch.tensor([d, 0.0]), SETTINGS)
-        assert used is not None
-    assert history == [1.0, 2.0]
-    used, after = rb.judge("drop", history, a, torch.tensor([4.6, 0.0]), SETTINGS)  # > 3·1.5
-    assert used is None and after == history
-    used, after = rb.judge("drop", history, a, torch.tensor([4.0, 0.0]), SETTINGS)
-    assert used is not None and after == [1.0, 2.0, 4.0]
-    for d in (1.0, 1.0, 1.0):  # the window keeps the last 4
-        _, after = rb.judge("drop", after, a, torch.tensor([d, 0.0]), SETTINGS)
-    assert after == [4.0, 1.0, 1.0, 1.0]
+def verdict(origin, own, theirs, memory=None, layers=()):
+    """The screen's verdict on one pair, with the default limits."""
+    pair = rb.Pair(torch.tensor(own), torch.tensor(theirs))
+    numbers = rb.measure(origin, pair, memory or rb.LinkMemory(), list(layers), window=5)
+    return rb.verdict(numbers, rb.RobustSettings())
 
 
-def test_past_its_peak_a_link_refuses_a_rise_above_the_peak():
-    """A slow liar stays under 3x the median but climbs over the link's peak; a link whose
-    distances still grow (peak among the last ``settle``) is judged by the median alone."""
-    settings = rb.RobustSettings(tau=3.0, window=6, settle=2, warmup=2)
-    a = torch.zeros(2)
-    past_peak = [1.0, 2.0, 1.5, 1.2, 1.1]  # peak 2.0, older than the last 2
-    assert rb.threshold(past_peak, settings) == 2.0
-    used, after = rb.judge("drop", past_peak, a, torch.tensor([2.1, 0.0]), settings)
-    assert used is None and after == past_peak  # a refused distance never raises the peak
-    used, _ = rb.judge("drop", past_peak, a, torch.tensor([1.9, 0.0]), settings)
-    assert used is not None
-    growing = [1.0, 1.2, 1.5, 2.0]
-    assert rb.threshold(growing, settings) == pytest.approx(3.0 * 1.35)
-    used, _ = rb.judge("drop", growing, a, torch.tensor([2.5, 0.0]), settings)
-    assert used is not None
+def test_the_screen_by_hand():
+    """Each test on a pair chosen to fail it alone; Θ⁰ = 0."""
+    o, me = torch.zeros(4), [1.0, 1.0, 0.0, 0.0]
+    assert verdict(o, me, [1.2, 0.8, 0.1, 0.0]) is None  # an honest neighbour
+    assert verdict(o, me, [3.5, 3.5, 0.0, 0.0]) == "size"  # 3.5x as far from Θ⁰
+    assert verdict(o, me, [0.3, 0.3, 0.0, 0.0]) == "size"  # a third as far
+    assert verdict(o, me, [0.0, 0.0, 0.0, 0.0]) == "size"  # never moved while I did
+    assert verdict(o, me, [-1.0, -1.0, 0.0, 0.0]) == "direction"  # the change reversed
+    assert verdict(o, me, [-0.1, 0.0, 1.0, 1.0]) == "direction"  # just past a right angle
+    assert verdict(o, me, [0.0, 0.1, 1.0, 1.0]) is None  # cos > 0: passes (docs/security.md)
+    assert verdict(o, me, [1.2, 0.25, 0.0, 0.0], layers=[(1, 2)]) == "size"  # one layer 4x
+    assert verdict(o, me, [1.2, 0.25, 0.0, 0.0]) is None  # the whole vector within 3x
+    half = rb.Pair(torch.tensor([0.5, 0.5, 0.0, 0.0]), torch.tensor([0.5, 0.5, 0.0, 0.0]))
+    assert verdict(o, me, [1.0, 1.1, 0.0, 0.0], rb.LinkMemory(last=half)) is None
+    assert verdict(o, me, [0.5, 0.5, 0.0, 0.0], rb.LinkMemory(last=half)) == "step"  # replayed
+    far = rb.Pair(half.own, torch.tensor([-1.0, -1.0, 0.0, 0.0]))
+    assert verdict(o, me, [1.0, 1.0, 0.0, 0.0], rb.LinkMemory(last=far)) == "step"  # 4x my step
+    assert verdict(o, [0.0] * 4, [0.0] * 4) is None  # round 0: everyone sends Θ⁰
+    # the cosine fell 0.03 below the smallest of the last 5 used (0.95 here: cos 0.92)
+    turned = rb.LinkMemory(cosines=[0.95, 0.96, 0.97, 0.98, 0.99])
+    tilted = [1.0, 1.0, 0.0, 0.0], [1.0, 0.6, 0.0, 0.0]  # cos 0.970
+    assert verdict(o, *tilted, turned) is None
+    turned.cosines = [0.995, 0.996, 0.997, 0.998, 0.999]
+    assert verdict(o, *tilted, turned) == "turn"
+    turned.cosines = turned.cosines[1:]  # fewer than 5: not armed yet
+    assert verdict(o, *tilted, turned) is None
 
 
-def test_clip_pulls_an_outlier_to_the_threshold():
-    a, b = torch.tensor([1.0, 1.0]), torch.tensor([1.0, 31.0])  # d = 30; limit 3·2 = 6
-    used, history = rb.judge("clip", [1.0, 2.0, 3.0], a, b, SETTINGS)
-    assert used.tolist() == pytest.approx([1.0, 7.0]) and history == [1.0, 2.0, 3.0, 6.0]
+def test_a_link_remembers_its_last_pair_and_the_cosines_it_used():
+    memory = rb.LinkMemory()
+    for k in range(12):
+        pair = rb.Pair(torch.tensor([float(k)]), torch.tensor([float(k)]))
+        memory.remember(pair, 0.5 + k / 100 if k % 2 else None, window=4)
+        assert int(memory.last.own[0]) == k
+    assert memory.cosines == pytest.approx([0.55, 0.57, 0.59, 0.61])  # used ones, the last 4
+    back = rb.LinkMemory.of_state(memory.state())
+    assert torch.equal(back.last.theirs, memory.last.theirs) and back.cosines == memory.cosines
 
 
-def test_both_ends_of_a_link_decide_alike():
-    """Same pair, same history: the same decision, and clipped values that keep p_ij = −p_ji."""
-    gen = torch.Generator().manual_seed(1)
-    a, b = torch.randn(50, generator=gen), 5 * torch.randn(50, generator=gen)
-    for rule in ("drop", "clip"):
-        at_i = rb.judge(rule, [1.0, 1.2, 0.9], a, b, SETTINGS)
-        at_j = rb.judge(rule, [1.0, 1.2, 0.9], b, a, SETTINGS)
-        assert at_i[1] == at_j[1]
-        if rule == "drop":
-            assert at_i[0] is None and at_j[0] is None
-        else:  # ρ(Θ_i − Θ_j') at i is minus ρ(Θ_j − Θ_i') at j
-            torch.testing.assert_close(a - at_i[0], -(b - at_j[0]))
+def test_the_screen_is_the_same_at_both_ends():
+    gen = torch.Generator().manual_seed(3)
+    origin = torch.randn(64, generator=gen, dtype=torch.float64)
+    for scale in (1.0, 1.4, 2.5, 4.0, -1.0):
+        a = origin + torch.randn(64, generator=gen, dtype=torch.float64)
+        noise = torch.randn(64, generator=gen, dtype=torch.float64)
+        b = origin + scale * (a - origin) + 0.3 * noise
+        la, lb = origin + 0.5 * (a - origin), origin + 0.4 * (b - origin)
+        cosines = [0.9, 0.95, 0.97, 0.99, 0.99]
+        at_i = rb.LinkMemory(last=rb.Pair(la, lb), cosines=cosines)
+        at_j = rb.LinkMemory(last=rb.Pair(lb, la), cosines=cosines)
+        for layers in ([], [(0, 32)]):
+            mine = rb.measure(origin, rb.Pair(a, b), at_i, layers, window=5)
+            theirs = rb.measure(origin, rb.Pair(b, a), at_j, layers, window=5)
+            assert mine == theirs  # bit for bit
+            assert rb.verdict(mine, rb.RobustSettings()) == rb.verdict(theirs, rb.RobustSettings())
 
 
-ALGO = dict(name="cadmm", primal_steps=5, rho=0.5, optimizer="sgd", lr=0.05, lr_final=0.05)
+ALGO = dict(name="cadmm", primal_steps=5, rho=0.5, optimizer="adam", lr=0.05, lr_final=0.005)
+DIM, NOISE, LIAR = 64, 0.3, 3
+"""The quadratic as the screen meets a field: 64 values, Adam, a noisy gradient per step, every
+agent measuring one scene (``quadratic.make_agent``)."""
 
 
-def attacked(topology: str, attack: str | None, rule: str, rounds: int = 60) -> list:
-    n = 4
+def attacked(attack: str | None, rule: str, start: int = 0, alone: bool = False) -> list:
+    """Each agent's Θ after 60 rounds and the messages it refused; agent 3 lies from
+    ``start``. ``alone``: the three honest agents without agent 3 (the best a defence can do)."""
+    n, rounds = 4, 60
     cfg = CADMMConfig(**ALGO, robust=rule)
-    fault = FaultConfig(rank=3, byzantine=attack, byzantine_round=20 if attack else None)
+    fault = FaultConfig(rank=LIAR, byzantine=attack, byzantine_round=start if attack else None)
 
     def agent(ex):
         faults = Faults(fault, ex.rank)
         faults.arm(resumed=False)
         ex.outgoing = faults.outgoing
-        algo = quadratic.make_agent(ex.rank, n, ex, cfg, rounds)
+        algo = quadratic.make_agent(
+            ex.rank, n, ex, cfg, rounds, scene=True, noise=NOISE, dim=DIM
+        )
         return quadratic.trajectory(algo, rounds)[-1], algo.links_refused
 
-    return LoopbackHub(build_graph(TopologyConfig(name=topology), n)).run(agent)
+    graph = build_graph(TopologyConfig(name="complete"), LIAR if alone else n)
+    return LoopbackHub(graph).run(agent)
 
 
 def test_without_an_attack_the_defence_changes_nothing():
-    plain = attacked("complete", None, "none")
-    for (p, _), (d, refused) in zip(plain, attacked("complete", None, "auto")):
+    plain = attacked(None, "none")
+    for (p, _), (d, refused) in zip(plain, attacked(None, "auto")):
         assert np.array_equal(p, d) and refused == []
 
 
-@pytest.mark.parametrize("attack", BYZANTINE)
-def test_drop_keeps_the_honest_agents_near_the_optimum_under_each_attack(attack):
-    """A blatant lie (scale, random) is refused every round; a subtle one (stale, sign) is
-    refused once it is far enough off to matter; noise is accepted while it is within 3x the
-    link's typical distance, and what it does to the honest agents can make an honest link an
-    outlier for a round too (then both of its ends refuse it)."""
-    _, _, optimum = problem(4)
-    results = attacked("complete", attack, "drop")
-    for i, (theta, refused) in enumerate(results[:3]):
-        assert np.linalg.norm(theta - optimum) < 0.5, attack  # ||Θ*|| = 0.4; no defence: 1e98
-        if attack == "scale":
-            assert refused == [(k, 3) for k in range(20, 60)]
-        for k, j in refused:  # a refused honest link was refused at both ends
-            assert j == 3 or (k, i) in results[j][1]
+@pytest.mark.parametrize(
+    "attack, start", [(a, 0) for a in BYZANTINE] + [(a, 20) for a in ("scale", "random", "stale")]
+)
+def test_the_honest_agents_refuse_the_liar_and_no_one_else(attack, start):
+    """Every message the liar sends that is not Θ⁰ is refused, no honest one is, and the
+    honest agents end as close to their own optimum as a team that never heard the liar. (A
+    reversed change that begins late is the ``turn`` test's, which the fields of trust.md
+    exercise: on this quadratic the honest agents' cosines wander by more than a field's.)"""
+    a, b, _ = problem(4, scene=True, dim=DIM)
+    gram = sum(ai.T @ ai for ai in a[:LIAR])
+    honest_optimum = np.linalg.solve(gram, sum(ai.T @ bi for ai, bi in zip(a[:LIAR], b[:LIAR])))
+    alone = [np.linalg.norm(t - honest_optimum) for t, _ in attacked(None, "none", alone=True)]
+    results = attacked(attack, "auto", start)
+    # the first stale or reversed message is the true Θ; and Θ⁰ = 0 here, so in round 0
+    # every lie is Θ⁰ (10 · 0, noise of norm 0)
+    first = start + 1 if attack in ("stale", "sign") or start == 0 else start
+    for i, (theta, refused) in enumerate(results[:LIAR]):
+        assert all(j == LIAR for _, j, _ in refused), refused
+        assert [k for k, _, _ in refused] == list(range(first, 60)), (attack, refused)
+        assert np.linalg.norm(theta - honest_optimum) < alone[i] + 0.1
 
 
-def test_without_the_defence_a_blatant_liar_ruins_the_honest_agents():
-    _, _, optimum = problem(4)
-    for theta, _ in attacked("complete", "scale", "none")[:3]:
-        assert not np.linalg.norm(theta - optimum) < 1.0
+def test_without_the_defence_a_liar_ruins_the_honest_agents():
+    _, _, optimum = problem(4, scene=True, dim=DIM)
+    for attack in BYZANTINE:
+        for theta, _ in attacked(attack, "none")[:LIAR]:
+            assert not np.linalg.norm(theta - optimum) < 1.0, attack
