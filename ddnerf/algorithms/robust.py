@@ -24,7 +24,10 @@ message of the link, the pair (Θ_i, Θ_j) is refused when
   agents that cosine only rises once the first rounds are over (C-ADMM draws them together);
   a lie that began late and moves a little every round (a reversed change from round r,
   ``2Θ_r − Θ``) keeps the size and the step of an honest Θ, but turns its displacement away
-  from the team's a little more every round.
+  from the team's a little more every round. A message this test refused still joins the
+  cosines, so the floor follows it down by at most ``turn`` a round: a lie that keeps turning
+  is refused again, an honest link that a sudden change turned (a liar forgotten) is used
+  again once its cosine steadies, instead of being locked out for good.
 
 ``ratio(x, y) = max(x, y) / min(x, y)``: 1 when both are zero (round 0: everyone sends Θ⁰), inf
 when one alone is. A refused message counts as a dropped link for the round, and C-ADMM forgets
@@ -142,7 +145,8 @@ class LinkMemory:
         return cls(Pair(*state["last"]) if state["last"] else None, list(state["cosines"]))
 
     def remember(self, pair: Pair, cosine: float | None, window: int) -> None:
-        """Takes a message's pair in after it was judged, with its cosine if it was used."""
+        """Takes a message's pair in after it was judged, with its cosine if it joins the
+        cosines (it was used, or refused by ``turn`` alone)."""
         self.last = pair
         if cosine is not None:
             self.cosines = [*self.cosines, cosine][-window:]
