@@ -173,11 +173,7 @@ class CADMM(Algorithm):
         window = self.robust_settings.window
         numbers = robust.measure(self.origin, pair, memory, self.layers, window)
         test = robust.verdict(numbers, self.robust_settings)
-        # a turned message joins the cosines too: the floor follows it down, by at most `turn`
-        # a round, so an honest link that a sudden change turned (a liar forgotten, the team
-        # re-forming) is used again once its cosine steadies, and is not locked out for good
-        joins = test is None or test == "turn"
-        memory.remember(pair, numbers["direction"] if joins else None, window)
+        memory.remember(pair, numbers["direction"], test, window)
         if test is None:  # the closest the messages used came to each limit
             for name, value in numbers.items():
                 if not math.isfinite(value):

@@ -144,11 +144,12 @@ class LinkMemory:
         """The memory ``state()`` described."""
         return cls(Pair(*state["last"]) if state["last"] else None, list(state["cosines"]))
 
-    def remember(self, pair: Pair, cosine: float | None, window: int) -> None:
-        """Takes a message's pair in after it was judged, with its cosine if it joins the
-        cosines (it was used, or refused by ``turn`` alone)."""
+    def remember(self, pair: Pair, cosine: float, test: str | None, window: int) -> None:
+        """Takes a message's pair in after it was judged (``test``: the test that refused it,
+        or None), and its cosine if it was used or refused by ``turn`` alone: the floor then
+        follows a turned message down by at most ``turn`` a round."""
         self.last = pair
-        if cosine is not None:
+        if test in (None, "turn"):
             self.cosines = [*self.cosines, cosine][-window:]
 
 

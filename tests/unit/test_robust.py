@@ -107,13 +107,15 @@ def test_the_screen_by_hand():
     assert verdict(o, *tilted, turned) is None
 
 
-def test_a_link_remembers_its_last_pair_and_the_cosines_it_used():
+def test_a_link_remembers_its_last_pair_and_the_cosines_it_used_or_turned():
     memory = rb.LinkMemory()
     for k in range(12):
         pair = rb.Pair(torch.tensor([float(k)]), torch.tensor([float(k)]))
-        memory.remember(pair, 0.5 + k / 100 if k % 2 else None, window=4)
+        test = [None, "size", "turn", "direction"][k % 4]
+        memory.remember(pair, 0.5 + k / 100, test, window=4)
         assert int(memory.last.own[0]) == k
-    assert memory.cosines == pytest.approx([0.55, 0.57, 0.59, 0.61])  # used ones, the last 4
+    # used (k % 4 == 0) and turned (k % 4 == 2) messages join, the last 4
+    assert memory.cosines == pytest.approx([0.54, 0.56, 0.58, 0.60])
     back = rb.LinkMemory.of_state(memory.state())
     assert torch.equal(back.last.theirs, memory.last.theirs) and back.cosines == memory.cosines
 
