@@ -140,10 +140,10 @@ def summary(res: dict) -> dict:
     )
     sent = links * max(res["rounds"] - start, 0) if liars else 0  # lies, one per link and round
     refusals = [r for a in honest for r in a.get("refusals", [])]
-    fscores = [a.get("mesh", {}).get("fscore") for a in honest]
+    fscores = {a["rank"]: (a.get("mesh") or {}).get("fscore") for a in honest}
     return {
         "psnr": statistics.mean(a["psnr"] for a in honest),
-        "fscore": [f for f in fscores if f is not None],
+        "fscore": {r: f for r, f in fscores.items() if f is not None},  # per rank, %
         "refused": sum(1 for _, j, _ in refusals if j in liars),
         "sent": sent,
         "false": sum(1 for _, j, _ in refusals if j not in liars),
@@ -199,7 +199,8 @@ def field_table(by: dict, stem: str, seeds: list[int], args) -> tuple[list, list
             d = deltas(by, stem, seeds, f"{a}{r}")
             undefended = deltas(by, stem, seeds, f"{a}{r}", "none")
             every += d
-            cells.append(cell(d) + (f" (none: {cell(undefended)})" if undefended else ""))
+            few = f" ({len(d)} of {len(seeds)} seeds)" if d and len(d) < len(seeds) else ""
+            cells.append(cell(d) + few + (f" (none: {cell(undefended)})" if undefended else ""))
             c = counts(by, stem, seeds, f"{a}{r}")
             refused, sent, false, tests = refused + c[0], sent + c[1], false + c[2], tests | c[3]
         names = ", ".join(sorted(tests, key=TESTS.index)) or "—"
@@ -267,8 +268,8 @@ def extra_tables(by: dict, args) -> list[str]:
             lines += [
                 "", f"### RGB-D mapping: apartment {s}, 3 robots on a ring, robot 1 lying from "
                 "round 0", "",
-                "| run | honest robots' F-score % (each) | worst Δ F-points | refused (of sent) "
-                "| false refusals |", "|---|---|---|---|---|",
+                "| run | honest robots' F-score % (robot: F) | worst Δ F-points "
+                "| refused (of the lies) | false refusals |", "|---|---|---|---|---|",
             ]
             base = ref["fscore"]
             for tag in ["clean-none", "clean-auto", *(f"{a}0-auto" for a in args.attacks)]:
@@ -276,10 +277,10 @@ def extra_tables(by: dict, args) -> list[str]:
                 if not row:
                     continue
                 fs = row["fscore"]
-                worst = min(100 * (x - y) for x, y in zip(fs, base)) if fs and base else math.nan
+                worst = min((fs[r] - base[r] for r in fs if r in base), default=math.nan)
                 lines.append(
-                    f"| {tag} | {', '.join(f'{100 * x:.1f}' for x in fs)} | {worst:+.1f} | "
-                    f"{row['refused']} of {row['sent']} | {row['false']} |"
+                    f"| {tag} | {', '.join(f'{r}: {f:.1f}' for r, f in fs.items())} | "
+                    f"{worst:+.1f} | {row['refused']} of {row['sent']} | {row['false']} |"
                 )
     return lines
 
@@ -309,8 +310,12 @@ def write_report(done, commands, missing, jobs, args) -> None:
         machine_block(machine()), "",
         "Δ: the honest agents' mean test PSNR against the clean run without the defence of the "
         "same seed, as the mean / the worst seed (dB). Every attack's honest agents run "
-        "`algorithm.robust=auto`. Scale from round 0 is refused from the first message: it is "
-        "what the honest agents lose without the liars' data (the best any defence can do).",
+        "`algorithm.robust=auto`. Where every lie is refused (scale and random rows: refused "
+        "all), the cell is what the honest agents lose without the liars' data from that round "
+        "on, the floor no defence that refuses lies can go below. Scale from round 0 and from "
+        "round 1 differ only in whether round 0's messages (Θ⁰, the same for everyone) were "
+        "used: how far apart they land is the spread of a run under a change that should not "
+        "matter, against which the other cells are to be read.",
         *tables, *margins(by), *extra_tables(by, args), "", "### Goals", "",
         *(goals or ["- no field and graph finished yet"]), "", "### Not measured", "",
         *(not_run(missing, names) or ["- nothing: every job of this invocation ran"]),
