@@ -38,8 +38,9 @@ class CADMMConfig(AlgorithmConfig):
             (``algorithms.robust``), one of ``robust.ROBUST_RULES``: ``none`` or ``drop``
             (``auto``, the recommended rule): from the first message, a neighbour that has
             moved from the team's Θ⁰ by over 3x as much or as little as oneself, or away from
-            one's own direction, or by over 3x a different step since its last message, or by
-            over 1.5x a different amount over the last 5 to 9 messages, is down for the round.
+            one's own direction, or by over 3x a different step since its last message, or
+            whose direction turns away (0.02 below the cosine floor of its last 5 used
+            messages), is down for the round and its link forgotten.
     """
 
     name: str = "cadmm"
