@@ -75,10 +75,10 @@ def _blender(name: str, folder: str, source: str, licence: str, **kw) -> Scene:
     )
 
 
-def _llff(name: str, folder: str, source: str, downscale: int, **kw) -> Scene:
+def _llff(name: str, folder: str, source: str, downscale: int, *extra: str, **kw) -> Scene:
     return Scene(
         name, kw.pop("set", "validation"),
-        ("dataset=llff", "dataset.root={root}", f"dataset.downscale={downscale}"),
+        ("dataset=llff", "dataset.root={root}", f"dataset.downscale={downscale}", *extra),
         folder, source, kw.pop("licence", "none stated (LLFF data of Mildenhall et al.)"), **kw,
     )
 
@@ -88,7 +88,6 @@ def _procedural(name: str, set_: str, source: str, *extra: str) -> Scene:
 
 
 KAIST = "KAIST-Visual-AI-Group/CS479-Assignment-3DGS@e849a521139ea3d9f02098946806215bc170ad93"
-BWNEBS = "bwnebs1/23-2_DSL_Modeling_3D_Style_with_NeRF@356fee9473b31f9aa394e3f88a201a0804c9c073"
 SCENES: dict[str, Scene] = {
     s.name: s
     for s in (
@@ -139,8 +138,12 @@ SCENES: dict[str, Scene] = {
             "horns", "nerf_llff_data/horns",
             "Bussler/CustomNeRF@4f7a6a915bc97c14f9f02d266e29bc1fd1783c60:data/horns (504×378)", 2,
         ),
-        _llff("trex", "nerf_llff_data/trex", f"{BWNEBS}:data/trex (800×600)", 4),
-        _llff("room", "nerf_llff_data/room", f"{BWNEBS}:data/room (800×600)", 4),
+        _llff(
+            "beer", "captures/beer",
+            "YhuoyuH/NeRF-Database@83b34224ffb43e34e48db8137b3f95f8e7059cc3:/ (images/ and "
+            "poses_bounds.npy: 71 phone photos 720×1280 of a can on a tiled floor, half an orbit)",
+            8, "dataset.ndc=false", licence="none stated",
+        ),
         _procedural("procedural-thin", "validation", "built in, dataset.look=thin, seed 3",
                     "dataset.scene_seed=3", "dataset.look=thin"),
         _procedural("procedural-small", "validation", "built in, dataset.look=small, seed 4",
