@@ -43,7 +43,7 @@ PARTS = ("throughput", "profile", "time", "codecs", "overlap")
 
 MODELS = {
     "small": ["model=small"],  # with the algorithm defaults: Adam 5e-3 -> 5e-4
-    "fast": ["+experiment=fast"],  # model=fast, Adam 1e-2 -> 1e-3, C-ADMM rho 1e-4
+    "fast": ["+experiment=fast"],  # model=fast, Adam 1e-2 -> 1e-3, C-ADMM rho 1e-5
 }
 ROUNDS = 200  # the foundation benchmark's lego budget, 200 rounds x 5 steps, for both fields
 FAST_ROUNDS = 100  # codecs and overlap

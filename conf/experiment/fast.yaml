@@ -1,6 +1,6 @@
 # @package _global_
 # The fast field with the step sizes it trains well with (Adam 1e-2 -> 1e-3, beta2 0.99; C-ADMM takes the
-# hash grid's own rho, 1e-4, as the tables' gradients are small): python -m ddnerf.train +experiment=fast ...
+# hash grid's own rho, 1e-5, as the tables' gradients are small): python -m ddnerf.train +experiment=fast ...
 defaults:
   - override /model: fast
 algorithm:

@@ -34,7 +34,7 @@ class CADMMConfig(AlgorithmConfig):
         rho: ρ, the penalty and dual step. The data loss is the batch mean of
             ``||Ĉ(r) − C(r)||²``, so ρ does not depend on the batch size; it does depend on the
             loss scale and the parameter count, so null takes the field kind's own value
-            (``ModelConfig.RHO``: 1e-3 for the NeRF MLP, 1e-4 for the hash grid, 1e-2 for the
+            (``ModelConfig.RHO``: 1e-3 for the NeRF MLP, 1e-5 for the hash grid, 1e-2 for the
             SDF map), in the run's ``config.Resolved``.
         rho_growth: ρ is multiplied by this after every round (DiNNO uses 1.0003–1.0004).
         primal: how the primal steps treat the consensus terms, one of ``PRIMALS`` (module

@@ -74,7 +74,9 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings, PoseSettings, 
     REFINE: ClassVar[tuple[str, ...]] = ("none", "frames")  # photos: no robot frames
     KIND: ClassVar[str] = "hashgrid"
     TASK: ClassVar[str] = "radiance"
-    RHO: ClassVar[float] = 1e-4
+    # C-ADMM's ρ against the prox step's metric (√v̂ + ε)/lr, small on the tables' rare entries:
+    # 1e-4 held back the first rounds (fern, 60 rounds: 18.7 dB vs 20.4 at 1e-5; 1e-3 stalls)
+    RHO: ClassVar[float] = 1e-5
 
     n_coarse: int = 128
     n_coarse_ndc: int = 32
