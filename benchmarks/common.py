@@ -157,22 +157,26 @@ def finished(run_dir: Path, overrides: list[str]) -> bool:
     as_run = resolved([*overrides, "train.progress=false"])
     if as_run["train"]["rounds"] is None:  # an online run records the budget it derived
         as_run["train"]["rounds"] = recorded["train"]["rounds"]
-    if as_run["algorithm"].get("rho", 0) is None:  # and C-ADMM the ρ it took from the field
-        as_run["algorithm"]["rho"] = recorded["algorithm"].get("rho")
     return recorded == as_run
 
 
 def resolved(overrides: list[str]) -> dict:
-    """The validated config a job with these overrides runs, as results.json records it."""
+    """The validated config a job with these overrides runs, as results.json records it: with
+    C-ADMM's null ρ resolved to the field kind's own (a run of an earlier default is not this
+    job), the round budget as given (null for an online run)."""
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from ddnerf.config import register, to_config
+    from ddnerf.config import Resolved, register, to_config
 
     register()
     with initialize_config_dir(str(REPO / "conf"), version_base="1.3"):
-        cfg = compose("config", overrides=overrides)
-    return OmegaConf.to_container(OmegaConf.structured(to_config(cfg)))
+        cfg = to_config(compose("config", overrides=overrides))
+    out = OmegaConf.to_container(OmegaConf.structured(cfg))
+    rho = Resolved.of(cfg, rounds=0).rho
+    if rho is not None:
+        out["algorithm"]["rho"] = rho
+    return out
 
 
 def machine_block(m: dict[str, str]) -> str:

@@ -68,3 +68,23 @@ def test_a_test_split_only_scene_is_split_two_to_one_naming_the_same_images(
     assert set(scenes.SETS) == {s.set for s in scenes.SCENES.values()}
     validation = [s for s in scenes.SCENES.values() if s.set == "validation"]
     assert sum(s.folder is not None for s in validation) >= 3  # three real scenes at least
+
+
+def test_a_finished_run_of_an_earlier_default_rho_is_not_reused(tmp_path, monkeypatch):
+    """common.finished compares the ρ a C-ADMM run resolved with the one this job resolves:
+    once a field kind's default ρ changes, the runs of the old one run again."""
+    import json
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    common = importlib.import_module("common")
+    from ddnerf.models import FIELDS
+
+    overrides = ["dataset=procedural", "train.rounds=2"]
+    config = common.resolved([*overrides, "train.progress=false"])
+    assert config["algorithm"]["rho"] == FIELDS["hashgrid"].config.RHO
+    (tmp_path / "results.json").write_text(json.dumps({"config": config}))
+    assert common.finished(tmp_path, overrides)
+    config["algorithm"]["rho"] = 10 * FIELDS["hashgrid"].config.RHO
+    (tmp_path / "results.json").write_text(json.dumps({"config": config}))
+    assert not common.finished(tmp_path, overrides)
+    assert common.finished(tmp_path, [*overrides, f"algorithm.rho={config['algorithm']['rho']}"])
