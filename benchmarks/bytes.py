@@ -76,6 +76,8 @@ def jobs(scenes, models, seeds, common, data: Path, slow: list[str]):
     """``(name, scene, model, config, seed, overrides)`` of every run: model by model, scene by
     scene, seed by seed, so that the first model's table is whole first."""
     configs = {**CONFIGS, **{c + SLOW: [*CONFIGS[c], *SLOW_LINK] for c in slow}}
+    rounds = [o.split("=", 1)[1] for o in common if o.startswith("train.rounds=")]
+    tag = f"-r{rounds[0]}" if rounds else ""  # a budget of its own: a folder of its own
     out = []
     for model in models:
         for scene in scenes:
@@ -83,7 +85,7 @@ def jobs(scenes, models, seeds, common, data: Path, slow: list[str]):
                 for config, extra in configs.items():
                     if config in FIRST_SEED_ONLY and seed != seeds[0]:
                         continue
-                    name = f"{scene}-{model}-{config.replace(SLOW, '-slow')}-s{seed}"
+                    name = f"{scene}-{model}-{config.replace(SLOW, '-slow')}-s{seed}{tag}"
                     overrides = [
                         *MODELS[model], *scene_overrides(scene, data, seed), *common, *extra,
                         f"seed={seed}",

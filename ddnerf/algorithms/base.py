@@ -255,9 +255,8 @@ class Algorithm:
         return log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
 
     def _new_optimizer(self) -> torch.optim.Optimizer:
-        lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
         options = {"betas": tuple(self.cfg.betas)} if self.cfg.optimizer == "adam" else {}
-        return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=lr, **options)
+        return OPTIMIZERS[self.cfg.optimizer](self.flat.params, lr=self.optimizer_lr(), **options)
 
     def heard(self, k: int, buf: torch.Tensor) -> Received | None:
         """Sends ``buf`` [P] to the peers whose links are up in round k; returns what they sent.
@@ -330,7 +329,7 @@ class Algorithm:
         )
 
     def _step(self) -> float:
-        lr = log_linear_lr(self.cfg.lr, self.cfg.lr_final, self.step_count, self.total_steps)
+        lr = self.optimizer_lr()
         for group in self.optimizer.param_groups:
             group["lr"] = lr
             if "betas" in group:

@@ -60,7 +60,7 @@ def test_resolved_holds_the_derived_values_and_records_them_in_the_config():
     assert resolved == Resolved(rounds=12, rho=FIELDS["hashgrid"].config.RHO)
     assert cfg.algorithm.rho is None  # the config keeps what was given
     record = resolved.record(cfg)
-    assert (record["train"]["rounds"], record["algorithm"]["rho"]) == (12, 1e-4)
+    assert (record["train"]["rounds"], record["algorithm"]["rho"]) == (12, 1e-5)
     given = to_config({"algorithm": {"rho": 0.3}})
     assert Resolved.of(given, 150).rho == 0.3
     dsgd = to_config({"algorithm": {"name": "dsgd"}})

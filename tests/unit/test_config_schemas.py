@@ -126,7 +126,7 @@ def test_every_preset_composes_to_its_kinds_schema():
 def test_presets_keep_their_values():
     fast = composed("+experiment=fast")
     assert (fast.model.width, fast.model.n_coarse, fast.model.hash_log2_table) == (64, 128, 14)
-    assert (fast.algorithm.lr, rho(fast)) == (0.01, 1e-4)
+    assert (fast.algorithm.lr, rho(fast)) == (0.01, 1e-5)
     room = composed("+experiment=room")
     assert (room.model.hash_levels, room.model.chunk, room.algorithm.primal_steps) == (8, 4096, 20)
     assert rho(room) == 1e-2 and room.dataset.frames == 80
@@ -209,6 +209,7 @@ def test_adams_betas_reach_the_optimiser_and_bad_ones_are_refused():
         cfg = composed("algorithm=centralized", "model=small", *overrides)
         flat = SimpleNamespace(params=[nn.Parameter(torch.zeros(3))])
         state = SimpleNamespace(cfg=cfg.algorithm, flat=flat, step_count=0, total_steps=10)
+        state.optimizer_lr = lambda: Algorithm.optimizer_lr(state)
         return Algorithm._new_optimizer(state)
 
     assert optimiser().defaults["betas"] == (0.9, 0.999)

@@ -105,7 +105,7 @@ def test_default_run_is_the_fast_field_with_its_step_sizes():
     cfg = composed()
     assert cfg.model.name == "fast" and cfg.train.device == "auto"
     rho = Resolved.of(cfg, cfg.train.rounds).rho
-    assert (cfg.algorithm.lr, cfg.algorithm.lr_final, rho) == (1e-2, 1e-3, 1e-4)
+    assert (cfg.algorithm.lr, cfg.algorithm.lr_final, rho) == (1e-2, 1e-3, 1e-5)
 
 
 @pytest.mark.parametrize(
