@@ -128,6 +128,14 @@ def uncontract(v: Tensor) -> Tensor:
     return torch.where(n <= 1.0, w, w / (n.clamp(min=1.0) * (2.0 - n)))
 
 
+def contraction_stretch(v: Tensor) -> Tensor:
+    """How much more depth along a ray one step in contracted coordinates v [N, 3] covers than
+    the same step inside the box, [N]: 1 in the box, r² beyond it (r = ‖u‖∞ = 1 / (2 − n),
+    n = ‖2v‖∞, so dr/dn = r²), which is what `sampling.contracted_samples`' spacing grows by."""
+    n = (2.0 * v).abs().amax(dim=-1).clamp(max=2.0 - 1e-6)
+    return torch.where(n <= 1.0, torch.ones_like(n), (2.0 - n).reciprocal().square())
+
+
 class FastField(nn.Module):
     """Radiance field ``(x, d) -> (c, σ)`` on a hash grid, with empty-space skipping.
 
@@ -219,10 +227,13 @@ class FastField(nn.Module):
 
     def box_density(self, u: Tensor) -> Tensor:
         """σ times the half-side at box coordinates u [N, 3]: what the occupancy grid measures,
-        so that its threshold does not depend on the scene's units."""
-        if self.contract:
-            u = uncontract(u)
-        return self.density(self.center + self.half * u) * self.half
+        so that its threshold does not depend on the scene's units. Beyond a contracted box, σ
+        times the stretch of the contraction too (`contraction_stretch`): a sample there stands
+        for that much more depth, so a faint σ is as opaque as a dense one inside."""
+        if not self.contract:
+            return self.density(self.center + self.half * u) * self.half
+        stretch = contraction_stretch(u)
+        return self.density(self.center + self.half * uncontract(u)) * self.half * stretch
 
     def packed(self, points: Tensor, ray: Tensor | None, dirs: Tensor) -> tuple[Tensor, Tensor]:
         """rgb [M, 3] and σ [M] at points [M, 3], all evaluated (the caller has dropped the

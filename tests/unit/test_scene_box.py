@@ -280,6 +280,37 @@ def test_a_contracted_field_has_density_beyond_its_box_and_a_checkpoint_keeps_it
     assert plain.contract and plain.occupied(far).all()
 
 
+def test_the_occupancy_grid_weighs_density_beyond_the_box_by_the_depth_a_sample_stands_for():
+    """Beyond a contracted box a step in contracted coordinates covers r² times the depth it
+    covers inside, and ``contracted_samples`` are spaced to match: the grid measures σ times
+    that stretch, so a faint background that is opaque along a ray is not skipped."""
+    from ddnerf.models.fast import contract, contraction_stretch, uncontract
+
+    u = torch.tensor([[0.3, -0.2, 0.1], [1.5, 0.2, 0.0], [0.0, -4.0, 1.0], [30.0, 2.0, -3.0]])
+    v = contract(u)
+    n = (2.0 * v).abs().amax(-1)
+    h = 1e-4
+    radial = (uncontract(0.5 * (2.0 * v) * (n + h)[:, None] / n[:, None]).abs().amax(-1)
+              - u.abs().amax(-1)) / h  # d‖u‖∞ / d‖2v‖∞ along the ray from the centre
+    torch.testing.assert_close(contraction_stretch(v), radial, rtol=1e-2, atol=1e-3)
+    assert contraction_stretch(v)[0] == 1.0 and contraction_stretch(v)[3] > 800.0
+
+    box = torch.tensor([[-1.0] * 3, [1.0] * 3])
+    torch.manual_seed(0)
+    field = build_model(FAST, box, contract=True).coarse
+    with torch.no_grad():  # a field of one faint density: σ·half = 0.05 everywhere
+        last = field.density_net[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[0] = math.log(0.05)
+    field.occupancy.update(field.box_density, jitter=False)
+    centres = field.occupancy.cell_centers()
+    stretch = contraction_stretch(centres)
+    kept = field.occupancy.occupied(centres)
+    assert not kept[stretch < 5.0].any()  # in and near the box: faint, skipped
+    assert kept[stretch > 15.0].all()  # far out a sample spans 15 box depths: opaque, kept
+
+
 def test_ndc_rays_take_the_fast_fields_ndc_sample_count():
     """On NDC views the fast field samples ``n_coarse_ndc`` depths per ray, elsewhere
     ``n_coarse``; a NeRF MLP takes ``n_coarse`` on both."""
