@@ -55,7 +55,8 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings, PoseSettings, 
         occ_threshold: density at or below which a cell is skipped, in units of the box:
             σ times the box's half-side (0.75: σ = 0.5 on lego's box of half-side 1.5, an
             opacity of 1.5 % per sample at 0.03 spacing, lego's 128 samples over [2, 6]). In
-            units of the box, a scene measured in other units is skipped the same way.
+            units of the box, a scene measured in other units is skipped the same way. Beyond
+            a contracted box, σ times the depth one sample there stands for (`box_density`).
         occ_decay: factor on the old estimate at each update, in (0, 1]. 0.8 empties a cell
             that stopped holding density within a few updates (0.95, instant-ngp's, took 45
             rounds of lego to start skipping at all, for 4 times the step time until then).
