@@ -72,12 +72,11 @@ def scene_overrides(scene: str, data: Path, seed: int) -> list[str]:
     return ["dataset=blender", f"dataset.root={root}", "dataset.downscale=2"]
 
 
-def jobs(scenes, models, seeds, common, data: Path, slow: list[str]):
+def jobs(scenes, models, seeds, common, data: Path, slow: list[str], tag: str = ""):
     """``(name, scene, model, config, seed, overrides)`` of every run: model by model, scene by
-    scene, seed by seed, so that the first model's table is whole first."""
+    scene, seed by seed, so that the first model's table is whole first. ``tag`` ends every
+    run's name (``-r80`` for ``--rounds 80``: a budget of its own, a folder of its own)."""
     configs = {**CONFIGS, **{c + SLOW: [*CONFIGS[c], *SLOW_LINK] for c in slow}}
-    rounds = [o.split("=", 1)[1] for o in common if o.startswith("train.rounds=")]
-    tag = f"-r{rounds[0]}" if rounds else ""  # a budget of its own: a folder of its own
     out = []
     for model in models:
         for scene in scenes:
@@ -300,7 +299,8 @@ def main() -> int:
     common = [] if args.rounds is None else [f"train.rounds={args.rounds}"]
     rows, commands, missing = [], [], []
     invocation = shlex.join(["python", "benchmarks/bytes.py", *sys.argv[1:]])
-    todo = jobs(scenes, models, seeds, common, args.data, slow)
+    tag = "" if args.rounds is None else f"-r{args.rounds}"
+    todo = jobs(scenes, models, seeds, common, args.data, slow, tag)
 
     def write(left) -> None:
         text = report(rows, commands, machine(), common, left, invocation)

@@ -76,7 +76,8 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings, PoseSettings, 
     KIND: ClassVar[str] = "hashgrid"
     TASK: ClassVar[str] = "radiance"
     # C-ADMM's ρ against the prox step's metric (√v̂ + ε)/lr, small on the tables' rare entries:
-    # 1e-4 held back the first rounds (fern, 60 rounds: 18.7 dB vs 20.4 at 1e-5; 1e-3 stalls)
+    # 1e-4 held back the first rounds (single runs, fern, 60 rounds: 18.7 dB vs 20.4 at 1e-5;
+    # 1e-3 stalls); 300 rounds on both sets: benchmarks/results/validation.md
     RHO: ClassVar[float] = 1e-5
 
     n_coarse: int = 128
