@@ -157,7 +157,20 @@ def finished(run_dir: Path, overrides: list[str]) -> bool:
     as_run = resolved([*overrides, "train.progress=false"])
     if as_run["train"]["rounds"] is None:  # an online run records the budget it derived
         as_run["train"]["rounds"] = recorded["train"]["rounds"]
-    return recorded == as_run
+    return inert(recorded) == inert(as_run)
+
+
+POSE_KEYS = ("pose_lr", "pose_prior", "pose_solver", "robot_frame", "frame_start", "coarse_to_fine")
+"""The model's pose-refinement settings: they do nothing while ``model.refine_poses=none``."""
+
+
+def inert(config: dict) -> dict:
+    """``config`` without the settings that cannot change its run: the pose-refinement settings
+    of a run that refines no pose (so a change to how poses are refined reruns no such run)."""
+    model = config.get("model", {})
+    if model.get("refine_poses", "none") != "none":
+        return config
+    return {**config, "model": {k: v for k, v in model.items() if k not in POSE_KEYS}}
 
 
 def resolved(overrides: list[str]) -> dict:

@@ -4,11 +4,13 @@ lego with perturbed cameras.
 
 Mapping jobs: ``python -m ddnerf.train +experiment=apartment algorithm=cadmm topology=ring``
 on apartment s of the family (``dataset.scene_seed=s seed=s``), under each condition below,
-with the given poses used as they are (``none``) and refined (``refine``,
-``model.refine_poses=frames+frame``). The maps are scored against the ground truth from the
-true poses; each robot's absolute trajectory error (ATE, raw: in the team's frame) is
-reported as given and as refined, and for a robot whose frame was offset, the error of its
-frame (its first pose) as given and refined.
+with the given poses used as they are (``none``) and refined (``model.refine_poses=frames``,
+``frames+frame`` where the robots' frames are offset) by either solver: ``refine``, the default
+(Adam on the field's loss, with the field), and ``track`` (``model.pose_solver=track``,
+Gauss–Newton tracking against the map; not where the frames are offset: it learns no frame).
+The maps are scored against the ground truth from the true poses; each robot's absolute
+trajectory error (ATE, raw: in the team's frame) is reported as given and as refined, and for a
+robot whose frame was offset, the error of its frame (its first pose) as given and refined.
 
 Radiance jobs (``--radiance``): lego at 100 x 100 (``dataset=blender dataset.downscale=2``, from
 ``--data``; 200 rounds, as benchmarks/foundation.py),
@@ -51,8 +53,11 @@ RESULTS = REPO / "benchmarks" / "results" / "poses.md"
 
 MAPPING = ["+experiment=apartment", "algorithm=cadmm", "topology=ring"]
 REFINE = {"frames": ["model.refine_poses=frames"], "frame": ["model.refine_poses=frames+frame"]}
-"""What ``refine`` refines: each frame's pose where only the trajectories are off, and each
-robot's frame as well where the frames are."""
+"""What ``refine`` and ``track`` refine: each frame's pose where only the trajectories are off,
+and each robot's frame as well where the frames are."""
+MODES = {"none": None, "refine": [], "track": ["model.pose_solver=track"]}
+"""The given poses as they are; refined by the default solver (``joint``: Adam on the field's
+loss); refined by Gauss–Newton tracking against the map (``track``)."""
 SENSOR = ["dataset.depth_noise_a=0.0012", "dataset.depth_noise_b=0.0019"]
 SENSOR += ["dataset.lost_pixels=0.05"]
 CONDITIONS = {
@@ -81,8 +86,11 @@ def mapping_jobs(seeds: list[int], conditions: list[str], basin: bool) -> list[t
         scene = [f"dataset.scene_seed={s}", f"seed={s}"]
         for c in conditions:
             refine = REFINE["frame" if c.startswith("offset") else "frames"]
-            jobs.append((f"s{s}_{c}_none", [*MAPPING, *CONDITIONS[c], *scene]))
-            jobs.append((f"s{s}_{c}_refine", [*MAPPING, *CONDITIONS[c], *refine, *scene]))
+            for mode, extra in MODES.items():
+                if mode == "track" and c.startswith("offset"):
+                    continue  # tracking learns no robot's frame (model.pose_solver's doc)
+                poses = [] if extra is None else [*refine, *extra]
+                jobs.append((f"s{s}_{c}_{mode}", [*MAPPING, *CONDITIONS[c], *poses, *scene]))
         for name, m in BASIN.items() if basin else ():
             offset = [f"dataset.frame_offset_m={m}", f"dataset.frame_offset_deg={30 * m:g}"]
             jobs.append((f"s{s}_{name}_refine", [*MAPPING, *offset, *REFINE["frame"], *scene]))
@@ -137,12 +145,13 @@ def write_report(done, commands, missing, jobs, invocation, here) -> None:
         f"Produced by `{invocation}` (benchmarks/poses.py). Each mapping job is "
         "`python -m ddnerf.train +experiment=apartment algorithm=cadmm topology=ring` on one "
         "apartment of the family, under a condition, with the given poses used as they are "
-        "(**none**) or refined by each robot (**refine**: `model.refine_poses=frames`, and "
-        "`frames+frame` where the robots' frames are offset; the other pose settings at their "
-        "defaults). Maps are scored against the ground truth "
-        "from the true poses (docs/mapping-evaluation.md). A cell is `mean / worst` over every "
-        "robot of every apartment run; ATE is raw (in the team's frame, robot 0's), RMSE over "
-        "a robot's training frames.",
+        "(**none**) or refined by each robot (`model.refine_poses=frames`, and `frames+frame` "
+        "where the robots' frames are offset), by the default solver (**refine**: Adam on the "
+        "field's loss, with the field) or by Gauss–Newton tracking against the map (**track**: "
+        "`model.pose_solver=track`); the other pose settings at their defaults. Maps are "
+        "scored against the ground truth from the true poses (docs/mapping-evaluation.md). A "
+        "cell is `mean / worst` over every robot of every apartment run; ATE is raw (in the "
+        "team's frame, robot 0's), RMSE over a robot's training frames.",
         "",
         "## Machine",
         "",
@@ -173,7 +182,7 @@ def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
                for s in seeds if f"{s}_exact_none" in by_name}
     deltas: dict[tuple[str, str], list[float]] = {}
     for c in names:
-        for mode in ("none", "refine"):
+        for mode in MODES:
             runs = [(s, by_name[f"{s}_{c}_{mode}"]) for s in seeds if f"{s}_{c}_{mode}" in by_name]
             if not runs:
                 continue
@@ -201,21 +210,22 @@ def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
             lines.append(
                 f"| {c} | {mode} | {cell([r['f'] for r in rows])} | "
                 f"{cell([r['unseen'] for r in rows])} | "
-                f"{given_cm} → {ref_cm if mode == 'refine' else 'n/a'} | "
-                f"{given_deg} → {ref_deg if mode == 'refine' else 'n/a'} | {frame} | "
+                f"{given_cm} → {ref_cm if mode != 'none' else 'n/a'} | "
+                f"{given_deg} → {ref_deg if mode != 'none' else 'n/a'} | {frame} | "
                 f"{cell([r['residual'] for r in rows], '{:.2f}', max)} | {train} | {wall} |"
             )
     lines += ["", "F-points against the exact-pose run of the same apartment (each robot against "
-              "itself; mean / worst):", "", "| condition | none | refine |", "|---|---|---|"]
+              "itself; mean / worst):", "", "| condition | " + " | ".join(MODES) + " |",
+              "|---|" + "---|" * len(MODES)]
     for c in names:
-        a, b = deltas.get((c, "none")), deltas.get((c, "refine"))
-        if a or b:
-            lines.append(f"| {c} | {cell(a or [], '{:+.2f}')} | {cell(b or [], '{:+.2f}')} |")
+        got = [deltas.get((c, mode)) for mode in MODES]
+        if any(got):
+            lines.append(f"| {c} | " + " | ".join(cell(d or [], "{:+.2f}") for d in got) + " |")
     lines += ["", "Per apartment: the robots' F % (mean / worst robot):", "",
               "| condition | poses | " + " | ".join(f"apartment {s[1:]}" for s in seeds) + " |",
               "|---|---|" + "---|" * len(seeds)]
     for c in names:
-        for mode in ("none", "refine"):
+        for mode in MODES:
             per = [by_name.get(f"{s}_{c}_{mode}") for s in seeds]
             if any(per):
                 cells = [cell([r["f"] for r in robots(res)]) if res else "n/a" for res in per]

@@ -192,7 +192,7 @@ def _build(
     options = {} if resolved.rho is None else {"rho": resolved.rho}
     algo = cls(cfg.algorithm, model, loss_fn, exchange, resolved.rounds, setup.schedule, **options)
     algo.watch(density_layers(model))
-    algo.local = setup.task.refiner  # the agent's own poses: stepped with Θ, never sent
+    algo.local = setup.task.local_variables  # the agent's own poses: stepped with Θ, never sent
     return AgentRun(cfg, info, run_dir, setup, algo, gen, faults, t_start)
 
 

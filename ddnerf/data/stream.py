@@ -66,24 +66,30 @@ class FrameStream:
         longest = max(b - a for a, b in self.segments)
         return -(-longest // self.per_round)
 
+    def _held(self, a: int, b: int, k: int) -> int:
+        """Frames of segment [a, b) that have arrived by round k."""
+        return b - a if not self.online else min(b - a, self.per_round * (k + 1))
+
     def received(self, k: int) -> int:
         """Frames held in round k, over all segments."""
-        if not self.online:
-            return sum(b - a for a, b in self.segments)
-        return sum(min(b - a, self.per_round * (k + 1)) for a, b in self.segments)
+        return sum(self._held(a, b, k) for a, b in self.segments)
+
+    def ends(self, k: int) -> list[int]:
+        """Per segment, the end of the frames held in round k (its frames [a, end) arrived)."""
+        return [a + self._held(a, b, k) for a, b in self.segments]
 
     def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(current frames, keyframes) held in round k, as frame indices.
+        """(current frames, keyframes) held in round k, as frame indices: the F newest of each
+        segment, and every K-th (a segment's first frame arrives in round 0, so neither is ever
+        empty).
 
         Offline, every frame is both: batches are uniform over all measured pixels.
         """
         if not self.online:
             every = np.concatenate([np.arange(a, b) for a, b in self.segments])
             return every, every
-        n = self.per_round * (k + 1)
         current, keys = [], []
-        for a, b in self.segments:
-            end = min(b, a + n)
+        for (a, _), end in zip(self.segments, self.ends(k)):
             current.append(np.arange(max(a, end - self.per_round), end))
             keys.append(np.arange(a, end, self.keyframe_every))
         return np.concatenate(current), np.concatenate(keys)

@@ -140,12 +140,9 @@ class PoseSettings:
 
     Attributes:
         refine_poses: one of ``REFINE_MODES`` (the kind may allow fewer: ``REFINE``).
-        pose_lr: Adam's step size of the pose corrections, radians and scene units per step
-            (decays tenfold over the run, log-linearly, as the field's).
     """
 
     refine_poses: str = "none"
-    pose_lr: float = 1e-3
 
     REFINE: ClassVar[tuple[str, ...]] = REFINE_MODES
     """The modes this kind can refine."""
@@ -156,24 +153,28 @@ class PoseSettings:
                 f"model.refine_poses={self.refine_poses!r} is unknown for model.kind="
                 f"{getattr(self, 'kind', '')}; valid: {list(self.REFINE)}"
             )
-        check_positive("pose_lr", self.pose_lr)
 
 
 @dataclass
 class PoseWindow:
-    """BARF's coarse-to-fine window on a radiance field's position encoding while poses are
-    refined: the encoding's levels (hash-grid levels, or octaves) fade in over the run's
-    progress, so that poses settle on the coarse image before fine detail locks them in.
+    """A radiance field's pose refinement: Adam's steps on the photometric loss's gradient, and
+    BARF's coarse-to-fine window on the field's position encoding: the encoding's levels
+    (hash-grid levels, or octaves) fade in over the run's progress, so that poses settle on the
+    coarse image before fine detail locks them in.
 
     Attributes:
+        pose_lr: Adam's step size of the pose corrections, radians and scene units per step
+            (decays tenfold over the run, log-linearly, as the field's).
         coarse_to_fine: [start, end] fractions of the run, 0 <= start < end <= 1: no level but
             the input before ``start``, every level from ``end`` on (BARF: [0.1, 0.5]); null:
             every level from the start. Only with ``refine_poses`` other than none.
     """
 
+    pose_lr: float = 1e-3
     coarse_to_fine: list[float] | None = field(default_factory=lambda: [0.1, 0.5])
 
     def check_window(self) -> None:
+        check_positive("pose_lr", self.pose_lr)
         w = self.coarse_to_fine
         if w is None:
             return

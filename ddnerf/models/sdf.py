@@ -28,6 +28,9 @@ from ddnerf.models.config import (
 from ddnerf.models.hashgrid import HashGrid
 from ddnerf.models.poses import FRAME_KINDS
 
+POSE_SOLVERS = ("joint", "track")
+"""``model.pose_solver``: how a robot's refined poses take their steps (``SDFConfig``)."""
+
 
 @dataclass
 class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
@@ -57,13 +60,18 @@ class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
             (docs/mapping-evaluation.md).
         pose_prior: weight per metre of the odometry prior on refined poses (``models.poses.
             odometry_prior``: 1/σ² for an odometry off by σ over a metre); 0: none.
+        pose_solver: one of ``POSE_SOLVERS``: ``joint``, Adam on the field's own loss's
+            gradient at ``pose_lr``, with the field; ``track``, Gauss–Newton steps of the
+            keyframes' point-to-plane misfit against the map after each of the field's
+            (``tasks.track``; ``refine_poses=frames`` only).
+        pose_lr: ``joint``'s Adam step size (radians and scene units), decaying tenfold.
         robot_frame: what ``refine_poses=frames+frame`` learns of each robot's frame, a
             ``models.poses.FRAME_KINDS``: ``se3`` or ``gravity-aligned`` (yaw and translation:
             ground robots whose odometry knows the vertical).
         frame_start: the starting guess of each robot's frame in the team's, one
             [x, y, z, yaw_deg] per robot (robot 0's is the team's frame and stays put); null:
             the identity (the robots' odometry frames roughly agree).
-        Pose refinement: ``PoseSettings`` (``refine_poses``, ``pose_lr``).
+        Pose refinement: ``PoseSettings`` (``refine_poses``).
     """
 
     KIND: ClassVar[str] = "sdf"
@@ -87,8 +95,9 @@ class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
     w_free: float = 10.0
     mesh_voxel: float = 0.03
     culling: str = "ddnerf"
-    pose_lr: float = 3e-3  # the best of 1e-3 and 3e-3 with 3 % drift (apartment 0)
     pose_prior: float = 100.0
+    pose_solver: str = "joint"
+    pose_lr: float = 3e-3  # the best of 1e-3 and 3e-3 with 3 % drift (apartment 0)
     robot_frame: str = "se3"
     frame_start: list[list[float]] | None = None
 
@@ -124,6 +133,17 @@ class SDFConfig(ModelConfig, HashGridSettings, PoseSettings):
         number = isinstance(prior, (int, float)) and not isinstance(prior, bool)
         if not number or not (math.isfinite(prior) and prior >= 0):
             raise ValueError(f"model.pose_prior must be a finite number >= 0, got {prior!r}")
+        if self.pose_solver not in POSE_SOLVERS:
+            raise ValueError(
+                f"model.pose_solver={self.pose_solver!r} is unknown; valid: {list(POSE_SOLVERS)}"
+            )
+        check_positive("pose_lr", self.pose_lr)
+        if self.pose_solver == "track" and self.refine_poses == "frames+frame":
+            raise ValueError(
+                "model.pose_solver=track refines each frame's pose only (tracked, the robots' "
+                "frames moved further off): use model.refine_poses=frames, or "
+                "model.pose_solver=joint to learn the robots' frames"
+            )
         if self.robot_frame not in FRAME_KINDS:
             raise ValueError(
                 f"model.robot_frame={self.robot_frame!r} is unknown; valid: {list(FRAME_KINDS)}"

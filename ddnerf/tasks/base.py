@@ -168,6 +168,12 @@ class Task:
         """Rank 0: the task's lines of the final printout."""
         return []
 
+    @property
+    def local_variables(self) -> Any:
+        """What the algorithm steps after the field's every primal step (``Algorithm.local``):
+        the pose variables, or None."""
+        return self.refiner
+
     def pose_results(self, run_dir: Path) -> dict[str, Any]:
         """This agent's keys of results.json about its refined poses (``refine.pose_outputs``),
         with the trajectories saved and recorded; {} without pose refinement."""

@@ -31,6 +31,7 @@ from ddnerf.faults import Faults
 from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
 from ddnerf.tasks.base import LossFn, Partition, Task
 from ddnerf.tasks.refine import robot_refiner, true_posed
+from ddnerf.tasks.track import Tracker
 
 log = logging.getLogger("ddnerf")
 
@@ -96,6 +97,9 @@ class MappingTask(Task):
                 self.rounds, need, t.frames_per_round,
             )
         self.views = views
+        self.tracker: Tracker | None = None
+        """The Gauss–Newton tracking of the refined poses (``model.pose_solver=track``), once
+        the loss is made; None: no refinement, or Adam's steps with the field's."""
         if cfg.model.refine_poses != "none":
             held = list(range(len(parts))) if self.server else [self.rank]
             self.refiner = robot_refiner(cfg, views, self.segments, held, len(parts), self.rounds)
@@ -126,6 +130,11 @@ class MappingTask(Task):
             return apartment_root(d, data_dir) / "mesh.ply"
         return None
 
+    @property
+    def local_variables(self):
+        """The tracker when the poses are tracked, else the refiner (or None)."""
+        return self.tracker if self.tracker is not None else self.refiner
+
     def loss_fn(self, model, views: Views, gen: torch.Generator, faults: Faults) -> LossFn:
         """Each call draws ``train.batch_rays`` measured rays from the frames the stream holds
         in its current round, samples them around the measured depth and returns the weighted
@@ -135,6 +144,10 @@ class MappingTask(Task):
         m, field = cfg.model, model.coarse
         weights = RGBDLossWeights(m.w_color, m.w_depth, m.w_sdf, m.w_free)
         refiner = self.refiner
+        tracked = refiner is not None and m.pose_solver == "track"
+        if tracked:  # the poses take their own steps (tasks.track): the loss holds them still
+            self.tracker = Tracker(refiner, field, batcher, stream)
+            self.tracker.arrive(stream.round)
 
         def loss() -> torch.Tensor:
             if stream.online:
@@ -148,11 +161,12 @@ class MappingTask(Task):
             origins, dirs = batch.origins, batch.dirs
             if refiner is not None:
                 motions = refiner.motions()
+                motions = motions.detach() if tracked else motions
                 origins, dirs = refiner.move(origins, dirs, batch.frame, motions)
             s, rgb = field(origins[:, None, :] + t[..., None] * dirs[:, None, :])
             losses = rgbd_losses(s, rgb, t, batch.rgb, batch.depth, m.truncation)
             value = total_loss(losses, weights)
-            if refiner is not None:
+            if refiner is not None and not tracked:
                 value = value + refiner.prior(motions)
             return faults.loss(value)
 
@@ -160,6 +174,8 @@ class MappingTask(Task):
 
     def start_round(self, k: int) -> None:
         self.stream.start_round(k)
+        if self.tracker is not None:
+            self.tracker.arrive(k)
         idx, segment = record.arrivals(self.stream, k)  # the frames that arrive now
         owner = segment if self.server else self.rank
         record.record_frames(self.recorder, k, self.views, idx, owner)

@@ -48,7 +48,7 @@ from ddnerf.models.poses import FrameCorrections, RobotFrame, coarse_to_fine_wei
 from ddnerf.models.poses import odometry_prior as prior_term
 
 LR_DECAY = 0.1
-"""The pose step size falls log-linearly to this fraction of ``model.pose_lr`` over the run."""
+"""Adam's pose step size falls log-linearly to this fraction of ``model.pose_lr`` over the run."""
 
 
 class PoseRefiner(nn.Module):
@@ -58,7 +58,8 @@ class PoseRefiner(nn.Module):
         given: the given camera-to-world poses [N, 4, 4] of the agent's frames.
         segments: [start, end) frame ranges of its trajectories (one per trajectory).
         total_steps: primal steps of the whole run (the step-size schedule's length).
-        lr: Adam's step size at the start.
+        lr: Adam's step size at the start; None: no optimiser (``tasks.track`` steps the
+            variables itself).
         anchor: the corrections' gauge (``FrameCorrections``): "first" or "mean".
         learn_frames: per trajectory, whether its frame F_s is learned (else fixed at its start).
         frame_kind: ``RobotFrame``'s kind.
@@ -71,7 +72,7 @@ class PoseRefiner(nn.Module):
         given: np.ndarray,
         segments: Sequence[tuple[int, int]],
         total_steps: int,
-        lr: float,
+        lr: float | None,
         anchor: str,
         learn_frames: Sequence[bool],
         frame_kind: str = "se3",
@@ -97,8 +98,8 @@ class PoseRefiner(nn.Module):
         self.register_buffer("owner", owner)
         self.segments = [(int(a), int(b)) for a, b in segments]
         self.prior_weight = float(prior)
-        self.lr, self.total_steps, self.steps = float(lr), max(int(total_steps), 1), 0
-        self.optimizer = torch.optim.Adam(self.parameters(), lr=self.lr)
+        self.lr, self.total_steps, self.steps = lr, max(int(total_steps), 1), 0
+        self.optimizer = None if lr is None else torch.optim.Adam(self.parameters(), lr=lr)
 
     @property
     def progress(self) -> float:
@@ -165,13 +166,14 @@ class PoseRefiner(nn.Module):
         """What a checkpoint keeps to continue exactly: the variables, Adam's state, steps."""
         return {
             "variables": {k: v.detach().clone() for k, v in self.state_dict().items()},
-            "optimizer": self.optimizer.state_dict(),
+            "optimizer": None if self.optimizer is None else self.optimizer.state_dict(),
             "steps": self.steps,
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.load_state_dict(state["variables"])
-        self.optimizer.load_state_dict(state["optimizer"])
+        if self.optimizer is not None:
+            self.optimizer.load_state_dict(state["optimizer"])
         self.steps = int(state["steps"])
 
 
@@ -210,8 +212,9 @@ def robot_refiner(
     alone = cfg.role is Role.ALONE
     learn = [m.refine_poses == "frames+frame" and t != 0 and not alone for t in held]
     starts = [None if guesses is None or t == 0 else frame_start(guesses[t]) for t in held]
+    lr = m.pose_lr if m.pose_solver == "joint" else None  # else tasks.track steps them
     return PoseRefiner(
-        views.poses, segments, rounds * cfg.algorithm.primal_steps, m.pose_lr, "first", learn,
+        views.poses, segments, rounds * cfg.algorithm.primal_steps, lr, "first", learn,
         m.robot_frame, starts, m.pose_prior,
     )
 

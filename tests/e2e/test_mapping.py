@@ -56,13 +56,17 @@ def test_online_cadmm_maps_the_room(online):
     assert "unseen comp" in proc.stdout
 
 
-def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(online, tmp_path):
-    """Drifted robots in frames of their own refine their poses and frames; the messages are
-    the same bytes as the exact-pose run's (no pose crosses the wire)."""
+@pytest.mark.parametrize("solver, mode", [("joint", "frames+frame"), ("track", "frames")])
+def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(
+    online, tmp_path, solver, mode
+):
+    """Drifted robots in frames of their own refine their poses (and, jointly, their frames)
+    by either solver; the messages are the same bytes as the exact-pose run's (no pose
+    crosses the wire)."""
     exact_dir, _ = online
     run_dir = tmp_path / "refined"
     drifted = ["dataset.drift=0.03", "dataset.frame_offset_m=0.05", "dataset.frame_offset_deg=2"]
-    refine = ["model.refine_poses=frames+frame"]
+    refine = [f"model.refine_poses={mode}", f"model.pose_solver={solver}"]
     proc = run([*TINY_ROOM, "algorithm=cadmm", *drifted, *refine], run_dir)
     assert proc.returncode == 0, proc.stderr[-3000:]
     exact, refined = results(exact_dir), results(run_dir)
@@ -75,14 +79,17 @@ def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(on
         assert set(agent["ate_refined"]) == {"raw", "aligned"}
         assert agent["own_depth_residual_cm"] >= 0
     assert "frame_error" not in robot0  # robot 0's frame is the team's: never learned
-    (frame,) = robot1["frame_error"]
-    saved = np.load(run_dir / "poses" / "agent_1.npz")  # its first training frame's error:
-    start = 100 * np.linalg.norm(saved["given"][0, :3, 3] - saved["true"][0, :3, 3])
-    assert frame["given"]["translation_cm"] == pytest.approx(start) and start > 4  # the offset
+    saved = np.load(run_dir / "poses" / "agent_1.npz")
     assert sorted(saved.files) == ["given", "refined", "true"]
     assert not np.allclose(saved["refined"], saved["given"])  # the poses moved
     assert (run_dir / "trajectories.png").stat().st_size > 0
     assert "poses (absolute trajectory error" in proc.stdout
+    if mode == "frames":
+        assert "frame_error" not in robot1
+        return
+    (frame,) = robot1["frame_error"]
+    start = 100 * np.linalg.norm(saved["given"][0, :3, 3] - saved["true"][0, :3, 3])
+    assert frame["given"]["translation_cm"] == pytest.approx(start) and start > 4  # the offset
 
 
 def test_online_mode_needs_an_rgbd_field(tmp_path):

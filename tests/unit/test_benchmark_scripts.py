@@ -88,3 +88,22 @@ def test_a_finished_run_of_an_earlier_default_rho_is_not_reused(tmp_path, monkey
     (tmp_path / "results.json").write_text(json.dumps({"config": config}))
     assert not common.finished(tmp_path, overrides)
     assert common.finished(tmp_path, [*overrides, f"algorithm.rho={config['algorithm']['rho']}"])
+
+
+def test_pose_settings_of_a_run_that_refines_no_pose_do_not_rerun_it(tmp_path, monkeypatch):
+    """common.finished ignores the pose-refinement settings of a run with refine_poses=none
+    (they cannot change it), and compares them once poses are refined."""
+    import json
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    common = importlib.import_module("common")
+    overrides = ["dataset=procedural", "train.rounds=2"]
+    config = common.resolved([*overrides, "train.progress=false"])
+    config["model"].pop("pose_lr")  # a run recorded before the setting existed
+    (tmp_path / "results.json").write_text(json.dumps({"config": config}))
+    assert common.finished(tmp_path, overrides)
+    refining = [*overrides, "model.refine_poses=frames"]
+    config = common.resolved([*refining, "train.progress=false"])
+    config["model"]["pose_lr"] *= 3
+    (tmp_path / "results.json").write_text(json.dumps({"config": config}))
+    assert not common.finished(tmp_path, refining)

@@ -39,12 +39,14 @@ def looking_around(n: int) -> np.ndarray:
     return np.stack(poses)
 
 
-def measured_points(poses: np.ndarray, size: int = 12) -> tuple[torch.Tensor, torch.Tensor]:
+def measured_points(
+    poses: np.ndarray, size: int = 12, focal: float = 0.8
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per pose, the ray origins, dirs and depths to the walls (sphere-traced on the exact SDF):
-    what a depth camera at the true pose measures."""
+    what a depth camera at the true pose measures (focal length ``focal · size`` pixels)."""
     rays = []
     for pose in torch.from_numpy(poses):
-        o, d = camera_rays(size, size, 0.8 * size, pose)
+        o, d = camera_rays(size, size, focal * size, pose)
         o, d = o.reshape(-1, 3), d.reshape(-1, 3)
         t = torch.zeros(len(o), dtype=o.dtype)
         for _ in range(60):
@@ -194,7 +196,11 @@ def test_the_window_silences_fine_levels_until_they_fade_in():
         (lambda: FastFieldConfig(refine_poses="frames+frame"),
          "model.refine_poses='frames+frame' is unknown for model.kind=hashgrid; valid: "
          "['none', 'frames']"),
-        (lambda: SDFConfig(pose_lr=-1.0), "model.pose_lr must be a finite number > 0"),
+        (lambda: FastFieldConfig(pose_lr=-1.0), "model.pose_lr must be a finite number > 0"),
+        (lambda: SDFConfig(pose_lr=0.0), "model.pose_lr must be a finite number > 0"),
+        (lambda: SDFConfig(pose_solver="lm"), "model.pose_solver='lm' is unknown"),
+        (lambda: SDFConfig(pose_solver="track", refine_poses="frames+frame"),
+         "model.pose_solver=track refines each frame's pose only"),
         (lambda: SDFConfig(pose_prior=float("nan")), "model.pose_prior must be a finite number"),
         (lambda: SDFConfig(robot_frame="yaw"), "model.robot_frame='yaw' is unknown"),
         (lambda: SDFConfig(frame_start=[[0, 0, 0]]), "model.frame_start must be null or one"),
@@ -283,7 +289,7 @@ def test_the_commands_of_docs_poses_compose_to_valid_configs():
     doc = Path(__file__).resolve().parents[2] / "docs" / "poses.md"
     lines = [x.split("#")[0] for x in doc.read_text().splitlines()
              if x.startswith("python -m ddnerf.train")]
-    assert len(lines) == 3
+    assert len(lines) == 4
     register()
     for line in lines:
         overrides = shlex.split(line)[3:]

@@ -58,17 +58,3 @@ class BagStream(FrameStream):
     def rounds_to_receive(self) -> int:
         """Rounds until the last frame has arrived: 1 + the largest arrival round."""
         return 1 + max((int(r[-1]) for r in self.arrive.values() if len(r)), default=0)
-
-    def received(self, k: int) -> int:
-        """Frames held in round k, over all segments."""
-        return sum(self._held(a, b, k) for a, b in self.segments)
-
-    def frames(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """(current frames, keyframes) held in round k: the F newest of each segment, and every
-        K-th (a segment's first frame arrives in round 0, so neither is ever empty)."""
-        current, keys = [], []
-        for a, b in self.segments:
-            end = a + self._held(a, b, k)
-            current.append(np.arange(max(a, end - self.per_round), end))
-            keys.append(np.arange(a, end, self.keyframe_every))
-        return np.concatenate(current), np.concatenate(keys)
