@@ -17,6 +17,16 @@ def _refuse(*args, **kwargs):
     raise RuntimeError("a unit test started a process; tests that do belong in tests/e2e/")
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _font_list() -> None:
+    """matplotlib lists the system's fonts on first use by running ``fc-list``: on a fresh
+    machine (no font cache yet) that would trip the guard below, so it is done before it."""
+    try:
+        import matplotlib.font_manager  # noqa: F401
+    except ImportError:
+        pass
+
+
 @pytest.fixture(autouse=True)
 def _no_processes(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(subprocess, "Popen", _refuse)
