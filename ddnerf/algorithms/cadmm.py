@@ -261,9 +261,9 @@ class CADMM(Algorithm):
         pair = robust.Pair(theta_i.detach().clone(), theta_j.detach().clone())
         memory = self.link_memory.setdefault(j, robust.LinkMemory())
         window = self.robust_settings.window
-        numbers = robust.measure(self.origin, pair, memory, self.layers, window)
+        numbers, cosine = robust.measure(self.origin, pair, memory, self.layers, window)
         test = robust.verdict(numbers, self.robust_settings)
-        memory.remember(pair, numbers["direction"], test, window)
+        memory.remember(pair, cosine, test, window)
         if test is None:  # the closest the messages used came to each limit
             for name, value in numbers.items():
                 if not math.isfinite(value):

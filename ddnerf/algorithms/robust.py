@@ -19,15 +19,19 @@ message of the link, the pair (Θ_i, Θ_j) is refused when
   an honest displacement but points away from it);
 - ``step``: ``ratio(|Δ_i|, |Δ_j|) > step`` for the change since the link's previous message
   (a replayed Θ does not move; noise drawn afresh moves far too much);
-- ``turn``: once the link has ``window`` used messages, ``cos(a_i, a_j)`` falls more than
-  ``turn`` below the smallest cosine of its last ``window`` used messages. Between honest
-  agents that cosine only rises once the first rounds are over (C-ADMM draws them together);
-  a lie that began late and moves a little every round (a reversed change from round r,
+- ``turn``: once the link has ``window`` cosines, ``cos(a_i, a_j)`` falls more than ``turn``
+  below the highest of the last ``window`` (the link's recent peak). Between honest agents
+  that cosine only rises once the first rounds are over (C-ADMM draws them together); a lie
+  that began late and moves a little every round (a reversed change from round r,
   ``2Θ_r − Θ``) keeps the size and the step of an honest Θ, but turns its displacement away
-  from the team's a little more every round. A message this test refused still joins the
-  cosines, so the floor follows it down by at most ``turn`` a round: a lie that keeps turning
-  is refused again, an honest link that a sudden change turned (a liar forgotten) is used
-  again once its cosine steadies, instead of being locked out for good.
+  from the team's a little more every round. Against the peak, what it turned over the
+  window adds up: a lie that turns by more than ``turn / window`` a round is refused, while
+  an honest cosine that falls once (a liar forgotten) passes if it fell by less than
+  ``turn``. A message this test refused still joins the cosines, so the peak follows it down:
+  a lie that keeps turning is refused again, an honest link that a sudden change turned is
+  used again once ``window`` rounds have passed and its cosine steadies, instead of being
+  locked out for good. (Against the smallest of the window instead, a lie turning by 0.004 a
+  round passed: only one round's fall counted.)
 
 ``ratio(x, y) = max(x, y) / min(x, y)``: 1 when both are zero (round 0: everyone sends Θ⁰), inf
 when one alone is. A refused message counts as a dropped link for the round, and C-ADMM forgets
@@ -70,9 +74,8 @@ class RobustSettings:
         size: the largest ratio of the two ends' displacements from Θ⁰.
         step: the largest ratio of their changes since the link's previous message.
         cos_min: the smallest cosine between the two ends' displacements.
-        turn: how far the cosine may fall below the smallest of the link's last ``window``
-            used messages.
-        window: how many used messages ``turn`` looks back over (and waits for).
+        turn: how far the cosine may fall below the highest of the link's last ``window``.
+        window: how many cosines ``turn`` looks back over (and waits for).
     """
 
     size: float = 3.0
@@ -129,7 +132,7 @@ def step_ratio(pair: Pair, earlier: Pair | None) -> float:
 @dataclass
 class LinkMemory:
     """What the screen remembers of one link: the previous message's pair (``last``) and the
-    cosines of the last ``window`` messages used."""
+    cosines of the last ``window`` messages used or turned."""
 
     last: Pair | None = None
     cosines: list[float] = field(default_factory=list)
@@ -144,12 +147,15 @@ class LinkMemory:
         """The memory ``state()`` described."""
         return cls(Pair(*state["last"]) if state["last"] else None, list(state["cosines"]))
 
-    def remember(self, pair: Pair, cosine: float, test: str | None, window: int) -> None:
+    def remember(
+        self, pair: Pair, cosine: float | None, test: str | None, window: int
+    ) -> None:
         """Takes a message's pair in after it was judged (``test``: the test that refused it,
-        or None), and its cosine if it was used or refused by ``turn`` alone: the floor then
-        follows a turned message down by at most ``turn`` a round."""
+        or None), and its cosine if it was used or refused by ``turn`` alone (the peak then
+        follows a turned message down) and is defined (None: a displacement was zero, as in
+        round 0, when everyone sends Θ⁰)."""
         self.last = pair
-        if test in (None, "turn"):
+        if cosine is not None and test in (None, "turn"):
             self.cosines = [*self.cosines, cosine][-window:]
 
 
@@ -159,11 +165,12 @@ def measure(
     memory: LinkMemory,
     layers: list[tuple[int, int]],
     window: int,
-) -> dict[str, float]:
-    """The screen's numbers for one pair: ``size`` (the larger of the whole vector's and the
-    worst layer's ratio), ``direction`` (the cosine), ``step`` (the ratio) and ``turn`` (how
-    far the cosine fell below the smallest of the last ``window`` used; -inf before there are
-    ``window``).
+) -> tuple[dict[str, float], float | None]:
+    """The screen's numbers for one pair, and the cosine the link remembers (None where a
+    displacement is zero): ``size`` (the larger of the whole vector's and the worst layer's
+    ratio), ``direction`` (the cosine; 1 where it is not defined), ``step`` (the ratio) and
+    ``turn`` (how far the cosine fell below the highest of the link's last ``window``; -inf
+    before there are ``window``).
 
     Args:
         origin: Θ⁰ [P], the team's shared starting point.
@@ -177,13 +184,15 @@ def measure(
     size = ratio(n_i, n_j)
     for start, stop in layers:
         size = max(size, ratio(float(a_i[start:stop].norm()), float(a_j[start:stop].norm())))
-    cos = float(torch.dot(a_i, a_j)) / (n_i * n_j) if n_i > 0.0 and n_j > 0.0 else 1.0
-    return {
+    cos = float(torch.dot(a_i, a_j)) / (n_i * n_j) if n_i > 0.0 and n_j > 0.0 else None
+    direction = 1.0 if cos is None else cos
+    numbers = {
         "size": size,
-        "direction": cos,
+        "direction": direction,
         "step": step_ratio(pair, memory.last),
-        "turn": min(memory.cosines) - cos if len(memory.cosines) >= window else -math.inf,
+        "turn": max(memory.cosines) - direction if len(memory.cosines) >= window else -math.inf,
     }
+    return numbers, cos
 
 
 def verdict(numbers: dict[str, float], settings: RobustSettings) -> str | None:

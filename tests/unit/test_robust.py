@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import quadratic
@@ -75,7 +77,7 @@ def test_bad_robust_settings_are_refused_naming_the_field():
 def verdict(origin, own, theirs, memory=None, layers=()):
     """The screen's verdict on one pair, with the default limits."""
     pair = rb.Pair(torch.tensor(own), torch.tensor(theirs))
-    numbers = rb.measure(origin, pair, memory or rb.LinkMemory(), list(layers), window=5)
+    numbers, _ = rb.measure(origin, pair, memory or rb.LinkMemory(), list(layers), window=5)
     return rb.verdict(numbers, rb.RobustSettings())
 
 
@@ -97,11 +99,12 @@ def test_the_screen_by_hand():
     far = rb.Pair(half.own, torch.tensor([-1.0, -1.0, 0.0, 0.0]))
     assert verdict(o, me, [1.0, 1.0, 0.0, 0.0], rb.LinkMemory(last=far)) == "step"  # 4x my step
     assert verdict(o, [0.0] * 4, [0.0] * 4) is None  # round 0: everyone sends Θ⁰
-    # the cosine fell 0.03 below the smallest of the last 5 used (0.95 here: cos 0.92)
-    turned = rb.LinkMemory(cosines=[0.95, 0.96, 0.97, 0.98, 0.99])
+    # against the highest of the last 5 cosines: cos 0.970 is 0.015 below 0.985, 0.025 below
+    # 0.995 (however low the others are)
+    turned = rb.LinkMemory(cosines=[0.95, 0.96, 0.97, 0.98, 0.985])
     tilted = [1.0, 1.0, 0.0, 0.0], [1.0, 0.6, 0.0, 0.0]  # cos 0.970
     assert verdict(o, *tilted, turned) is None
-    turned.cosines = [0.995, 0.996, 0.997, 0.998, 0.999]
+    turned.cosines = [0.90, 0.91, 0.92, 0.93, 0.995]
     assert verdict(o, *tilted, turned) == "turn"
     turned.cosines = turned.cosines[1:]  # fewer than 5: not armed yet
     assert verdict(o, *tilted, turned) is None
@@ -116,8 +119,37 @@ def test_a_link_remembers_its_last_pair_and_the_cosines_it_used_or_turned():
         assert int(memory.last.own[0]) == k
     # used (k % 4 == 0) and turned (k % 4 == 2) messages join, the last 4
     assert memory.cosines == pytest.approx([0.54, 0.56, 0.58, 0.60])
+    memory.remember(pair, None, None, window=4)  # a zero displacement: no cosine to keep
+    assert memory.cosines == pytest.approx([0.54, 0.56, 0.58, 0.60])
     back = rb.LinkMemory.of_state(memory.state())
     assert torch.equal(back.last.theirs, memory.last.theirs) and back.cosines == memory.cosines
+
+
+def judged(cosines: list[float]) -> list[str | None]:
+    """The verdict on each of a link's messages in turn, the two ends' displacements at the
+    given cosines (Θ⁰ = 0, unit length, in a plane: nothing but ``turn`` can fail)."""
+    memory, verdicts = rb.LinkMemory(), []
+    for c in cosines:
+        own = torch.tensor([1.0, 0.0], dtype=torch.float64)
+        theirs = torch.tensor([c, math.sqrt(1.0 - c * c)], dtype=torch.float64)
+        pair = rb.Pair(own, theirs)
+        numbers, cosine = rb.measure(torch.zeros(2), pair, memory, [], window=5)
+        numbers["step"] = 1.0  # the test is turn's alone
+        verdicts.append(rb.verdict(numbers, rb.RobustSettings()))
+        memory.remember(pair, cosine, verdicts[-1], window=5)
+    return verdicts
+
+
+def test_a_lie_that_keeps_turning_is_refused_and_a_link_turned_once_is_not_locked_out():
+    honest = [0.70 + 0.02 * k for k in range(10)]  # rising to 0.88, as C-ADMM draws agents in
+    # a reversed change from round 10: 0.006 a round, too slow for one round's fall to show
+    lie = judged(honest + [0.88 - 0.006 * k for k in range(1, 21)])
+    assert lie[:12] == [None] * 12 and all(v == "turn" for v in lie[14:]), lie
+    # an honest cosine that falls once by 0.015 and steadies is always used
+    assert judged(honest + [0.865] * 10) == [None] * 20
+    # one that falls once by 0.03 is refused for at most the window, then used again
+    once = judged(honest + [0.85] * 10)
+    assert once[10:15].count("turn") <= 5 and once[15:] == [None] * 5, once
 
 
 def test_the_screen_is_the_same_at_both_ends():
@@ -132,8 +164,8 @@ def test_the_screen_is_the_same_at_both_ends():
         at_i = rb.LinkMemory(last=rb.Pair(la, lb), cosines=cosines)
         at_j = rb.LinkMemory(last=rb.Pair(lb, la), cosines=cosines)
         for layers in ([], [(0, 32)]):
-            mine = rb.measure(origin, rb.Pair(a, b), at_i, layers, window=5)
-            theirs = rb.measure(origin, rb.Pair(b, a), at_j, layers, window=5)
+            mine, _ = rb.measure(origin, rb.Pair(a, b), at_i, layers, window=5)
+            theirs, _ = rb.measure(origin, rb.Pair(b, a), at_j, layers, window=5)
             assert mine == theirs  # bit for bit
             assert rb.verdict(mine, rb.RobustSettings()) == rb.verdict(theirs, rb.RobustSettings())
 
