@@ -143,6 +143,8 @@ def summary(res: dict) -> dict:
     fscores = {a["rank"]: (a.get("mesh") or {}).get("fscore") for a in honest}
     return {
         "psnr": statistics.mean(a["psnr"] for a in honest),
+        "per_rank": {a["rank"]: a["psnr"] for a in res["per_agent"]},
+        "honest": [a["rank"] for a in honest],
         "fscore": {r: f for r, f in fscores.items() if f is not None},  # per rank, %
         "refused": sum(1 for _, j, _ in refusals if j in liars),
         "sent": sent,
@@ -157,13 +159,32 @@ def cell(values: list[float]) -> str:
 
 
 def deltas(by: dict, stem: str, seeds: list[int], tag: str, rule: str = "auto") -> list[float]:
-    """Δ PSNR of job ``{stem}-s{seed}-{tag}-{rule}`` against the clean run without the defence,
-    for each seed that has both."""
+    """Δ PSNR of job ``{stem}-s{seed}-{tag}-{rule}``'s honest agents against the same agents in
+    the clean run without the defence, for each seed that has both."""
     out = []
     for s in seeds:
         ref, job = by.get(f"{stem}-s{s}-clean-none"), by.get(f"{stem}-s{s}-{tag}-{rule}")
         if ref and job:
-            out.append(job["psnr"] - ref["psnr"])
+            ranks = [r for r in job["per_rank"] if r in job["honest"]]
+            out.append(statistics.mean(job["per_rank"][r] - ref["per_rank"][r] for r in ranks))
+    return out
+
+
+def beyond_floor(by: dict, stem: str, seeds: list[int], args) -> list[tuple[float, str]]:
+    """Each attack cell's Δ below the floor of its seed and start round: the scale attack from
+    the same round, where the honest agents refused every one of its lies (they then trained
+    without the liars' data from that round on). (Δ, job) for each cell that has a floor."""
+    out = []
+    for s in seeds:
+        for r in args.starts:
+            floor = by.get(f"{stem}-s{s}-scale{r}-auto")
+            if not floor or floor["refused"] != floor["sent"]:
+                continue
+            for a in args.attacks:
+                job = by.get(f"{stem}-s{s}-{a}{r}-auto")
+                if job:
+                    d = deltas(by, stem, [s], f"{a}{r}")[0] - deltas(by, stem, [s], f"scale{r}")[0]
+                    out.append((d, f"{a} from round {r}, seed {s}"))
     return out
 
 
@@ -222,10 +243,15 @@ def radiance_tables(by: dict, args) -> tuple[list[str], list[str]]:
             lines += table
             if every:
                 w, c = min(every), min(clean) if clean else math.nan
+                below = min(beyond_floor(by, stem, seeds, args), default=None)
+                floor = (
+                    f"; below the floor of its seed and round (the scale attack, every lie "
+                    f"refused) by {-below[0]:.2f} dB at the worst ({below[1]})" if below else ""
+                )
                 goals.append(
                     f"- {f}, {g}: worst cell {w:+.2f} dB (goal ≥ −0.50: "
-                    f"{'met' if w >= -0.5 else 'NOT met'}); the defence without an attack "
-                    f"{c:+.2f} dB at the worst seed (goal ≥ −0.10: "
+                    f"{'met' if w >= -0.5 else 'NOT met'}){floor}; the defence without an "
+                    f"attack {c:+.2f} dB at the worst seed (goal ≥ −0.10: "
                     f"{'met' if c >= -0.1 else 'NOT met'})."
                 )
     return lines, goals

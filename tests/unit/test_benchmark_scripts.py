@@ -107,3 +107,31 @@ def test_pose_settings_of_a_run_that_refines_no_pose_do_not_rerun_it(tmp_path, m
     config["model"]["pose_lr"] *= 3
     (tmp_path / "results.json").write_text(json.dumps({"config": config}))
     assert not common.finished(tmp_path, refining)
+
+
+def test_the_trust_report_compares_the_same_agents_and_finds_the_floor(monkeypatch):
+    """byzantine.py: a cell's Δ is its honest agents against the same agents of the clean run
+    (not against the whole clean team), and a cell below its floor (the scale attack from the
+    same round, every lie refused) says by how much."""
+    import types
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))
+    byzantine = importlib.import_module("byzantine")
+
+    def job(psnr: dict, refused=0, sent=0):
+        return {"per_rank": psnr, "honest": [r for r in psnr if r != 1], "refused": refused,
+                "sent": sent}
+
+    by = {
+        "f-g-s0-clean-none": job({0: 20.0, 1: 26.0, 2: 22.0}),
+        "f-g-s0-scale3-auto": job({0: 19.5, 1: 0.0, 2: 21.7}, refused=10, sent=10),
+        "f-g-s0-sign3-auto": job({0: 19.0, 1: 0.0, 2: 21.0}, refused=4, sent=10),
+    }
+    by["f-g-s0-clean-none"]["honest"] = [0, 1, 2]
+    assert byzantine.deltas(by, "f-g", [0], "scale3") == pytest.approx([-0.4])
+    args = types.SimpleNamespace(starts=[3], attacks=["scale", "sign"])
+    below = dict((name, d) for d, name in byzantine.beyond_floor(by, "f-g", [0], args))
+    assert below == pytest.approx({"scale from round 3, seed 0": 0.0,
+                                   "sign from round 3, seed 0": -0.6})
+    by["f-g-s0-scale3-auto"]["refused"] = 9  # a lie used: no floor to read against
+    assert byzantine.beyond_floor(by, "f-g", [0], args) == []
