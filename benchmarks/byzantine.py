@@ -165,7 +165,7 @@ def deltas(by: dict, stem: str, seeds: list[int], tag: str, rule: str = "auto") 
     for s in seeds:
         ref, job = by.get(f"{stem}-s{s}-clean-none"), by.get(f"{stem}-s{s}-{tag}-{rule}")
         if ref and job:
-            ranks = [r for r in job["per_rank"] if r in job["honest"]]
+            ranks = job["honest"]
             out.append(statistics.mean(job["per_rank"][r] - ref["per_rank"][r] for r in ranks))
     return out
 
@@ -180,10 +180,10 @@ def beyond_floor(by: dict, stem: str, seeds: list[int], args) -> list[tuple[floa
             floor = by.get(f"{stem}-s{s}-scale{r}-auto")
             if not floor or floor["refused"] != floor["sent"]:
                 continue
+            base = deltas(by, stem, [s], f"scale{r}")[0]
             for a in args.attacks:
-                job = by.get(f"{stem}-s{s}-{a}{r}-auto")
-                if job:
-                    d = deltas(by, stem, [s], f"{a}{r}")[0] - deltas(by, stem, [s], f"scale{r}")[0]
+                if f"{stem}-s{s}-{a}{r}-auto" in by:
+                    d = deltas(by, stem, [s], f"{a}{r}")[0] - base
                     out.append((d, f"{a} from round {r}, seed {s}"))
     return out
 
