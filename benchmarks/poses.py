@@ -80,13 +80,17 @@ LEGO += ["dataset.downscale=2", "train.rounds=200"]  # 100 x 100, as benchmarks/
 PERTURBED = ["dataset.pose_noise_deg=3", "dataset.pose_noise_shift=0.05"]
 
 
-def mapping_jobs(seeds: list[int], conditions: list[str], basin: bool) -> list[tuple[str, list]]:
+def mapping_jobs(
+    seeds: list[int], conditions: list[str], basin: bool, modes: list[str] | None = None
+) -> list[tuple[str, list]]:
     jobs = []
     for s in seeds:
         scene = [f"dataset.scene_seed={s}", f"seed={s}"]
         for c in conditions:
             refine = REFINE["frame" if c.startswith("offset") else "frames"]
             for mode, extra in MODES.items():
+                if modes is not None and mode not in modes:
+                    continue
                 if mode == "track" and c.startswith("offset"):
                     continue  # tracking learns no robot's frame (model.pose_solver's doc)
                 poses = [] if extra is None else [*refine, *extra]
@@ -137,7 +141,7 @@ def errors(rows: list[dict], which: str, key: str) -> str:
     return cell([r[which][key] for r in rows if which in r], "{:.2f}", max)
 
 
-def write_report(done, commands, missing, jobs, invocation, here) -> None:
+def write_report(done, commands, missing, jobs, invocation, here, out=RESULTS) -> None:
     by_name = {jobs[i][0]: res for i, res in done}
     lines = [
         "# Real robots' poses: drift, frame offsets and pose refinement",
@@ -165,7 +169,7 @@ def write_report(done, commands, missing, jobs, invocation, here) -> None:
     if lego:
         lines += radiance_table(lego)
     lines += report_tail(missing, invocation, commands)
-    write_text(RESULTS, "\n".join(lines) + "\n")
+    write_text(out, "\n".join(lines) + "\n")
 
 
 def mapping_tables(by_name: dict, seeds: list[str]) -> list[str]:
@@ -277,11 +281,14 @@ def main() -> None:
     parser.add_argument("--no-mapping", action="store_true", help="only the lego jobs")
     parser.add_argument("--data", type=Path, default=None, help="folder with nerf_synthetic/")
     parser.add_argument("--reuse", action="store_true", help="reuse finished runs")
+    parser.add_argument("--modes", default=",".join(MODES), help="comma-separated poses modes")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="the report's file")
     parser.add_argument("--report", action="store_true", help="start no job: report what ran")
     args = parser.parse_args()
     conditions = names_of(args.conditions, CONDITIONS, "condition")
+    modes = names_of(args.modes, MODES, "mode")
     seeds = seeds_of(args.seeds)
-    jobs = [] if args.no_mapping else mapping_jobs(seeds, conditions, args.basin)
+    jobs = [] if args.no_mapping else mapping_jobs(seeds, conditions, args.basin, modes)
     if args.radiance or args.no_mapping:
         data = args.data or default_data_root()
         if not (data / "nerf_synthetic" / "lego").is_dir():
@@ -292,10 +299,10 @@ def main() -> None:
     here = machine()
 
     def write(done, commands, missing):
-        write_report(done, commands, missing, jobs, invocation.strip(), here)
+        write_report(done, commands, missing, jobs, invocation.strip(), here, args.out)
 
     run_all(jobs, RUNS, write, reuse=args.reuse, report_only=args.report)
-    print(f"report: {RESULTS}")
+    print(f"report: {args.out}")
 
 
 if __name__ == "__main__":

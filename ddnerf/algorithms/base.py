@@ -129,7 +129,8 @@ def layer_norms(grad: torch.Tensor, spans: dict[str, list[tuple[int, int]]]) -> 
 
 
 class LocalVariables(Protocol):
-    """What ``Algorithm.local`` must offer: its own optimiser's two calls."""
+    """What ``Algorithm.local`` must offer: its own optimiser's two calls (and, optionally,
+    ``heard(k, fields)``: the neighbours' weights used in round k, ``Algorithm.tell_local``)."""
 
     def zero_grad(self) -> None: ...
 
@@ -284,6 +285,14 @@ class Algorithm:
 
     def communicate(self, k: int) -> None:
         """Exchange with neighbours and update algorithm state for round k (default: nothing)."""
+
+    def tell_local(self, k: int, used: dict[int, torch.Tensor]) -> None:
+        """Hands the neighbours' weights used in round k ({rank: Θ_j [P]}, as decoded) to the
+        agent's own variables, where they take them (a robot registering its frame against its
+        neighbours' maps, ``tasks.register``). Nothing is sent."""
+        heard = getattr(self.local, "heard", None)
+        if heard is not None and used:
+            heard(k, used)
 
     def adjust_grad(self, grad: torch.Tensor) -> None:
         """Turns the data gradient [P] into the step direction, in place (default: as is)."""

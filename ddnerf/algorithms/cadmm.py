@@ -226,6 +226,7 @@ class CADMM(Algorithm):
         received = self.heard(k, self.flat.data.detach().clone())
         if received is None:
             return
+        used: dict[int, torch.Tensor] = {}
         for j, theta_j in received.items():
             # Θ_i as j decoded it: both ends build the link's dual from the same pair, so
             # p_ij = −p_ji holds under a lossy codec and one-round-old weights too
@@ -239,6 +240,8 @@ class CADMM(Algorithm):
             p_ij = self.link_duals.get(j, torch.zeros_like(theta_i))
             self.link_duals[j] = dual_update(p_ij, theta_i, theta_j, 1, self.rho)
             self.link_anchors[j] = 0.5 * (theta_i + theta_j)
+            used[j] = theta_j
+        self.tell_local(received.round, used)
         self.degree = len(self.link_duals)
         if self.degree:
             self.dual = torch.stack(list(self.link_duals.values())).sum(0)

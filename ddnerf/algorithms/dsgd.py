@@ -78,4 +78,5 @@ class DSGD(Algorithm):
         heard = self.heard(k, theta.detach())
         if heard:
             row = self.mixing_row(heard.round, heard)  # the round they were sent in (comm.overlap)
+            self.tell_local(heard.round, dict(heard))
             theta.copy_(mix(theta.detach(), heard, row, self.exchange.rank))

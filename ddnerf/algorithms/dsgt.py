@@ -55,6 +55,7 @@ class DSGT(DSGD):
         if not heard:
             return
         row, rank = self.mixing_row(heard.round, heard), self.exchange.rank
+        self.tell_local(heard.round, {j: b[:p] for j, b in heard.items()})
         self.flat.data.copy_(
             mix(self.flat.data.detach(), {j: b[:p] for j, b in heard.items()}, row, rank)
         )

@@ -31,6 +31,7 @@ from ddnerf.faults import Faults
 from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
 from ddnerf.tasks.base import LossFn, Partition, Task
 from ddnerf.tasks.refine import robot_refiner, true_posed
+from ddnerf.tasks.register import FrameRegistration
 from ddnerf.tasks.track import Tracker
 
 log = logging.getLogger("ddnerf")
@@ -100,6 +101,9 @@ class MappingTask(Task):
         self.tracker: Tracker | None = None
         """The Gauss–Newton tracking of the refined poses (``model.pose_solver=track``), once
         the loss is made; None: no refinement, or Adam's steps with the field's."""
+        self.registration: FrameRegistration | None = None
+        """A team robot's frame registered against its neighbours' maps
+        (``refine_poses=frames+frame``), once the loss is made."""
         if cfg.model.refine_poses != "none":
             held = list(range(len(parts))) if self.server else [self.rank]
             self.refiner = robot_refiner(cfg, views, self.segments, held, len(parts), self.rounds)
@@ -132,8 +136,10 @@ class MappingTask(Task):
 
     @property
     def local_variables(self):
-        """The tracker when the poses are tracked, else the refiner (or None)."""
-        return self.tracker if self.tracker is not None else self.refiner
+        """The tracker when the poses are tracked, else the refiner (or None); wrapped in the
+        frame's registration where a team robot learns its frame."""
+        inner = self.tracker if self.tracker is not None else self.refiner
+        return self.registration if self.registration is not None else inner
 
     def loss_fn(self, model, views: Views, gen: torch.Generator, faults: Faults) -> LossFn:
         """Each call draws ``train.batch_rays`` measured rays from the frames the stream holds
@@ -148,6 +154,13 @@ class MappingTask(Task):
         if tracked:  # the poses take their own steps (tasks.track): the loss holds them still
             self.tracker = Tracker(refiner, field, batcher, stream)
             self.tracker.arrive(stream.round)
+        if refiner is not None and refiner.registered:
+            inner = self.tracker if tracked else refiner
+            truth = views.true_poses
+            first = None if truth is None else truth[self.segments[0][0]].astype(np.float64)
+            self.registration = FrameRegistration(
+                inner, refiner, model, field, batcher, stream, first
+            )
 
         def loss() -> torch.Tensor:
             if stream.online:
@@ -213,6 +226,8 @@ class MappingTask(Task):
         if self.refiner is not None:
             scores |= self.pose_results(run_dir)
             scores["own_depth_residual_cm"] = residual = own_residual(field, cfg.model, self)
+            if self.registration is not None:
+                scores["registration"] = self.registration.outputs()
             if residual > 100 * RESIDUAL_WARNING * cfg.model.truncation:
                 log.warning(
                     "agent %d: its poses did not converge: the map misses its own frames' depth "

@@ -65,6 +65,8 @@ class PoseRefiner(nn.Module):
         frame_kind: ``RobotFrame``'s kind.
         starts: per trajectory, F_s's starting guess [4, 4] (None: the identity).
         prior: the odometry prior's weight per metre (0: none).
+        registered: the learned frames move by ``tasks.register``'s steps against the
+            neighbours' maps, not by Adam (which steps the corrections alone then).
     """
 
     def __init__(
@@ -78,6 +80,7 @@ class PoseRefiner(nn.Module):
         frame_kind: str = "se3",
         starts: Sequence[np.ndarray | None] | None = None,
         prior: float = 0.0,
+        registered: bool = False,
     ) -> None:
         super().__init__()
         given_t = torch.from_numpy(np.ascontiguousarray(given, dtype=np.float32))
@@ -99,7 +102,9 @@ class PoseRefiner(nn.Module):
         self.segments = [(int(a), int(b)) for a, b in segments]
         self.prior_weight = float(prior)
         self.lr, self.total_steps, self.steps = lr, max(int(total_steps), 1), 0
-        self.optimizer = None if lr is None else torch.optim.Adam(self.parameters(), lr=lr)
+        self.registered = bool(registered)
+        stepped = self.corrections.parameters() if registered else self.parameters()
+        self.optimizer = None if lr is None else torch.optim.Adam(list(stepped), lr=lr)
 
     @property
     def progress(self) -> float:
@@ -200,8 +205,9 @@ def robot_refiner(
     """The refiner of an agent holding the trajectories ``held`` (of ``trajectories``) as
     ``segments`` of its ``views``: each trajectory's first correction fixed, its frame learned
     with ``refine_poses=frames+frame`` unless it is trajectory 0 (the team's frame) or the
-    agent trains alone (nobody to place it against). Raises ValueError (one line) when
-    ``model.frame_start`` does not give one guess per trajectory."""
+    agent trains alone (nobody to place it against): a team robot's by registration against
+    its neighbours' maps (``tasks.register``), the server's by Adam with its field. Raises
+    ValueError (one line) when ``model.frame_start`` does not give one guess per trajectory."""
     m = cfg.model
     guesses = m.frame_start
     if guesses is not None and len(guesses) != trajectories:
@@ -215,7 +221,7 @@ def robot_refiner(
     lr = m.pose_lr if m.pose_solver == "joint" else None  # else tasks.track steps them
     return PoseRefiner(
         views.poses, segments, rounds * cfg.algorithm.primal_steps, lr, "first", learn,
-        m.robot_frame, starts, m.pose_prior,
+        m.robot_frame, starts, m.pose_prior, registered=cfg.role is Role.TEAM and any(learn),
     )
 
 
