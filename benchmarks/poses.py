@@ -86,6 +86,8 @@ def mapping_jobs(
     jobs = []
     for s in seeds:
         scene = [f"dataset.scene_seed={s}", f"seed={s}"]
+        if "exact" not in conditions:  # the reference of every F-point delta
+            jobs.append((f"s{s}_exact_none", [*MAPPING, *scene]))
         for c in conditions:
             refine = REFINE["frame" if c.startswith("offset") else "frames"]
             for mode, extra in MODES.items():
