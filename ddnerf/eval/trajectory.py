@@ -119,6 +119,37 @@ def plot_trajectories(poses_dir: Path, agents: int, out_path: Path) -> None:
     plt.close(fig)
 
 
+def plot_registration(per_agent: list[dict[str, Any]], out_path: Path) -> None:
+    """``registration.png``: per round, each registering robot's median residual against its
+    neighbours' maps (cm) and, where the truth is known, its frame's error (cm and degrees),
+    from results.json's ``registration`` (``tasks.register``); nothing when no robot
+    registered."""
+    rows = [(a["rank"], a["registration"]["rounds"]) for a in per_agent
+            if a.get("registration", {}).get("rounds")]
+    if not rows:
+        return
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    known = any(f["error_cm"] is not None for _, fits in rows for f in fits)
+    panels = [("residual_cm", "median residual vs neighbours' maps, cm")]
+    if known:
+        panels += [("error_cm", "frame error, cm"), ("error_deg", "frame error, °")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), squeeze=False)
+    for ax, (key, title) in zip(axes[0], panels):
+        for rank, fits in rows:
+            ax.plot([f["round"] for f in fits], [f[key] for f in fits], label=f"agent {rank}")
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("round")
+        ax.set_yscale("log")
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    write_figure(out_path, fig, dpi=110)
+    plt.close(fig)
+
+
 def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x))))
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from ddnerf.data.stream import FrameStream, RGBDBatcher
 from ddnerf.eval import mapping
 from ddnerf.eval.evaluate import save_images
 from ddnerf.eval.report import mean_of
+from ddnerf.eval.trajectory import plot_registration
 from ddnerf.faults import Faults
 from ddnerf.rendering.sdf import RGBDLossWeights, depth_guided_samples, rgbd_losses, total_loss
 from ddnerf.tasks.base import LossFn, Partition, Task
@@ -227,7 +229,16 @@ class MappingTask(Task):
             scores |= self.pose_results(run_dir)
             scores["own_depth_residual_cm"] = residual = own_residual(field, cfg.model, self)
             if self.registration is not None:
-                scores["registration"] = self.registration.outputs()
+                scores["registration"] = fits = self.registration.outputs()
+                last = fits["rounds"][-1]["residual_cm"] if fits["rounds"] else math.inf
+                if not last <= 100 * RESIDUAL_WARNING * cfg.model.truncation:
+                    log.warning(
+                        "agent %d: its frame did not register: its depth misses its neighbours' "
+                        "maps by %.1f cm (median, last round, > %.0f %% of the truncation); its "
+                        "frame may lie outside the basin (docs/poses.md): give a closer "
+                        "model.frame_start",
+                        rank, last, 100 * RESIDUAL_WARNING,
+                    )
             if residual > 100 * RESIDUAL_WARNING * cfg.model.truncation:
                 log.warning(
                     "agent %d: its poses did not converge: the map misses its own frames' depth "
@@ -255,6 +266,7 @@ class MappingTask(Task):
         if gt_path is None:
             summary["mesh_metrics"] = "unavailable: no ground-truth mesh (set dataset.gt_mesh=PATH)"
         mapping.overview_figure(run_dir / "meshes", len(per_agent), run_dir / "meshes.png")
+        plot_registration(per_agent, run_dir / "registration.png")
         return {"mapping": summary}
 
     def report(self, results: dict[str, Any]) -> list[str]:

@@ -129,6 +129,46 @@ def compose_step(frame: RobotFrame, delta: Tensor) -> None:
         frame.xi.copy_(new)
 
 
+def registration_terms(
+    distance: Callable[[Tensor], Tensor],
+    origins: Tensor,
+    dirs: Tensor,
+    depth: Tensor,
+    pivot: Tensor,
+    kind: str,
+    up: Tensor,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The normal equations ``(H [P, P], g [P])`` of a frame's step against one map, and the
+    residuals [M'] of the rays [M] (origins, directions, measured depths) that met its surface.
+
+    Each ray meets the map at q (``surface_crossings``); its measured point x = o + D d gives
+    the point-to-plane residual ``r = n · (x − q)``, n the map's unit normal at q; Huber's
+    weights; the Jacobian ``frame_jacobians(x − pivot, n)``.
+    """
+    size = 6 if kind == "se3" else 4
+    t, found = surface_crossings(distance, origins, dirs, depth)
+    if not bool(found.any()):
+        return torch.zeros(size, size), torch.zeros(size), depth.new_zeros(0)
+    o, d, t, measured = origins[found], dirs[found], t[found], depth[found]
+    q = (o + t[:, None] * d).requires_grad_(True)
+    with torch.enable_grad():
+        (grad,) = torch.autograd.grad(distance(q).sum(), q)
+    n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    x = o + measured[:, None] * d
+    r = (n * (x - q.detach())).sum(-1)
+    jac = frame_jacobians(x - pivot.to(x.dtype), n, kind, up)
+    group = torch.zeros(len(r), dtype=torch.int64)
+    h, g, _ = normal_equations(jac, r, huber_weights(r), group, 1)
+    return h[0], g[0], r
+
+
+def frame_step(h: Tensor, g: Tensor, points: int, kind: str) -> Tensor:
+    """The damped Gauss–Newton step δ [P] of ``(H, g)`` within the trust region (``trust``);
+    zero below ``MIN_POINTS`` points."""
+    delta = damped_steps(h[None], g[None], torch.tensor([float(points)]), MIN_POINTS)[0]
+    return trust(delta, kind)
+
+
 def trust(delta: Tensor, kind: str) -> Tensor:
     """δ scaled as a whole into ``MAX_STEP`` (its rotation: |ω|, or |ψ|)."""
     rotation = delta[:3].norm() if kind == "se3" else delta[:1].abs().sum()
@@ -227,8 +267,7 @@ class FrameRegistration:
             h, g, points, residual = self._normal_equations(batch, fields)
             if points < MIN_POINTS:
                 break
-            delta = damped_steps(h[None], g[None], torch.tensor([float(points)]), MIN_POINTS)[0]
-            compose_step(self.frame, trust(delta, self.frame.kind))
+            compose_step(self.frame, frame_step(h, g, points, self.frame.kind))
         moved = self.frame.transform().detach() @ torch.linalg.inv(before)
         angle = math.degrees(float(se3_log(moved[None])[0, :3].norm()))
         fit = RoundFit(k, int(points), 100 * residual, 100 * float(moved[:3, 3].norm()), angle)
@@ -244,32 +283,20 @@ class FrameRegistration:
         rays at the current poses."""
         with torch.no_grad():
             origins, dirs = self.refiner.move(batch.origins, batch.dirs, batch.frame)
-        pivot = self.frame.pivot.to(origins.dtype)
-        size = 6 if self.frame.kind == "se3" else 4
-        h, g = torch.zeros(size, size), torch.zeros(size)
-        count, residuals = 0, []
+        frame = self.frame
+        size = 6 if frame.kind == "se3" else 4
+        h, g, residuals = torch.zeros(size, size), torch.zeros(size), []
         for theta in fields.values():
             with torch.no_grad():
                 self.scratch_flat.data.copy_(theta)
-            distance = self.scratch_field.distance
-            depth, found = surface_crossings(distance, origins, dirs, batch.depth)
-            if not bool(found.any()):
-                continue
-            o, d, t, meas = origins[found], dirs[found], depth[found], batch.depth[found]
-            q = (o + t[:, None] * d).requires_grad_(True)
-            with torch.enable_grad():
-                (grad,) = torch.autograd.grad(distance(q).sum(), q)
-            n = grad / grad.norm(dim=-1, keepdim=True).clamp_min(1e-9)
-            x = o + meas[:, None] * d
-            r = (n * (x - q.detach())).sum(-1)
-            jac = frame_jacobians(x - pivot, n, self.frame.kind, self.frame.up)
-            group = torch.zeros(len(r), dtype=torch.int64)
-            hj, gj, _ = normal_equations(jac, r, huber_weights(r), group, 1)
-            h, g = h + hj[0], g + gj[0]
-            count += len(r)
+            hj, gj, r = registration_terms(
+                self.scratch_field.distance, origins, dirs, batch.depth, frame.pivot,
+                frame.kind, frame.up,
+            )
+            h, g = h + hj, g + gj
             residuals.append(r.abs())
-        median = float(torch.cat(residuals).median()) if residuals else math.nan
-        return h, g, count, median
+        r = torch.cat(residuals)
+        return h, g, len(r), float(r.median()) if len(r) else math.nan
 
     def outputs(self) -> dict:
         """results.json's ``registration`` of this agent: ``rounds``, one ``RoundFit`` (as a

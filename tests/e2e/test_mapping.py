@@ -87,6 +87,11 @@ def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(
     if mode == "frames":
         assert "frame_error" not in robot1
         return
+    assert "registration" not in robot0  # nobody to register against: the team's frame
+    fits = robot1["registration"]["rounds"]
+    assert [f["round"] for f in fits] == [1, 2]  # each round heard, from the first trained
+    assert all(f["error_cm"] is not None for f in fits)  # the generated room knows the truth
+    assert (run_dir / "registration.png").stat().st_size > 0
     (frame,) = robot1["frame_error"]
     start = 100 * np.linalg.norm(saved["given"][0, :3, 3] - saved["true"][0, :3, 3])
     assert frame["given"]["translation_cm"] == pytest.approx(start) and start > 4  # the offset

@@ -176,10 +176,30 @@ DIM, NOISE, LIAR = 64, 0.3, 3
 agent measuring one scene (``quadratic.make_agent``)."""
 
 
+class Listener:
+    """Local variables that record which neighbours' weights they were handed each round."""
+
+    def __init__(self) -> None:
+        self.rounds: list[tuple[int, list[int]]] = []
+
+    def zero_grad(self) -> None: ...
+
+    def step(self) -> None: ...
+
+    def heard(self, k: int, fields: dict) -> None:
+        self.rounds.append((k, sorted(fields)))
+
+
 def attacked(attack: str | None, rule: str, start: int = 0, alone: bool = False) -> list:
     """Each agent's Θ after 60 rounds and the messages it refused; agent 3 lies from
     ``start``. ``alone``: the three honest agents without agent 3 (the best a defence can do)."""
-    n, rounds = 4, 60
+    out = team(attack, rule, start, 60, LIAR if alone else 4)
+    return [(thetas[-1], refused) for thetas, refused, _ in out]
+
+
+def team(attack: str | None, rule: str, start: int, rounds: int, n: int = 4) -> list:
+    """Each agent's Θ per round, the messages it refused and, per round, the neighbours whose
+    weights its own variables were handed (``Listener``); agent 3 lies from ``start``."""
     cfg = CADMMConfig(**ALGO, robust=rule)
     fault = FaultConfig(rank=LIAR, byzantine=attack, byzantine_round=start if attack else None)
 
@@ -190,10 +210,10 @@ def attacked(attack: str | None, rule: str, start: int = 0, alone: bool = False)
         algo = quadratic.make_agent(
             ex.rank, n, ex, cfg, rounds, scene=True, noise=NOISE, dim=DIM
         )
-        return quadratic.trajectory(algo, rounds)[-1], algo.links_refused
+        algo.local = listener = Listener()
+        return quadratic.trajectory(algo, rounds), algo.links_refused, listener.rounds
 
-    graph = build_graph(TopologyConfig(name="complete"), LIAR if alone else n)
-    return LoopbackHub(graph).run(agent)
+    return LoopbackHub(build_graph(TopologyConfig(name="complete"), n)).run(agent)
 
 
 def test_without_an_attack_the_defence_changes_nothing():
@@ -229,3 +249,18 @@ def test_without_the_defence_a_liar_ruins_the_honest_agents():
     for attack in BYZANTINE:
         for theta, _ in attacked(attack, "none")[:LIAR]:
             assert not np.linalg.norm(theta - optimum) < 1.0, attack
+
+
+
+def test_an_agents_own_variables_hear_only_the_messages_it_used():
+    """A robot registers its frame against the weights C-ADMM used (``Algorithm.tell_local``):
+    the liar's refused messages never reach it; without the defence every message does."""
+    n, rounds = 4, 12
+    for _, refused, heard in team("scale", "auto", 0, rounds)[:LIAR]:
+        assert refused  # the liar's messages after Θ⁰ are refused ...
+        used = dict(heard)
+        for k, j, _ in refused:  # ... and never handed on
+            assert j not in used.get(k, [])
+    for i, (_, refused, heard) in enumerate(team("scale", "none", 0, rounds)[:LIAR]):
+        others = [j for j in range(n) if j != i]
+        assert not refused and [ids for _, ids in heard] == [others] * rounds
