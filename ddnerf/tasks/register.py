@@ -180,7 +180,8 @@ def trust(delta: Tensor, kind: str) -> Tensor:
 @dataclass
 class RoundFit:
     """One round's registration: the points associated over every neighbour in its last
-    iteration, their median |residual| (cm), the step the round took (cm, degrees), and the
+    iteration, their median |residual| (cm), the step the round took (how far it moved the
+    trajectory's first camera centre, cm, and its rotation, degrees), and the
     frame's error after it (its trajectory's first pose against the truth, cm and degrees)
     where the truth is known (else None)."""
 
@@ -270,7 +271,9 @@ class FrameRegistration:
             compose_step(self.frame, frame_step(h, g, points, self.frame.kind))
         moved = self.frame.transform().detach() @ torch.linalg.inv(before)
         angle = math.degrees(float(se3_log(moved[None])[0, :3].norm()))
-        fit = RoundFit(k, int(points), 100 * residual, 100 * float(moved[:3, 3].norm()), angle)
+        start = before[:3, :3] @ self.frame.pivot + before[:3, 3]  # the first camera centre
+        shift = float((moved[:3, :3] @ start + moved[:3, 3] - start).norm())
+        fit = RoundFit(k, int(points), 100 * residual, 100 * shift, angle)
         if self.true_first is not None:
             a = self.refiner.segments[self.segment][0]
             first = self.refiner.refined()[[a]]
