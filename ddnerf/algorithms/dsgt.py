@@ -55,10 +55,9 @@ class DSGT(DSGD):
         if not heard:
             return
         row, rank = self.mixing_row(heard.round, heard), self.exchange.rank
-        self.tell_local(heard.round, {j: b[:p] for j, b in heard.items()})
-        self.flat.data.copy_(
-            mix(self.flat.data.detach(), {j: b[:p] for j, b in heard.items()}, row, rank)
-        )
+        weights = {j: b[:p] for j, b in heard.items()}  # the weights half of each message
+        self.tell_local(heard.round, weights)
+        self.flat.data.copy_(mix(self.flat.data.detach(), weights, row, rank))
         self.tracker = mix(self.tracker, {j: b[p:] for j, b in heard.items()}, row, rank)
 
     def adjust_grad(self, grad: torch.Tensor) -> None:

@@ -204,6 +204,11 @@ class RGBDBatcher:
         within = (torch.rand(count, generator=self.generator) * self.counts[pick]).long()
         return self.offsets[pick] + torch.minimum(within, self.counts[pick] - 1)
 
+    def per_frame(self, frames: np.ndarray, count: int) -> RGBDBatch:
+        """``count`` measured pixels of each of ``frames`` (each with one at least), drawn
+        uniformly within the frame: the rays a pose solver fits one frame at a time."""
+        return self._take(torch.cat([self.from_frames(np.array([f]), count) for f in frames]))
+
     def next(
         self, current: np.ndarray, keyframes: np.ndarray, current_fraction: float
     ) -> RGBDBatch:

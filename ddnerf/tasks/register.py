@@ -11,8 +11,8 @@ a robot hears its neighbours' weights, it loads each into a copy of its field an
 
 - **association, projective**: ``REGISTER_FRAMES`` frames held, ``REGISTER_RAYS`` measured
   pixels each; along each pixel's corrected ray, the neighbour's surface is searched within
-  ``WINDOW`` of the measured depth D (``surface_crossings``: the first crossing from free
-  space into the surface, as the neighbour's own rays would meet it), as in KinectFusion's
+  ``WINDOW`` of the measured depth D (``surface_crossings``: the crossing from free space
+  into the surface nearest to D, as the neighbour's own rays would meet it), as in KinectFusion's
   projective ICP, with the neighbour's map in place of a rendered model;
 - **residual, point-to-plane**: the measured point x = o + D d against the crossing q, along
   the neighbour's normal n there: ``r = n · (x − q)``, Huber-weighted (``tasks.track``'s);
@@ -28,7 +28,7 @@ Robot 0 never registers (its frame is the team's gauge), so the team cannot drif
 
 The neighbours' weights are the decoded messages C-ADMM used this round (a message the defence
 refused is not registered against); nothing new crosses the wire. F then moves by these steps
-alone, not by Adam with the field (``PoseRefiner``'s ``learn_frames_by_adam``): the field's own
+alone, not by Adam with the field (``PoseRefiner``'s ``registered``): the field's own
 loss cannot see the offset, and it pulled F the way the map was.
 """
 
@@ -260,8 +260,7 @@ class FrameRegistration:
         frames = self.frames()
         if not len(frames):
             return
-        idx = torch.cat([self.batcher.from_frames(np.array([f]), REGISTER_RAYS) for f in frames])
-        batch = self.batcher._take(idx)
+        batch = self.batcher.per_frame(frames, REGISTER_RAYS)
         before = self.frame.transform().detach().clone()
         points = residual = 0.0
         for _ in range(ITERATIONS):

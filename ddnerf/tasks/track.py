@@ -171,8 +171,7 @@ class Tracker:
         frames = [f for f in self.frames() if self.batcher.counts[f] > 0]
         if not frames:
             return
-        idx = torch.cat([self.batcher.from_frames(np.array([f]), TRACK_RAYS) for f in frames])
-        batch = self.batcher._take(idx)
+        batch = self.batcher.per_frame(frames, TRACK_RAYS)
         with torch.no_grad():
             robots = torch.stack([f.transform() for f in refiner.frames])[refiner.owner]
             motions = refiner.motions()

@@ -251,7 +251,6 @@ def test_without_the_defence_a_liar_ruins_the_honest_agents():
             assert not np.linalg.norm(theta - optimum) < 1.0, attack
 
 
-
 def test_an_agents_own_variables_hear_only_the_messages_it_used():
     """A robot registers its frame against the weights C-ADMM used (``Algorithm.tell_local``):
     the liar's refused messages never reach it; without the defence every message does."""
