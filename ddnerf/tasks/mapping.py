@@ -155,7 +155,8 @@ class MappingTask(Task):
         tracked = refiner is not None and m.pose_solver == "track"
         if tracked:  # the poses take their own steps (tasks.track): the loss holds them still
             self.tracker = Tracker(refiner, field, batcher, stream)
-            self.tracker.arrive(stream.round)
+        if refiner is not None:
+            refiner.arrive(stream.ends(stream.round))
         if refiner is not None and refiner.registered:
             inner = self.tracker if tracked else refiner
             truth = views.true_poses
@@ -189,8 +190,8 @@ class MappingTask(Task):
 
     def start_round(self, k: int) -> None:
         self.stream.start_round(k)
-        if self.tracker is not None:
-            self.tracker.arrive(k)
+        if self.refiner is not None:
+            self.refiner.arrive(self.stream.ends(k))
         idx, segment = record.arrivals(self.stream, k)  # the frames that arrive now
         owner = segment if self.server else self.rank
         record.record_frames(self.recorder, k, self.views, idx, owner)

@@ -44,7 +44,15 @@ from ddnerf.algorithms import Role
 from ddnerf.data.views import Views
 from ddnerf.eval.trajectory import ate, trajectory_errors
 from ddnerf.io import write_atomic
-from ddnerf.models.poses import FrameCorrections, RobotFrame, coarse_to_fine_weights
+from ddnerf.models.poses import (
+    FrameCorrections,
+    RobotFrame,
+    about,
+    coarse_to_fine_weights,
+    rigid_inverse,
+    se3_exp,
+    se3_log,
+)
 from ddnerf.models.poses import odometry_prior as prior_term
 
 LR_DECAY = 0.1
@@ -143,6 +151,25 @@ class PoseRefiner(nn.Module):
             for a, b in self.segments
         ]
         return torch.stack(terms).sum()
+
+    def arrive(self, ends: Sequence[int]) -> None:
+        """Frames not held yet take their trajectory's newest correction: per trajectory, every
+        frame from ``ends[s]`` (its frames [a, ends[s]) are held) moves by the same rigid motion
+        ``P_k exp(ξ_k) P_k⁻¹`` as frame ``ends[s] − 1``. An odometry's error grows along its
+        path, so a frame arriving next starts where the last one held was corrected to, not at
+        the given pose (which the newest frames, most drawn from, would print into the map)."""
+        c = self.corrections
+        if c.fixed:
+            return
+        with torch.no_grad():
+            for (a, b), end in zip(self.segments, ends):
+                if end >= b or end <= a:
+                    continue
+                last = about(se3_exp(c.twists()[end - 1 : end]), c.pivots[end - 1 : end])
+                # P_j⁻¹ G P_j for every frame j not yet held: the same rigid motion about its pivot
+                shift = torch.eye(4, dtype=last.dtype).repeat(b - end, 1, 1)
+                shift[:, :3, 3] = c.pivots[end:b]
+                c.xi[end:b] = se3_log(rigid_inverse(shift) @ last @ shift).to(c.xi.dtype)
 
     def window(self, levels: int, span: Sequence[float] | None) -> Tensor | None:
         """BARF's weights [levels] of an encoding's levels at this progress over ``span``

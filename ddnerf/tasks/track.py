@@ -26,8 +26,8 @@ the poses are right the residuals are the map's noise and the corrections stay p
 the map does not see a direction (a wall along a corridor) the damping holds it.
 
 Frames that have not arrived yet take the correction of their trajectory's newest frame held
-(``arrive``): an odometry's error grows along its path, so the next frame starts where the
-last one was corrected to.
+(``PoseRefiner.arrive``, as for the default solver): an odometry's error grows along its path,
+so the next frame starts where the last one was corrected to.
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ import torch
 from torch import Tensor
 
 from ddnerf.data.stream import FrameStream, RGBDBatcher
-from ddnerf.models.poses import about, rigid_inverse, se3_exp, se3_log
+from ddnerf.models.poses import rigid_inverse, se3_exp, se3_log
 from ddnerf.tasks.refine import PoseRefiner
 
 TRACK_FRAMES = 8
@@ -136,24 +136,6 @@ class Tracker:
 
     def zero_grad(self) -> None:
         """Nothing: the tracking step computes its own derivatives."""
-
-    def arrive(self, k: int) -> None:
-        """Round k's start: every trajectory's frames not yet held take the correction of its
-        newest frame held."""
-        c = self.refiner.corrections
-        if c.fixed:
-            return
-        with torch.no_grad():
-            for (a, b), end in zip(self.refiner.segments, self.stream.ends(k)):
-                if end >= b or end <= a:
-                    continue
-                last = about(se3_exp(c.twists()[end - 1 : end]), c.pivots[end - 1 : end])
-                pivots = c.pivots[end:b]
-                # P_j⁻¹ G P_j for every frame j not yet held: the same rigid motion about its pivot
-                shift = torch.eye(4, dtype=last.dtype).repeat(b - end, 1, 1)
-                shift[:, :3, 3] = pivots
-                local = rigid_inverse(shift) @ last @ shift
-                c.xi[end:b] = se3_log(local).to(c.xi.dtype)
 
     def frames(self) -> np.ndarray:
         """The frames of this step: up to ``TRACK_FRAMES`` keyframes held, not the newest

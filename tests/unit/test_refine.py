@@ -158,6 +158,27 @@ def test_the_prior_is_zero_for_a_rigidly_moved_trajectory_and_positive_for_a_ben
     assert float(refiner.prior().detach()) > 0
 
 
+def test_frames_not_held_yet_take_their_trajectorys_newest_correction():
+    given = looking_around(6)
+    refiner = PoseRefiner(given, [(0, 3), (3, 6)], 10, 1e-2, "first", [False, False]).double()
+    newest = torch.tensor([0.02, -0.01, 0.03, 0.05, -0.04, 0.02], dtype=torch.float64)
+    with torch.no_grad():
+        refiner.corrections.xi[1] = newest
+        refiner.corrections.xi[4] = -newest
+    before = refiner.poses().detach().clone()
+    refiner.arrive([2, 5])  # frames [0, 2) and [3, 5) held
+    motions = refiner.motions().detach()
+    # frames 2 and 5 now move by the same rigid motion in the world as frames 1 and 4 ...
+    torch.testing.assert_close(motions[2], motions[1])
+    torch.testing.assert_close(motions[5], motions[4])
+    # ... and nothing held moved
+    torch.testing.assert_close(refiner.poses().detach()[[0, 1, 3, 4]], before[[0, 1, 3, 4]])
+    # trajectories held whole are left as they are
+    held = refiner.corrections.xi.detach().clone()
+    refiner.arrive([3, 6])
+    torch.testing.assert_close(refiner.corrections.xi.detach(), held)
+
+
 def test_the_state_round_trips_and_the_step_size_decays():
     given = looking_around(3)
     a = PoseRefiner(given, [(0, 3)], 4, 1e-2, "first", [True])
