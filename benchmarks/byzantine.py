@@ -131,7 +131,10 @@ def honest_of(res: dict) -> list[dict]:
 
 def summary(res: dict) -> dict:
     """The honest agents' mean PSNR (and F-score when mapping), the liars' messages they
-    refused and sent, the honest messages they refused, and the tests that refused."""
+    refused and sent, the honest messages they refused, and the tests that refused; for a run
+    that stopped on a non-finite loss, ``{"stopped": the round it stopped in}``."""
+    if "stopped" in res:
+        return {"stopped": res["stopped"].get("round")}
     honest, liars = honest_of(res)
     start = res["config"]["fault"]["byzantine_round"] or 0
     links = sum(
@@ -154,17 +157,32 @@ def summary(res: dict) -> dict:
     }
 
 
-def cell(values: list[float]) -> str:
-    return f"{statistics.mean(values):+.2f} / {min(values):+.2f}" if values else "—"
+def cell(values: list[float], stopped: list[int] | None = None) -> str:
+    """``mean / worst`` of the Δs; runs that stopped on a non-finite loss are named (they have
+    no Δ: the team's training diverged)."""
+    text = f"{statistics.mean(values):+.2f} / {min(values):+.2f}" if values else "—"
+    if stopped:
+        rounds = ", ".join(str(r) for r in stopped)
+        text = f"diverged ({len(stopped)} run(s), round {rounds})" + (
+            f"; others {text}" if values else ""
+        )
+    return text
+
+
+def stopped_rounds(by: dict, stem: str, seeds: list[int], tag: str, rule: str = "auto") -> list:
+    """The round each seed's ``{stem}-s{seed}-{tag}-{rule}`` job stopped in, for those that
+    stopped on a non-finite loss."""
+    jobs = [by.get(f"{stem}-s{s}-{tag}-{rule}") for s in seeds]
+    return [j["stopped"] for j in jobs if j and "stopped" in j]
 
 
 def deltas(by: dict, stem: str, seeds: list[int], tag: str, rule: str = "auto") -> list[float]:
     """Δ PSNR of job ``{stem}-s{seed}-{tag}-{rule}``'s honest agents against the same agents in
-    the clean run without the defence, for each seed that has both."""
+    the clean run without the defence, for each seed that has both (and neither stopped)."""
     out = []
     for s in seeds:
         ref, job = by.get(f"{stem}-s{s}-clean-none"), by.get(f"{stem}-s{s}-{tag}-{rule}")
-        if ref and job:
+        if ref and job and "stopped" not in ref and "stopped" not in job:
             ranks = job["honest"]
             out.append(statistics.mean(job["per_rank"][r] - ref["per_rank"][r] for r in ranks))
     return out
@@ -178,13 +196,13 @@ def beyond_floor(by: dict, stem: str, seeds: list[int], args) -> list[tuple[floa
     for s in seeds:
         for r in args.starts:
             floor = by.get(f"{stem}-s{s}-scale{r}-auto")
-            if not floor or floor["refused"] != floor["sent"]:
+            base = deltas(by, stem, [s], f"scale{r}")
+            if not base or floor["refused"] != floor["sent"]:
                 continue
-            base = deltas(by, stem, [s], f"scale{r}")[0]
             for a in args.attacks:
-                if f"{stem}-s{s}-{a}{r}-auto" in by:
-                    d = deltas(by, stem, [s], f"{a}{r}")[0] - base
-                    out.append((d, f"{a} from round {r}, seed {s}"))
+                d = deltas(by, stem, [s], f"{a}{r}")
+                if d:
+                    out.append((d[0] - base[0], f"{a} from round {r}, seed {s}"))
     return out
 
 
@@ -192,6 +210,7 @@ def counts(by: dict, stem: str, seeds: list[int], tag: str) -> tuple[int, int, i
     """Liars' messages refused, lies sent, honest messages refused, and the tests that
     refused, summed over the seeds' ``{tag}-auto`` jobs."""
     rows = [by[n] for s in seeds if (n := f"{stem}-s{s}-{tag}-auto") in by]
+    rows = [r for r in rows if "stopped" not in r]
     return (
         sum(r["refused"] for r in rows), sum(r["sent"] for r in rows),
         sum(r["false"] for r in rows), {t for r in rows for t in r["tests"]},
@@ -202,7 +221,8 @@ def field_table(by: dict, stem: str, seeds: list[int], args) -> tuple[list, list
     """One field and graph: a row per attack, a column per start round (Δ mean / worst seed);
     with every cell's Δ and the clean runs' Δ."""
     clean = deltas(by, stem, seeds, "clean")
-    reference = statistics.mean(by[f"{stem}-s{s}-clean-none"]["psnr"] for s in seeds)
+    references = [by[f"{stem}-s{s}-clean-none"].get("psnr") for s in seeds]
+    reference = statistics.mean(p for p in references if p is not None)
     lines = [
         "", f"### {stem.replace('-', ', ')}", "",
         f"Clean PSNR without the defence {reference:.2f} dB (seeds "
@@ -218,10 +238,14 @@ def field_table(by: dict, stem: str, seeds: list[int], args) -> tuple[list, list
         cells, refused, sent, false, tests = [], 0, 0, 0, set()
         for r in args.starts:
             d = deltas(by, stem, seeds, f"{a}{r}")
+            stopped = stopped_rounds(by, stem, seeds, f"{a}{r}")
             undefended = deltas(by, stem, seeds, f"{a}{r}", "none")
+            diverged = stopped_rounds(by, stem, seeds, f"{a}{r}", "none")
             every += d
-            few = f" ({len(d)} of {len(seeds)} seeds)" if d and len(d) < len(seeds) else ""
-            cells.append(cell(d) + few + (f" (none: {cell(undefended)})" if undefended else ""))
+            got = len(d) + len(stopped)
+            few = f" ({got} of {len(seeds)} seeds)" if got and got < len(seeds) else ""
+            none = f" (none: {cell(undefended, diverged)})" if undefended or diverged else ""
+            cells.append(cell(d, stopped) + few + none)
             c = counts(by, stem, seeds, f"{a}{r}")
             refused, sent, false, tests = refused + c[0], sent + c[1], false + c[2], tests | c[3]
         names = ", ".join(sorted(tests, key=TESTS.index)) or "—"
@@ -241,6 +265,15 @@ def radiance_tables(by: dict, args) -> tuple[list[str], list[str]]:
                 continue
             table, every, clean = field_table(by, stem, seeds, args)
             lines += table
+            diverged = [
+                n for n, row in by.items()
+                if n.startswith(f"{stem}-") and n.endswith("-auto") and "stopped" in row
+            ]
+            if diverged:
+                goals.append(
+                    f"- {f}, {g}: NOT met: {len(diverged)} run(s) with the defence diverged "
+                    f"({', '.join(diverged)})."
+                )
             if every:
                 w, c = min(every), min(clean) if clean else math.nan
                 below = min(beyond_floor(by, stem, seeds, args), default=None)
@@ -263,7 +296,7 @@ def margins(by: dict) -> list[str]:
     for name, row in by.items():
         if not name.endswith("clean-auto") or name.startswith("apartment"):
             continue
-        for screen in row["screen"]:
+        for screen in row.get("screen", []):
             for test, value in screen.items():
                 pick = min if test == "direction" else max
                 worst[test] = pick(worst.get(test, value), value)
@@ -282,7 +315,8 @@ def extra_tables(by: dict, args) -> list[str]:
     lines = []
     for s in args.seeds[:1]:
         n = f"long{args.long}-s{s}-clean"
-        if args.long and f"{n}-none" in by and f"{n}-auto" in by:
+        pair = [by.get(f"{n}-none"), by.get(f"{n}-auto")]
+        if args.long and all(r and "stopped" not in r for r in pair):
             d = by[f"{n}-auto"]["psnr"] - by[f"{n}-none"]["psnr"]
             lines += [
                 "", f"### A long clean run: fast, ring3, {args.long} rounds, seed {s}", "",
@@ -290,7 +324,7 @@ def extra_tables(by: dict, args) -> list[str]:
                 f"it; honest messages refused: {by[f'{n}-auto']['false']}.",
             ]
         ref = by.get(f"apartment-s{s}-clean-none")
-        if args.mapping and ref:
+        if args.mapping and ref and "stopped" not in ref:
             lines += [
                 "", f"### RGB-D mapping: apartment {s}, 3 robots on a ring, robot 1 lying from "
                 "round 0", "",
@@ -301,6 +335,9 @@ def extra_tables(by: dict, args) -> list[str]:
             for tag in ["clean-none", "clean-auto", *(f"{a}0-auto" for a in args.attacks)]:
                 row = by.get(f"apartment-s{s}-{tag}")
                 if not row:
+                    continue
+                if "stopped" in row:
+                    lines.append(f"| {tag} | {cell([], [row['stopped']])} | – | – | – |")
                     continue
                 fs = row["fscore"]
                 worst = min((fs[r] - base[r] for r in fs if r in base), default=math.nan)

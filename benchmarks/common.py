@@ -16,6 +16,9 @@ from pathlib import Path
 
 import torch
 
+from ddnerf.checkpoint import read_stopped
+from ddnerf.io import write_json
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -77,13 +80,23 @@ def machine() -> dict[str, str]:
     }
 
 
-def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
+STOPPED_JOB = "stopped_job.json"
+"""What ``run_job`` keeps of a run that stopped on a non-finite loss (``stopped_ok``): the config
+it ran and the run's own ``stopped.json`` record, so that ``reuse`` finds it again."""
+
+
+def run_job(
+    overrides: list[str], run_dir: Path, reuse: bool = False, stopped_ok: bool = False
+) -> dict:
     """Runs ``python -m ddnerf.train`` with the overrides; returns its results.json.
 
     With ``reuse``, a finished run folder whose resolved config equals this job's is read
     instead of run again; ``results["reused"]`` then holds the time its results.json was written.
+    With ``stopped_ok``, a run that stopped on a non-finite loss (it wrote ``stopped.json``) is
+    a result too (a diverged run is what an undefended attack measures): ``{"stopped": its
+    record, "config": …}``, kept in ``STOPPED_JOB``. Any other failure raises.
     """
-    done = run_dir / "results.json"
+    done, stop = run_dir / "results.json", run_dir / STOPPED_JOB
     if reuse and finished(run_dir, overrides):
         results = json.loads(done.read_text())
         stamp = datetime.fromtimestamp(done.stat().st_mtime, timezone.utc)
@@ -92,15 +105,26 @@ def run_job(overrides: list[str], run_dir: Path, reuse: bool = False) -> dict:
             results["job_wall_s"] = float((run_dir / "job_wall_s.txt").read_text())
         print(f"reusing {run_dir} ({results['reused']})", flush=True)
         return results
+    if reuse and stopped_ok and stopped_as(run_dir, overrides):
+        print(f"reusing {run_dir} (stopped)", flush=True)
+        return json.loads(stop.read_text())
     shutil.rmtree(run_dir, ignore_errors=True)
     overrides = [*overrides, "train.progress=false"]
     cmd = [sys.executable, "-m", "ddnerf.train", *overrides, f"hydra.run.dir={run_dir}"]
     print("$", shlex.join(cmd[1:]), flush=True)
     t0 = time.perf_counter()
-    subprocess.run(cmd, cwd=REPO, check=True)
-    results = json.loads((run_dir / "results.json").read_text())
-    results["job_wall_s"] = time.perf_counter() - t0
-    (run_dir / "job_wall_s.txt").write_text(f"{results['job_wall_s']:.1f}\n")
+    code = subprocess.run(cmd, cwd=REPO).returncode
+    wall = time.perf_counter() - t0
+    if code != 0:
+        record = read_stopped(run_dir)
+        if not stopped_ok or record is None:
+            raise subprocess.CalledProcessError(code, cmd)
+        results = {"stopped": record, "config": resolved(overrides), "job_wall_s": wall}
+        write_json(stop, results)
+        return results
+    results = json.loads(done.read_text())
+    results["job_wall_s"] = wall
+    (run_dir / "job_wall_s.txt").write_text(f"{wall:.1f}\n")
     return results
 
 
@@ -115,6 +139,7 @@ def run_all(
     *,
     reuse: bool = False,
     report_only: bool = False,
+    stopped_ok: bool = False,
 ) -> None:
     """Runs each job (name, overrides) into ``runs / name`` in order, with `run_job`.
 
@@ -122,17 +147,22 @@ def run_all(
     ``done`` the finished jobs, ``commands`` the train command of each, ``missing`` the names of
     the jobs not run (yet), so an interrupted benchmark leaves a true partial report. With
     ``report_only`` no job starts: finished run folders of the same config are read, the other
-    jobs are missing; ``reuse`` reads them and runs the rest.
+    jobs are missing; ``reuse`` reads them and runs the rest. ``stopped_ok``: a run that stopped
+    on a non-finite loss is a result (``run_job``'s).
     """
     done: Done = []
     commands: list[str] = []
     skipped: list[str] = []
     for i, (name, overrides) in enumerate(jobs):
         print(f"[{i + 1}/{len(jobs)}] {name}", flush=True)
-        if report_only and not finished(runs / name, overrides):
+        kept = finished(runs / name, overrides) or (
+            stopped_ok and stopped_as(runs / name, overrides)
+        )
+        if report_only and not kept:
             skipped.append(name)
             continue
-        done.append((i, run_job(overrides, runs / name, reuse=reuse or report_only)))
+        run = run_job(overrides, runs / name, reuse=reuse or report_only, stopped_ok=stopped_ok)
+        done.append((i, run))
         commands.append(shlex.join(["python", "-m", "ddnerf.train", *overrides]))
         write(done, commands, skipped + [n for n, _ in jobs[i + 1 :]])
     write(done, commands, skipped)
@@ -153,7 +183,19 @@ def finished(run_dir: Path, overrides: list[str]) -> bool:
     done = run_dir / "results.json"
     if not done.exists():
         return False
-    recorded = json.loads(done.read_text())["config"]
+    return same_config(json.loads(done.read_text())["config"], overrides)
+
+
+def stopped_as(run_dir: Path, overrides: list[str]) -> bool:
+    """Whether ``run_dir`` holds a run of exactly this config that stopped on a non-finite loss
+    (``run_job``'s ``STOPPED_JOB``)."""
+    stop = run_dir / STOPPED_JOB
+    return stop.exists() and same_config(json.loads(stop.read_text())["config"], overrides)
+
+
+def same_config(recorded: dict, overrides: list[str]) -> bool:
+    """Whether a run's recorded config is the one these overrides compose, as ``run_job`` runs
+    them."""
     as_run = resolved([*overrides, "train.progress=false"])
     if as_run["train"]["rounds"] is None:  # an online run records the budget it derived
         as_run["train"]["rounds"] = recorded["train"]["rounds"]

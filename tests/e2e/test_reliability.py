@@ -121,3 +121,25 @@ def test_non_finite_loss_stops_with_the_last_good_state_and_no_resume(tmp_path):
     again = run(BASE, tmp_path)
     assert again.returncode == 2
     assert "stopped.json: this run was stopped (agent 1: non-finite loss" in again.stderr
+
+
+def test_a_benchmark_job_that_diverges_is_a_result_and_is_reused(tmp_path, monkeypatch, capsys):
+    """benchmarks/common.run_job with ``stopped_ok`` (what byzantine.py's undefended attacks
+    need): a run that stopped on a non-finite loss is returned as ``{"stopped": …}``, found
+    again by ``reuse``, and reported as diverged."""
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    import byzantine
+    import common
+
+    job = TINY + ["agents=1", "algorithm=centralized", "train.rounds=3", "train.threads=1"]
+    job += ["fault.nan_loss_round=1", "fault.rank=0", "train.checkpoint_every=0"]
+    res = common.run_job(job, tmp_path / "kept", stopped_ok=True)
+    assert res["stopped"]["agent"] == 0 and res["stopped"]["round"] == 1
+    assert common.stopped_as(tmp_path / "kept", job)
+    assert not common.stopped_as(tmp_path / "kept", [*job[:-1], "train.checkpoint_every=1"])
+    capsys.readouterr()
+    again = common.run_job(job, tmp_path / "kept", reuse=True, stopped_ok=True)
+    assert "(stopped)" in capsys.readouterr().out  # read, not run again
+    assert again["stopped"] == res["stopped"]
+    assert byzantine.summary(again) == {"stopped": 1}
+    assert byzantine.cell([-0.5], [1]) == "diverged (1 run(s), round 1); others -0.50 / -0.50"
