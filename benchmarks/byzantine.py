@@ -19,8 +19,9 @@ honest agents refused, of all they sent; false: honest messages refused (the goa
 a long run. ``--mapping`` adds RGB-D mapping of a generated apartment (``+experiment=apartment``,
 3 robots on a ring, robot 1 lying from round 0 with each attack): the honest robots' F-score
 against the clean run without the defence. ``--undefended`` adds each attack without the
-defence, for comparison. The jobs run in the order the report needs them most (the first seed's
-cells first), so an interrupted benchmark leaves a true partial report.
+defence, for comparison. A run whose training diverged (it stopped on a non-finite loss) is a
+result: its cell says so, with the round. The jobs run in the order the report needs them
+most (the first seed's cells first), so an interrupted benchmark leaves a true partial report.
 
 Writes benchmarks/results/trust.md (the "A neighbour that lies" section, replacing it) after
 every job. Run folders go to benchmarks/runs/trust/byzantine/.
@@ -413,7 +414,7 @@ def main() -> None:
     def write(done, commands, missing):
         write_report(done, commands, missing, jobs, args)
 
-    run_all(jobs, RUNS, write, reuse=args.reuse, report_only=args.report)
+    run_all(jobs, RUNS, write, reuse=args.reuse, report_only=args.report, stopped_ok=True)
 
 
 if __name__ == "__main__":
