@@ -71,7 +71,8 @@ light depth noise and 5 % of the pixels lost in blobs; 3 % drift (1.5°/m); ever
 but robot 0's off by 10 cm and 3° in random directions."""
 BASIN = {f"offset{round(100 * m)}": m for m in (0.02, 0.05)}
 """Smaller frame offsets (metres, with 30° per metre of turn: 2 cm and 0.6°, 5 cm and 1.5°),
-refined only: with offset10, where registration converges."""
+refined (and as given, with ``--modes`` holding none): with offset10, where registration
+converges, and whether it pays."""
 RECOVERED = (1.0, 0.3)
 """A frame counts as recovered within 1 cm and 0.3°."""
 
@@ -100,6 +101,8 @@ def mapping_jobs(
         for name, m in BASIN.items() if basin else ():
             offset = [f"dataset.frame_offset_m={m}", f"dataset.frame_offset_deg={30 * m:g}"]
             jobs.append((f"s{s}_{name}_refine", [*MAPPING, *offset, *REFINE["frame"], *scene]))
+            if modes is None or "none" in modes:  # what the registration is measured against
+                jobs.append((f"s{s}_{name}_none", [*MAPPING, *offset, *scene]))
     return jobs
 
 
