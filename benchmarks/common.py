@@ -168,6 +168,21 @@ def run_all(
     write(done, commands, skipped)
 
 
+def placeholders(argv: list[str], names: dict[str, str]) -> list[str]:
+    """The arguments with the values of the options ``names`` (e.g. ``{"--data": "DATA"}``)
+    written as their placeholders: a report names no path of the machine it ran on."""
+    out = []
+    for i, arg in enumerate(argv):
+        key = arg.split("=", 1)[0]
+        if key in names and "=" in arg:
+            out.append(f"{key}={names[key]}")
+        elif i and argv[i - 1] in names:
+            out.append(names[argv[i - 1]])
+        else:
+            out.append(arg)
+    return out
+
+
 def report_tail(missing: list[str], invocation: str, commands: list[str]) -> list[str]:
     """A `run_all` report's last sections, as markdown lines: the jobs not run yet, the command
     that wrote the report and the train command of every job in it."""

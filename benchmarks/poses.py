@@ -29,6 +29,7 @@ leaves a true partial report.
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from pathlib import Path
 from statistics import mean
@@ -41,6 +42,7 @@ from common import (  # noqa: E402
     machine,
     machine_block,
     names_of,
+    placeholders,
     report_tail,
     run_all,
     seeds_of,
@@ -73,6 +75,8 @@ BASIN = {f"offset{round(100 * m)}": m for m in (0.02, 0.05)}
 """Smaller frame offsets (metres, with 30° per metre of turn: 2 cm and 0.6°, 5 cm and 1.5°),
 refined (and as given, with ``--modes`` holding none): with offset10, where registration
 converges, and whether it pays."""
+DATA = {"--data": "DATA"}
+"""How the report writes ``--data``'s value (no path of the machine it ran on)."""
 RECOVERED = (1.0, 0.3)
 """A frame counts as recovered within 1 cm and 0.3°."""
 
@@ -300,11 +304,13 @@ def main() -> None:
             sys.exit(f"--data={data}: no nerf_synthetic/lego there")
         first = sum(name.startswith(f"s{seeds[0]}_") for name, _ in jobs)
         jobs[first:first] = radiance_jobs(data)  # after the first apartment: a cut run has both
-    invocation = "python benchmarks/poses.py " + " ".join(sys.argv[1:])
+    invocation = shlex.join(["python", "benchmarks/poses.py", *placeholders(sys.argv[1:], DATA)])
     here = machine()
 
     def write(done, commands, missing):
-        write_report(done, commands, missing, jobs, invocation.strip(), here, args.out)
+        if args.radiance or args.no_mapping:  # the lego jobs' folder, as --data's placeholder
+            commands = [c.replace(str(data), DATA["--data"]) for c in commands]
+        write_report(done, commands, missing, jobs, invocation, here, args.out)
 
     run_all(jobs, RUNS, write, reuse=args.reuse, report_only=args.report)
     print(f"report: {args.out}")

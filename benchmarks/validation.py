@@ -34,6 +34,7 @@ from common import (
     machine,
     machine_block,
     names_of,
+    placeholders,
     report_tail,
     run_all,
     seeds_of,
@@ -189,25 +190,13 @@ def main() -> None:
                                                     args.scenes))
         for preset in presets for seed in seeds for name in names
     ]
-    invocation = shlex.join(["python", "benchmarks/validation.py", *placeholders(sys.argv[1:])])
+    names = {"--data": "DATA", "--scenes": "SCENES"}
+    argv = placeholders(sys.argv[1:], names)
+    invocation = shlex.join(["python", "benchmarks/validation.py", *argv])
     run_all(
         jobs, RUNS, lambda done, commands, missing: write_report(missing, invocation),
         reuse=args.reuse, report_only=args.report_only,
     )
-
-
-def placeholders(argv: list[str]) -> list[str]:
-    """The arguments with the values of --data and --scenes written as DATA and SCENES."""
-    out, names = [], {"--data": "DATA", "--scenes": "SCENES"}
-    for i, arg in enumerate(argv):
-        key = arg.split("=", 1)[0]
-        if key in names and "=" in arg:
-            out.append(f"{key}={names[key]}")
-        elif i and argv[i - 1] in names:
-            out.append(names[argv[i - 1]])
-        else:
-            out.append(arg)
-    return out
 
 
 if __name__ == "__main__":
