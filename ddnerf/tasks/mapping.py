@@ -164,6 +164,12 @@ class MappingTask(Task):
             self.registration = FrameRegistration(
                 inner, refiner, model, field, batcher, stream, first
             )
+            log.warning(
+                "agent %d: its frame is registered against its neighbours' maps "
+                "(model.refine_poses=frames+frame): measured to help only frames off by about "
+                "10 cm or more, and to move frames off by 2 cm further off (docs/poses.md)",
+                self.rank,
+            )
 
         def loss() -> torch.Tensor:
             if stream.online:

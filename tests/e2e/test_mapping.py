@@ -88,6 +88,8 @@ def test_refined_poses_stay_on_the_agent_and_the_wire_carries_the_field_alone(
         assert "frame_error" not in robot1
         return
     assert "registration" not in robot0  # nobody to register against: the team's frame
+    assert "agent 1: its frame is registered against its neighbours' maps" in proc.stderr
+    assert "agent 0: its frame is registered" not in proc.stderr
     fits = robot1["registration"]["rounds"]
     assert [f["round"] for f in fits] == [1, 2]  # each round heard, from the first trained
     assert all(f["error_cm"] is not None for f in fits)  # the generated room knows the truth
