@@ -277,7 +277,8 @@ def test_a_radiance_agent_refines_its_perturbed_views_in_its_loss(tmp_path):
     register()
     overrides = ["dataset.resolution=16", "dataset.train_views=8", "dataset.test_views=2",
                  "dataset.pose_noise_deg=3", "dataset.pose_noise_shift=0.05", "train.rounds=4",
-                 "train.batch_rays=64", "model.refine_poses=frames"]
+                 "train.batch_rays=64", "model.refine_poses=frames",
+                 "model.coarse_to_fine=[0.1,0.5]"]  # the fast field's default is off
     with initialize_config_dir(CONF_DIR, version_base="1.3"):
         cfg = to_config(compose("config", overrides=overrides))
     prepare_scene(cfg.dataset, tmp_path)
