@@ -15,7 +15,8 @@ robot whose frame was offset, the error of its frame (its first pose) as given a
 Radiance jobs (``--radiance``): lego at 100 x 100 (``dataset=blender dataset.downscale=2``, from
 ``--data``; 200 rounds, as benchmarks/foundation.py),
 3 C-ADMM agents with ``+experiment=fast``, exact poses and every training camera turned by 3°
-and moved by 5 % of its distance to the object, with and without refinement.
+and moved by 5 % of its distance to the object, with and without refinement (and refined under
+BARF's window on the hash grid's levels, ``model.coarse_to_fine=[0.1,0.5]``).
 
     python benchmarks/poses.py --seeds 0,1,2,3,4                # the mapping conditions
     python benchmarks/poses.py --seeds 0 --conditions exact,offset10 --basin
@@ -116,6 +117,8 @@ def radiance_jobs(data: Path) -> list[tuple[str, list]]:
         ("lego_exact_none", base),
         ("lego_perturbed_none", [*base, *PERTURBED]),
         ("lego_perturbed_refine", [*base, *PERTURBED, "model.refine_poses=frames"]),
+        ("lego_perturbed_refine_window",  # BARF's window on the levels, the earlier default
+         [*base, *PERTURBED, "model.refine_poses=frames", "model.coarse_to_fine=[0.1,0.5]"]),
     ]
 
 
