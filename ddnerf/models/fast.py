@@ -73,7 +73,7 @@ class FastFieldConfig(ModelConfig, RaySettings, HashGridSettings, PoseSettings, 
         coarse_to_fine: ``PoseWindow``'s, but off (null) by default here: a hash grid with its
             levels held back is a coarse field for half the run, and the poses refined under
             it diverged (the procedural scene, 3° and 5 % off: 3° → 10.6–13.2°, 7.3 dB, below
-            the 13.9 dB of the poses left as given) or grew worse (lego 100×100: 3° → 4.1°,
+            the 14.0 dB of the poses left as given) or grew worse (lego 100×100: 3° → 4.1°,
             18.4 dB); with every level from the start they improved on both (3° → 1.7–2.1°,
             22.1 dB; lego 1.7–1.9°, 22.1 dB). Single runs of the development set
             (docs/poses.md), not yet confirmed on the validation set.
