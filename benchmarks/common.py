@@ -155,10 +155,9 @@ def run_all(
     skipped: list[str] = []
     for i, (name, overrides) in enumerate(jobs):
         print(f"[{i + 1}/{len(jobs)}] {name}", flush=True)
-        kept = finished(runs / name, overrides) or (
-            stopped_ok and stopped_as(runs / name, overrides)
-        )
-        if report_only and not kept:
+        if report_only and not (
+            finished(runs / name, overrides) or (stopped_ok and stopped_as(runs / name, overrides))
+        ):
             skipped.append(name)
             continue
         run = run_job(overrides, runs / name, reuse=reuse or report_only, stopped_ok=stopped_ok)
